@@ -1,0 +1,79 @@
+"""Typed exceptions raised by meshlab_arap_sphere.
+
+Every error that reaches a user carries the measured fact in its message, e.g.
+``GenusError("genus 4 (Euler characteristic -6): only genus-0 meshes can be
+mapped to a sphere")``.  The command line prints ``error: <message>`` and exits
+non-zero; it never shows a traceback for these.
+"""
+
+
+class ArapSphereError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class MeshInputError(ArapSphereError, ValueError):
+    """The input file cannot be read as a triangle mesh (missing, empty, garbage)."""
+
+
+class InvalidMeshError(ArapSphereError, ValueError):
+    """The (V, F) arrays are not a closed, manifold, genus-0 triangle mesh."""
+
+
+class EmptyMeshError(InvalidMeshError):
+    """No vertices or no faces."""
+
+
+class NotTriangulatedError(InvalidMeshError):
+    """F is not an (m, 3) array of triangles."""
+
+
+class NonFiniteVertexError(InvalidMeshError):
+    """A vertex coordinate is NaN or infinite."""
+
+
+class FaceIndexError(InvalidMeshError):
+    """A face refers to a vertex index outside ``[0, n)`` or repeats an index."""
+
+
+class UnreferencedVertexError(InvalidMeshError):
+    """Some vertices are used by no face."""
+
+
+class DegenerateFaceError(InvalidMeshError):
+    """A face has zero area."""
+
+
+class NotConnectedError(InvalidMeshError):
+    """The mesh has more than one connected component."""
+
+
+class OpenBoundaryError(InvalidMeshError):
+    """The mesh has boundary edges (holes): it is not closed."""
+
+
+class NonManifoldEdgeError(InvalidMeshError):
+    """An edge is shared by more than two faces."""
+
+
+class NonManifoldVertexError(InvalidMeshError):
+    """A vertex's faces form more than one fan (a pinched vertex)."""
+
+
+class InconsistentOrientationError(InvalidMeshError):
+    """Neighbouring faces traverse their shared edge in the same direction."""
+
+
+class GenusError(InvalidMeshError):
+    """The Euler characteristic is not 2: the surface is not a topological sphere."""
+
+
+class CleaningError(InvalidMeshError):
+    """Cleaning could not turn the input into a valid closed genus-0 mesh."""
+
+
+class InitialMapError(ArapSphereError):
+    """No initial map without flipped faces could be built."""
+
+
+class CertificationError(ArapSphereError):
+    """The computed map could not be certified (flips, degenerate faces, degree != 1)."""

@@ -1,0 +1,313 @@
+"""Tests of meshio (load/save) and cleaning on real and generated bad meshes."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from conftest import CLEAN, LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
+from meshlab_arap_sphere import errors
+from meshlab_arap_sphere.cleaning import clean_mesh
+from meshlab_arap_sphere.meshio import atomic_write_text, load_mesh, save_mesh
+from meshlab_arap_sphere.validation import check_mesh, mesh_facts
+
+PYTHON = sys.executable
+BAD_NAMES = [
+    "any_bad_index.obj", "clean_inverted_sphere.obj", "clean_small_hole.obj", "clean_triangle_soup.obj",
+    "clean_unreferenced_vertex.obj", "clean_with_debris.obj", "reject_empty.obj", "reject_garbage.ply",
+    "reject_genus1_torus.obj", "reject_nan_vertex.obj", "reject_nonmanifold_vertex.obj", "reject_open_cap.obj",
+    "reject_two_components.obj",
+]
+# make_bad_inputs.py writes these with '%r' % np.float64, which numpy >= 2 prints as
+# 'np.float64(0.39...)': pymeshlab then reads every coordinate as 0.
+HAND_WRITTEN = {"any_bad_index.obj", "reject_nan_vertex.obj", "clean_triangle_soup.obj"}
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory):
+    """{'as_is': dir, 'legacy_repr': dir}: make_bad_inputs.py output, as shipped and with numpy-1 float repr."""
+    tool = TOOLS / "make_bad_inputs.py"
+    if not tool.exists():
+        pytest.skip(f"{tool} not available")
+    dirs = {}
+    for variant, prelude in [("as_is", ""), ("legacy_repr", "np.set_printoptions(legacy='1.25')")]:
+        out = tmp_path_factory.mktemp(variant)
+        code = textwrap.dedent(f"""
+            import runpy, sys, numpy as np
+            {prelude}
+            sys.argv = ['make_bad_inputs.py', {str(out)!r}]
+            runpy.run_path({str(tool)!r}, run_name='__main__')
+        """)
+        subprocess.run([PYTHON, "-c", code], check=True, capture_output=True, timeout=120)
+        dirs[variant] = out
+    return dirs
+
+
+def load_and_clean(path):
+    V, F = load_mesh(path)
+    return clean_mesh(V, F)
+
+
+def assert_valid_outward(V, F):
+    facts = check_mesh(V, F)
+    assert facts.genus == 0 and facts.signed_volume > 0
+    return facts
+
+
+# ---------------------------------------------------------------- generated bad inputs
+
+
+@pytest.mark.parametrize("variant", ["as_is", "legacy_repr"])
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_bad_inputs(bad_inputs, variant, name):
+    path = bad_inputs[variant] / name
+    assert path.exists()
+    if name.startswith("reject_") or (variant == "as_is" and name in HAND_WRITTEN):
+        with pytest.raises(errors.ArapSphereError) as info:
+            load_and_clean(path)
+        assert isinstance(info.value, (errors.MeshInputError, errors.InvalidMeshError))
+        assert "\n" not in str(info.value) and len(str(info.value)) < 400
+        if variant == "as_is" and name in HAND_WRITTEN:
+            assert "same position" in str(info.value)
+    elif name.startswith("clean_"):
+        V, F, report = load_and_clean(path)
+        assert_valid_outward(V, F)
+        assert report.changed and report.steps
+    else:  # any_*: either outcome, but typed
+        try:
+            V, F, _ = load_and_clean(path)
+        except errors.ArapSphereError:
+            pass
+        else:
+            assert_valid_outward(V, F)
+
+
+def test_bad_input_messages(bad_inputs):
+    d = bad_inputs["legacy_repr"]
+    expectations = {
+        "reject_empty.obj": (errors.MeshInputError, "empty"),
+        "reject_garbage.ply": (errors.MeshInputError, "cannot be read"),
+        "reject_genus1_torus.obj": (errors.GenusError, "genus 1"),
+        "reject_nan_vertex.obj": (errors.MeshInputError, "declares 642 vertices but 641"),
+        "reject_nonmanifold_vertex.obj": (errors.CleaningError, "sizes 1280, 1280"),
+        "reject_open_cap.obj": (errors.OpenBoundaryError, "hole of 44 edges"),
+        "reject_two_components.obj": (errors.CleaningError, "sizes 1280, 1280"),
+        "any_bad_index.obj": (errors.MeshInputError, "declares 1281 faces but 1280"),
+    }
+    for name, (error_type, text) in expectations.items():
+        with pytest.raises(error_type, match=text):
+            load_and_clean(d / name)
+
+
+def test_clean_bad_inputs_steps(bad_inputs):
+    d = bad_inputs["legacy_repr"]
+    steps = {name: [s["step"] for s in load_and_clean(d / name)[2].steps]
+             for name in BAD_NAMES if name.startswith("clean_")}
+    assert steps["clean_inverted_sphere.obj"] == ["reorient"]
+    assert steps["clean_triangle_soup.obj"] == ["merge_duplicate_vertices"]
+    assert steps["clean_with_debris.obj"] == ["remove_debris"]
+    assert steps["clean_unreferenced_vertex.obj"] == ["remove_unreferenced_vertices"]
+    assert "close_holes" in steps["clean_small_hole.obj"]
+
+
+# ---------------------------------------------------------------- real dirty meshes
+
+
+def test_dirty_Y(load_shared):
+    V, F, report = clean_mesh(*load_shared("Y.off", "dirty"))
+    assert len(V) == 16166 and len(F) == 32328
+    assert_valid_outward(V, F)
+    assert [s["step"] for s in report.steps] == ["merge_duplicate_vertices"]
+    assert report.steps[0]["count"] == 1648
+
+
+def test_dirty_stanford_bunny(load_shared):
+    V0, F0 = load_shared("stanford-bunny.obj", "dirty")
+    V, F, report = clean_mesh(V0, F0)
+    assert_valid_outward(V, F)
+    assert len(V) == 34834
+    by_step = {}
+    for s in report.steps:
+        by_step.setdefault(s["step"], []).append(s["count"])
+    assert by_step["remove_unreferenced_vertices"] == [1113]
+    assert sum(by_step["close_holes"]) == len(F) - len(F0)
+    assert report.vertices_before == 35947 and report.faces_after == len(F)
+
+
+def test_dirty_cow_obj_pinched_vertex_split(load_shared):
+    V, F, report = clean_mesh(*load_shared("cow.obj", "dirty"))
+    assert len(V) == 2904 and len(F) == 5804
+    assert_valid_outward(V, F)
+    assert [s["step"] for s in report.steps] == ["split_non_manifold_vertices"]
+
+
+def test_dirty_cow_off_left_intact(load_shared):
+    V0, F0 = load_shared("cow.off", "dirty")
+    assert np.array_equal(V0[621], V0[2761])          # the trap: coincident but valid
+    V, F, report = clean_mesh(V0, F0)
+    assert not report.changed and report.steps == []
+    np.testing.assert_array_equal(V, V0)
+    np.testing.assert_array_equal(F, F0)
+
+
+def test_dirty_fertility_genus(load_shared):
+    with pytest.raises(errors.GenusError, match=r"genus 4 \(Euler characteristic -6\)"):
+        clean_mesh(*load_shared("fertility.off", "dirty"))
+
+
+def test_merge_that_breaks_manifoldness_is_reverted(load_shared):
+    """Force cow.off through the chain (add an unreferenced vertex): the 621/2761 merge must be kept apart."""
+    V0, F0 = load_shared("cow.off", "dirty")
+    V, F, report = clean_mesh(np.vstack([V0, [[100.0, 100, 100]]]), F0)
+    assert_valid_outward(V, F)
+    assert len(V) == len(V0)
+    assert all(s["step"] != "merge_duplicate_vertices" for s in report.steps)
+
+
+# ---------------------------------------------------------------- clean meshes
+
+
+@pytest.mark.parametrize("name", SMALL_CLEAN + MEDIUM_CLEAN + LARGE_CLEAN + ["igea_faces.ply"])
+def test_clean_meshes_unchanged(load_shared, name):
+    V0, F0 = load_shared(name)
+    V, F, report = clean_mesh(V0, F0)
+    np.testing.assert_array_equal(V, V0)
+    if name == "moai.obj":
+        assert [s["step"] for s in report.steps] == ["reorient"]
+        np.testing.assert_array_equal(F, F0[:, [0, 2, 1]])
+    else:
+        assert report.steps == [] and not report.changed
+        np.testing.assert_array_equal(F, F0)
+
+
+def test_known_sizes_and_positions_only(load_shared):
+    assert [a.shape[0] for a in load_shared("spot.obj")] == [2930, 5856]
+    V, F = load_shared("igea.ply")
+    assert (len(V), len(F)) == (134345, 268686)
+    V2, F2 = load_shared("igea_faces.ply")
+    np.testing.assert_array_equal(V, V2)
+    np.testing.assert_array_equal(F, F2)
+    assert V.dtype == np.float64 and F.dtype == np.int64
+
+
+def test_load_keeps_file_vertex_order(tmp_path):
+    V, F = icosphere(1)
+    perm = np.random.default_rng(3).permutation(len(V))
+    path = tmp_path / "perm.obj"
+    path.write_text("".join("v %.17g %.17g %.17g\n" % tuple(v) for v in V[perm])
+                    + "".join("f %d %d %d\n" % tuple(f) for f in np.argsort(perm)[F] + 1))
+    V2, F2 = load_mesh(path)
+    np.testing.assert_array_equal(V2, V[perm])
+    np.testing.assert_array_equal(F2, np.argsort(perm)[F])
+
+
+# ---------------------------------------------------------------- load errors
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(errors.MeshInputError, match="no such file"):
+        load_mesh(tmp_path / "missing.obj")
+    (tmp_path / "x.unknownext").write_text("hello")
+    with pytest.raises(errors.MeshInputError, match="Unknown format"):
+        load_mesh(tmp_path / "x.unknownext")
+    (tmp_path / "pc.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    with pytest.raises(errors.MeshInputError, match="no faces"):
+        load_mesh(tmp_path / "pc.obj")
+    (tmp_path / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
+    with pytest.raises(errors.MeshInputError, match="more than 3 corners"):
+        load_mesh(tmp_path / "quad.obj")
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\n" + os.urandom(2000))
+    with pytest.raises(errors.MeshInputError) as info:
+        load_mesh(garbage)
+    assert "\n" not in str(info.value)
+
+
+def test_load_good_after_bad_in_fresh_process(tmp_path):
+    """pymeshlab's failed-call global state must not crash later loads (run in a child process)."""
+    good = shared_mesh("spot.obj")
+    (tmp_path / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\n" + b"\x00" * 99)
+    code = textwrap.dedent(f"""
+        import numpy as np
+        from meshlab_arap_sphere.meshio import load_mesh
+        from meshlab_arap_sphere.cleaning import _pymeshlab_filter
+        from meshlab_arap_sphere.errors import ArapSphereError
+        for _ in range(3):
+            try: load_mesh({str(tmp_path / 'bad.ply')!r})
+            except ArapSphereError: pass
+            V, F = load_mesh({str(good)!r})
+            try: _pymeshlab_filter(V, F, 'compute_texcoord_parametrization_harmonic')  # fails on closed meshes
+            except ArapSphereError as e: assert 'failed' in str(e)
+            V, F = load_mesh({str(good)!r})
+        print(len(V), len(F))
+    """)
+    result = subprocess.run([PYTHON, "-c", code], capture_output=True, text=True, timeout=120,
+                            cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.split()[-2:] == ["2930", "5856"]
+
+
+# ---------------------------------------------------------------- save
+
+
+@pytest.mark.parametrize("ext, tolerance", [(".ply", 0.0), (".obj", 1e-12), (".off", 1e-12)])
+def test_save_load_round_trip(tmp_path, ext, tolerance):
+    V, F = icosphere(2)
+    V = V * np.pi * 100 + 1e-3 * np.random.default_rng(0).random(V.shape)
+    path = tmp_path / ("out" + ext)
+    save_mesh(path, V, F, vertex_quality=np.arange(len(V), dtype=float), face_quality=np.ones(len(F)))
+    V2, F2 = load_mesh(path)
+    np.testing.assert_array_equal(F2, F)
+    assert np.abs(V2 - V).max() <= tolerance * np.abs(V).max()
+    assert sorted(os.listdir(tmp_path)) == ["out" + ext]          # no temp, no .mtl
+    if ext == ".ply":
+        header = path.read_bytes()[:400]
+        assert b"property double x" in header and b"red" not in header and b"nx" not in header
+
+
+def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
+    V, F = icosphere(1)
+    with pytest.raises(errors.MeshInputError, match="cannot save as"):
+        save_mesh(tmp_path / "out.xyz", V, F)
+    with pytest.raises(errors.MeshInputError, match="does not exist"):
+        save_mesh(tmp_path / "nodir" / "out.ply", V, F)
+    with pytest.raises(errors.MeshInputError, match="face indices"):
+        save_mesh(tmp_path / "out.ply", V, F + 1000)
+    assert os.listdir(tmp_path) == []
+
+    # a writer that fails half way: the partial temp file is removed and the old output kept
+    target = tmp_path / "out.ply"
+    save_mesh(target, V, F)
+    before = target.read_bytes()
+    import meshlab_arap_sphere.meshio as meshio
+
+    def broken_writer(ms, tmp, flags):
+        with open(tmp, "wb") as fh:
+            fh.write(b"ply\npartial")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(meshio, "_save_with_pymeshlab", broken_writer)
+    with pytest.raises(errors.MeshInputError, match="disk full"):
+        save_mesh(target, V * 2, F)
+    assert target.read_bytes() == before
+    assert os.listdir(tmp_path) == ["out.ply"]
+
+
+def test_atomic_write_text(tmp_path):
+    target = tmp_path / "report.json"
+    atomic_write_text(target, '{"a": 1}')
+    assert target.read_text() == '{"a": 1}'
+    with pytest.raises(errors.ArapSphereError):
+        atomic_write_text(tmp_path / "missing" / "r.json", "x")
+    assert os.listdir(tmp_path) == ["report.json"]
+
+
+def test_cleaning_report_is_json_ready(ico):
+    import json
+    V, F = ico
+    _, _, report = clean_mesh(V, F[:, ::-1])
+    data = json.loads(json.dumps(report.as_dict()))
+    assert data["steps"][0]["step"] == "reorient" and data["changed"] is True
+    assert mesh_facts(V, F).genus == 0

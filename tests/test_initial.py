@@ -1,0 +1,138 @@
+"""Initial sphere maps: validity, balancing and the Tutte fallback."""
+import numpy as np
+import pytest
+
+from conftest import LARGE_CLEAN, MEDIUM_CLEAN, SMALL_CLEAN, icosphere
+from meshlab_arap_sphere import initial, metrics
+from meshlab_arap_sphere.errors import InitialMapError
+from test_metrics import load_clean
+
+BUILDERS = {"tutte": initial.tutte_map, "conformal": initial.conformal_map,
+            "harmonic": initial.harmonic_map}
+
+
+def assert_valid_sphere_map(V, F, U):
+    assert U.shape == V.shape and U.dtype == np.float64
+    assert np.all(np.isfinite(U))
+    assert np.abs(np.linalg.norm(U, axis=1) - 1.0).max() < 1e-12
+    cert = metrics.certify(U, F)
+    assert cert.flipped == 0, cert.reasons
+    assert cert.degenerate == 0, cert.reasons
+    assert cert.degree == pytest.approx(1.0, abs=1e-9)
+    assert cert.certified, cert.reasons
+    weights = initial.vertex_area_weights(V, F)
+    assert np.linalg.norm(weights @ U) < 1e-6  # Möbius balanced
+
+
+@pytest.fixture(scope="module")
+def small_meshes():
+    meshes = {"icosphere": icosphere(3)}
+    for name in SMALL_CLEAN:
+        try:
+            meshes[name] = load_clean(name)
+        except pytest.skip.Exception:
+            pass
+    return meshes
+
+
+@pytest.mark.parametrize("method", list(BUILDERS))
+def test_method_gives_certified_balanced_map(small_meshes, method):
+    for V, F in small_meshes.values():
+        assert_valid_sphere_map(V, F, BUILDERS[method](V, F))
+
+
+def test_icosphere_maps_close_to_identity_up_to_rotation():
+    V, F = icosphere(3)
+    for method in ("conformal", "harmonic"):
+        U = BUILDERS[method](V, F)
+        # a balanced conformal map of the round sphere is a rotation: rigid
+        assert metrics.distortion_metrics(V, F, U)["D_rigidity"] < 0.02, method
+
+
+def test_harmonic_energy_decreases_from_start(small_meshes):
+    V, F = small_meshes.get("spot.obj", small_meshes["icosphere"])
+    U, history = initial.harmonic_map(V, F, start=initial.tutte_map(V, F), return_history=True)
+    assert len(history) > 1
+    assert all(b < a for a, b in zip(history, history[1:]))
+    assert history[-1] >= 4 * np.pi * (1 - 1e-3)  # harmonic energy >= area of the sphere
+    assert_valid_sphere_map(V, F, U)
+
+
+def test_mobius_balance_centres_without_flipping():
+    V, F = icosphere(3)
+    skewed = initial._mobius_automorphism(V, np.array([0.1, -0.2, 0.85]))
+    weights = initial.vertex_area_weights(V, F)
+    assert np.linalg.norm(weights @ skewed) > 0.5
+    balanced = initial.mobius_balance(skewed, F, weights)
+    assert np.linalg.norm(weights @ balanced) < 1e-9
+    assert not np.any(metrics.flipped_faces(balanced, F))
+    assert np.abs(np.linalg.norm(balanced, axis=1) - 1).max() < 1e-12
+    # undoing a Möbius skew of the round sphere gives back a rotation of it
+    assert metrics.distortion_metrics(V, F, balanced)["D_rigidity"] < 1e-8
+
+
+def test_laplacians_are_symmetric_with_zero_row_sums():
+    V, F = icosphere(2)
+    for L in (initial.cotan_laplacian(V, F), initial.uniform_laplacian(F, len(V))):
+        assert abs(L - L.T).max() < 1e-12
+        assert np.abs(np.asarray(L.sum(axis=1))).max() < 1e-12
+    # Dirichlet energy of the identity of the unit sphere ~ its area 4 pi
+    assert initial.harmonic_energy(initial.cotan_laplacian(V, F), V) == pytest.approx(4 * np.pi, rel=0.05)
+
+
+def _flipped_version(V, F):
+    U = initial.tutte_map(V, F)
+    i = F[0, 0]
+    j = F[0, 1]
+    moved = 2.0 * U[j] - U[i]
+    U[i] = moved / np.linalg.norm(moved)
+    assert np.any(metrics.flipped_faces(U, F))
+    return U
+
+
+def test_initial_map_without_fallback():
+    V, F = icosphere(3)
+    U, info = initial.initial_map(V, F, "conformal")
+    assert info["requested"] == info["used"] == "conformal"
+    assert info["fallback_reason"] is None and info["flipped_before_fallback"] == 0
+    assert info["seconds"] >= 0
+    assert_valid_sphere_map(V, F, U)
+
+
+def test_initial_map_falls_back_to_tutte(monkeypatch):
+    V, F = icosphere(3)
+    monkeypatch.setattr(initial, "conformal_map", lambda V, F: _flipped_version(V, F))
+    U, info = initial.initial_map(V, F, "conformal")
+    assert info["requested"] == "conformal" and info["used"] == "tutte"
+    assert info["flipped_before_fallback"] > 0
+    assert "flipped" in info["fallback_reason"] and "Tutte" in info["fallback_reason"]
+    assert_valid_sphere_map(V, F, U)
+
+
+def test_initial_map_raises_when_tutte_fails_too(monkeypatch):
+    V, F = icosphere(2)
+    bad = _flipped_version(V, F)
+    monkeypatch.setattr(initial, "harmonic_map", lambda V, F: bad)
+    monkeypatch.setattr(initial, "tutte_map", lambda V, F: bad)
+    with pytest.raises(InitialMapError, match="flipped"):
+        initial.initial_map(V, F, "harmonic")
+    with pytest.raises(InitialMapError, match="Tutte"):
+        initial.initial_map(V, F, "tutte")
+
+
+def test_unknown_method():
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="unknown initial map"):
+        initial.initial_map(V, F, "spectral")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", MEDIUM_CLEAN + LARGE_CLEAN)
+def test_initial_maps_on_all_clean_meshes(name):
+    V, F = load_clean(name)
+    assert_valid_sphere_map(V, F, initial.tutte_map(V, F))
+    for method in ("conformal", "harmonic"):
+        U, info = initial.initial_map(V, F, method)
+        assert_valid_sphere_map(V, F, U)
+        if info["used"] != method:
+            assert info["flipped_before_fallback"] > 0 and info["fallback_reason"]
