@@ -144,9 +144,7 @@ def format_summary(name, report):
         value = _get(report, "metrics", key)
         if value is not None:
             parts.append(f"{key} {value:{fmt}}")
-    flips = _get(report, "certificate", "flips")
-    if flips is None:
-        flips = _get(report, "certificate", "flipped_faces")
+    flips = _get(report, "certificate", "flipped")
     if flips is not None:
         parts.append(f"{flips} flips")
     parts.append("certified" if _get(report, "certificate", "certified") else "NOT certified")

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import InitialMapError
+from .linsolve import SPDSolver as _SPDSolver
 from .metrics import degenerate_faces, face_orientation, flipped_faces
 
 METHODS = ("conformal", "tutte", "harmonic")
@@ -38,38 +39,6 @@ METHODS = ("conformal", "tutte", "harmonic")
 # --------------------------------------------------------------------------
 # sparse helpers
 # --------------------------------------------------------------------------
-class _SPDSolver:
-    """Factorise a sparse symmetric positive definite matrix once, solve often.
-
-    Uses cholespy (CHOLMOD) when available, otherwise SuperLU.
-    """
-
-    def __init__(self, A):
-        A = sp.csr_matrix(A)
-        self.n = A.shape[0]
-        try:
-            import cholespy
-
-            coo = A.tocoo()
-            self._chol = cholespy.CholeskySolverD(
-                self.n, coo.row.astype(np.int32), coo.col.astype(np.int32),
-                coo.data.astype(np.float64), cholespy.MatrixType.COO)
-            self._lu = None
-        except Exception:  # pragma: no cover - cholespy is installed here
-            self._chol = None
-            self._lu = spla.splu(A.tocsc())
-
-    def solve(self, b):
-        b = np.ascontiguousarray(b, dtype=np.float64)
-        if self._chol is None:
-            return self._lu.solve(b)
-        squeeze = b.ndim == 1
-        rhs = b[:, None].copy() if squeeze else b.copy()
-        x = np.zeros_like(rhs)
-        self._chol.solve(rhs, x)
-        return x[:, 0] if squeeze else x
-
-
 def _edges(F):
     """Unique undirected edges (k, 2) int64 of the triangles F (m, 3)."""
     all_edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])

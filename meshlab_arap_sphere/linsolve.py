@@ -59,7 +59,8 @@ class SPDSolver:
         """
         B = np.ascontiguousarray(B, dtype=np.float64)
         if self.backend == "cholespy":
-            X = np.empty_like(B)
-            self._solver.solve(B, X)
-            return X
+            rhs = B.reshape(self.n, -1).copy()
+            X = np.empty_like(rhs)
+            self._solver.solve(rhs, X)
+            return X.reshape(B.shape)
         return self._lu.solve(B)

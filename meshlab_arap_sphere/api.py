@@ -1,0 +1,172 @@
+"""The arrays-first entry point: ``parametrize(V, F) -> SphereMap``.
+
+Chain: validation -> initial map -> ARAP sphere solver -> flip repair ->
+certification.  Cleaning (pymeshlab) is not done here: it belongs to the file
+pipeline (:mod:`meshlab_arap_sphere.pipeline`), which hands clean arrays to
+this function.
+"""
+import dataclasses
+import time
+
+import numpy as np
+
+from .arap import ArapSphereSolver
+from .errors import CertificationError
+from .initial import initial_map
+from .metrics import certify, map_report
+from .repair import repair_flips
+from .validation import validate_mesh
+
+INIT_METHODS = ("auto", "conformal", "tutte", "harmonic")
+DEFAULT_INIT = "conformal"      # 'auto': fastest start that reaches the targets
+DEFAULT_MAX_ITERATIONS = 300
+DEFAULT_TOLERANCE = 1e-4
+
+
+@dataclasses.dataclass
+class SphereMap:
+    """A certified spherical parametrization.
+
+    Attributes
+    ----------
+    U : (n, 3) float64
+        Sphere positions, centred at the origin, radius ``radius``.
+    F : (m, 3) int64
+        Faces of the map: the input's, reversed if the input was inward.
+    radius : float
+        Sphere radius in the input's units (1.0 with ``unit_sphere``).
+    optimal_radius : float
+        The radius minimising the ARAP energy (paper Sec. 6.2), input units.
+    metrics : dict
+        Distortion measures (paper Sec. 8.1, mesh scaled to a unit bounding
+        box, sphere area matched to the mesh) and the certificate fields.
+    certificate : dict
+    history : dict
+        ``energy`` (paper energy per iteration), ``total_energy``, ``radius``.
+    iterations : int
+    init : dict
+        Which initial map was requested and used, and why it fell back.
+    repair : dict
+    reoriented : bool
+        Whether the input faces were reversed (inward-facing input).
+    timings : dict
+        Seconds per stage.
+    """
+
+    U: np.ndarray
+    F: np.ndarray
+    radius: float
+    optimal_radius: float
+    metrics: dict
+    certificate: dict
+    history: dict
+    iterations: int
+    init: dict
+    repair: dict
+    reoriented: bool
+    timings: dict
+
+
+def _noop(_message):
+    pass
+
+
+def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_MAX_ITERATIONS,
+                tolerance=DEFAULT_TOLERANCE, unit_sphere=False, log=None):
+    """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int
+        Triangles; one closed, manifold, consistently oriented genus-0 surface.
+        Inward orientation is accepted and reversed (see ``SphereMap.F``).
+    init : {'auto', 'conformal', 'tutte', 'harmonic'}
+        Initial map; any map with a flipped face falls back to 'tutte'.
+    mode : {'certified', 'paper'}
+        'certified' (default): the paper's local/global loop with a vanishing
+        barrier and a flip-free line search.  'paper': the plain loop, then
+        flip repair; if local repair fails, the certified loop is run.
+    max_iterations : int
+    tolerance : float
+        Relative energy change at which a stage stops.
+    unit_sphere : bool
+        Scale the result to radius 1 (default: the optimal radius).
+    log : callable(str), optional
+        Progress messages.
+
+    Returns
+    -------
+    SphereMap
+
+    Raises
+    ------
+    InvalidMeshError
+        The mesh is not a closed manifold genus-0 triangle mesh (message
+        states the measured fact).
+    CertificationError
+        No certified map could be produced.
+    """
+    if init not in INIT_METHODS:
+        raise ValueError(f"init must be one of {', '.join(INIT_METHODS)}, got {init!r}")
+    log = log or _noop
+    timings = {}
+    t = time.perf_counter()
+    V, F, facts, reoriented = validate_mesh(V, F)
+    timings["validate"] = time.perf_counter() - t
+    if reoriented:
+        log("input faces point inward: reversed their orientation")
+
+    t = time.perf_counter()
+    U0, init_info = initial_map(V, F, DEFAULT_INIT if init == "auto" else init)
+    timings["init"] = time.perf_counter() - t
+    log(f"initial map: {init_info['used']} ({timings['init']:.2f} s)"
+        + (f"; {init_info['fallback_reason']}" if init_info.get("fallback_reason") else ""))
+
+    t = time.perf_counter()
+    solver = ArapSphereSolver(V, F)
+
+    def progress(it, paper, total, radius):
+        if it % 25 == 0:
+            log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
+
+    result = solver.run(U0, mode=mode, max_iterations=max_iterations, tolerance=tolerance,
+                        callback=progress)
+    timings["arap"] = time.perf_counter() - t
+    log(f"ARAP ({mode}): {result.iterations} iterations, radius {result.radius:.6g} "
+        f"({timings['arap']:.2f} s)")
+
+    t = time.perf_counter()
+    U, repair_info = repair_flips(F, result.U)
+    repair_info["fallback"] = None
+    if repair_info["flipped_after"] > 0:
+        log(f"flip repair left {repair_info['flipped_after']} flipped faces: "
+            "re-running the certified solver from the initial map")
+        solver = ArapSphereSolver(V, F)
+        result = solver.run(U0, mode="certified", max_iterations=max_iterations,
+                            tolerance=tolerance, callback=progress)
+        U = result.U
+        repair_info["fallback"] = "certified solver"
+    elif repair_info["flipped_before"]:
+        log(f"flip repair: {repair_info['flipped_before']} flipped faces fixed "
+            f"({repair_info['freed_vertices']} vertices re-solved)")
+    timings["repair"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    optimal_radius = float(result.radius)
+    radius = 1.0 if unit_sphere else optimal_radius
+    U = U * (radius / np.linalg.norm(U, axis=1)[:, None])
+    certificate = certify(U, F)
+    metrics = map_report(V, F, U)
+    timings["certify"] = time.perf_counter() - t
+    if not certificate.certified:
+        raise CertificationError("the map could not be certified: " + "; ".join(certificate.reasons))
+    return SphereMap(
+        U=U, F=F, radius=radius, optimal_radius=optimal_radius, metrics=metrics,
+        certificate=certificate.as_dict(),
+        history={"energy": list(map(float, result.energy)),
+                 "total_energy": list(map(float, result.total_energy)),
+                 "radius": list(map(float, result.radius_history))},
+        iterations=int(result.iterations), init=init_info, repair=repair_info,
+        reoriented=bool(reoriented), timings=timings)

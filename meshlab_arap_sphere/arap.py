@@ -1,0 +1,507 @@
+"""As-rigid-as-possible spherical parametrization (Wang, Liu, Liu), Sections 5-6.
+
+Every triangle t of the mesh is laid isometrically on the sphere of radius r
+(its vertices at distance r from the origin) and the origin is added as the
+fourth vertex of a tetrahedron (paper Fig. 4).  With X_t the 3x3 matrix whose
+columns are that reference tetrahedron's three surface vertices and U_t the
+matrix of the mapped vertices, the Jacobian is J_t = U_t X_t^{-1} and the
+energy is (Eq. 4)
+
+    E(U, R) = sum_t V_t || J_t - R_t ||_F^2 ,       |u_i| = r .
+
+The local step takes R_t = polar(J_t) with det R_t > 0 (Eq. 8); the global
+step solves the sparse SPD system K P = B(R) of Eq. 10 (same K for x, y, z,
+factored once per radius) and projects onto the sphere.
+
+Certified mode (the default) adds a vanishing barrier
+mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
+collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
+the triangle is not flipped on the sphere).  Its gradient only changes the
+target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}), so the
+matrix K and its factorization are the paper's.  Every step is followed by a
+line search that keeps all triangles positively oriented and the energy
+decreasing, and mu is lowered geometrically, an interior-point path whose
+limit is the paper's energy.  Starting from a bijective map the loop
+therefore never folds a triangle: the paper's loop (mode='paper') can fold
+ears, fingers and fins, which then need flip repair.
+
+The radius step replaces the paper's update rule r_{k+1} = sqrt(S_{k+1}/S_k)
+r_k (Eq. 11), which read literally drifts and can fold the map, by an exact
+one-dimensional minimisation of the same energy over r with the map's
+directions fixed: the energy cannot rise.
+"""
+import dataclasses
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import minimize_scalar
+
+from .linsolve import SPDSolver
+
+# ---------------------------------------------------------------------------
+# Batched 3x3 linear algebra
+
+
+def _det3(A):
+    return (A[:, 0, 0] * (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1])
+            - A[:, 0, 1] * (A[:, 1, 0] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 0])
+            + A[:, 0, 2] * (A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0]))
+
+
+def _cofactor3(A):
+    """Cofactor matrices C with A^{-T} = C / det(A), for (m, 3, 3) A."""
+    C = np.empty_like(A)
+    C[:, 0, 0] = A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1]
+    C[:, 0, 1] = A[:, 1, 2] * A[:, 2, 0] - A[:, 1, 0] * A[:, 2, 2]
+    C[:, 0, 2] = A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0]
+    C[:, 1, 0] = A[:, 0, 2] * A[:, 2, 1] - A[:, 0, 1] * A[:, 2, 2]
+    C[:, 1, 1] = A[:, 0, 0] * A[:, 2, 2] - A[:, 0, 2] * A[:, 2, 0]
+    C[:, 1, 2] = A[:, 0, 1] * A[:, 2, 0] - A[:, 0, 0] * A[:, 2, 1]
+    C[:, 2, 0] = A[:, 0, 1] * A[:, 1, 2] - A[:, 0, 2] * A[:, 1, 1]
+    C[:, 2, 1] = A[:, 0, 2] * A[:, 1, 0] - A[:, 0, 0] * A[:, 1, 2]
+    C[:, 2, 2] = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    return C
+
+
+def polar_rotations(J, iterations=30, tol=1e-12):
+    """Rotation factor R (det R = +1) of the polar decomposition J = R S.
+
+    Parameters
+    ----------
+    J : (m, 3, 3) float64
+
+    Returns
+    -------
+    R : (m, 3, 3) float64
+        The rotation nearest to each J in the Frobenius norm (signed SVD:
+        for det J < 0 the smallest singular direction is reflected).
+
+    Notes
+    -----
+    Scaled Newton iteration X <- (g X + X^{-T} / g) / 2 (Higham), which
+    converges quadratically for det J > 0 and needs no SVD; matrices with
+    det J <= 0 or that do not converge use numpy's SVD.
+    """
+    J = np.asarray(J, dtype=np.float64)
+    det = _det3(J)
+    scale = np.sqrt(np.einsum("mij,mij->m", J, J) / 3.0)
+    good = det > 1e-12 * np.maximum(scale, 1e-300) ** 3
+    R = np.empty_like(J)
+    X = J[good] / scale[good, None, None]
+    active = np.arange(len(X))
+    for _ in range(iterations):
+        Xa = X[active]
+        C = _cofactor3(Xa)
+        d = _det3(Xa)
+        Xinv_T = C / d[:, None, None]
+        # Frobenius-norm scaling (Higham 1986) speeds up the first iterations.
+        g = np.sqrt(np.sqrt(np.einsum("mij,mij->m", Xinv_T, Xinv_T)
+                            / np.einsum("mij,mij->m", Xa, Xa)))
+        Xn = 0.5 * (g[:, None, None] * Xa + Xinv_T / g[:, None, None])
+        change = np.abs(Xn - Xa).reshape(len(Xa), -1).max(axis=1)
+        X[active] = Xn
+        active = active[change > tol]
+        if len(active) == 0:
+            break
+    R[good] = X
+    bad = ~good
+    if len(active):
+        idx = np.flatnonzero(good)[active]
+        bad[idx] = True
+    if bad.any():
+        Ub, _, Vt = np.linalg.svd(J[bad])
+        s = np.sign(_det3(Ub @ Vt))
+        s[s == 0] = 1.0
+        Ub[:, :, 2] *= s[:, None]
+        R[bad] = Ub @ Vt
+    return R
+
+
+# ---------------------------------------------------------------------------
+# Reference tetrahedra (paper Sec. 5, Fig. 4)
+
+
+def reference_tetrahedra(V, F, radius):
+    """Each triangle laid isometrically on the sphere, apex at the origin.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    radius : float
+
+    Returns
+    -------
+    X : (m, 3, 3) float64
+        Columns are the reference positions of the triangle's three corners
+        (in a local frame: the frame does not matter, R absorbs it).
+    volume : (m,) float64
+        Volume of the tetrahedron (triangle, origin), the weight V_T of Eq. 4.
+
+    Notes
+    -----
+    The triangle's circumcentre lies on the axis through the origin, at height
+    h = sqrt(r^2 - rho^2) (rho the circumradius), so its corners are at
+    distance r.  A sliver's circumcentre is far outside the triangle; when
+    rho > r / 2 the centroid is put on the axis instead (corners then at about
+    distance r), which keeps the tetrahedron well shaped.
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    l1 = np.linalg.norm(e1, axis=1)
+    cross = np.linalg.norm(np.cross(e1, e2), axis=1)
+    x2 = np.einsum("ij,ij->i", e2, e1) / l1
+    y2 = cross / l1
+    P = np.zeros((len(F), 2, 3))          # 2D corners as columns
+    P[:, 0, 1] = l1
+    P[:, 0, 2] = x2
+    P[:, 1, 2] = y2
+    # circumcentre of (0,0), (l1,0), (x2,y2)
+    cx = 0.5 * l1
+    cy = (x2 * x2 + y2 * y2 - x2 * l1) / (2.0 * y2)
+    rho2 = cx * cx + cy * cy
+    gx, gy = (l1 + x2) / 3.0, y2 / 3.0
+    rg2 = ((P[:, 0, :] - gx[:, None]) ** 2 + (P[:, 1, :] - gy[:, None]) ** 2).mean(axis=1)
+    r2 = radius * radius
+    use_circ = rho2 <= 0.25 * r2
+    centre_x = np.where(use_circ, cx, gx)
+    centre_y = np.where(use_circ, cy, gy)
+    h = np.where(use_circ, np.sqrt(np.maximum(r2 - rho2, 0.0)),
+                 np.sqrt(np.maximum(r2 - rg2, 0.25 * r2)))
+    X = np.empty((len(F), 3, 3))
+    X[:, 0, :] = P[:, 0, :] - centre_x[:, None]
+    X[:, 1, :] = P[:, 1, :] - centre_y[:, None]
+    X[:, 2, :] = h[:, None]
+    volume = h * cross / 6.0              # (1/3) * base area (cross/2) * height
+    return X, volume
+
+
+# ---------------------------------------------------------------------------
+# The solver
+
+
+@dataclasses.dataclass
+class ArapResult:
+    """Outcome of :meth:`ArapSphereSolver.run`.
+
+    Attributes
+    ----------
+    U : (n, 3) float64
+        Vertex positions on the sphere of radius ``radius`` about the origin.
+    radius : float
+    iterations : int
+        Local/global iterations performed.
+    energy : list of float
+        Paper energy E (Eq. 4) after every iteration (index 0: the start).
+    total_energy : list of float
+        Energy minimised (paper energy + barrier), same indexing.
+    radius_history : list of float
+        Radius in force at every iteration.
+    converged : bool
+    mode : str
+    seconds : float
+    """
+
+    U: np.ndarray
+    radius: float
+    iterations: int
+    energy: list
+    total_energy: list
+    radius_history: list
+    converged: bool
+    mode: str
+    seconds: float
+    factorizations: int = 0
+
+
+class ArapSphereSolver:
+    """Local/global ARAP sphere solver that factors its matrix once per radius.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Mesh positions (closed, genus 0, outward oriented).
+    F : (m, 3) int64
+    radius : float, optional
+        Start radius; default r0 = sqrt(sum A_t / 4 pi) (paper Sec. 6.2).
+    backend : {'auto', 'cholespy', 'scipy'}
+        Sparse Cholesky backend.
+
+    Examples
+    --------
+    >>> solver = ArapSphereSolver(V, F)
+    >>> result = solver.run(U0)            # U0 on any sphere, bijective
+    >>> U, r = result.U, result.radius
+    """
+
+    def __init__(self, V, F, radius=None, backend="auto"):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.n = len(self.V)
+        self.m = len(self.F)
+        self.backend = backend
+        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
+        self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
+        # Scatter matrix: (n x 3m), rows = vertices, columns = face corners.
+        self._scatter = sp.csr_matrix(
+            (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
+            shape=(self.n, 3 * self.m))
+        ii = np.repeat(self.F, 3, axis=1).reshape(-1)
+        jj = np.tile(self.F, (1, 3)).reshape(-1)
+        self._coo_rows, self._coo_cols = ii, jj
+        self.factorizations = 0
+        self.trials = 0
+        self.radius = None
+        self.set_radius(self.r0 if radius is None else float(radius))
+
+    # -- geometry that depends on the radius ---------------------------------
+    def set_radius(self, radius):
+        """Rebuild reference tetrahedra and refactor K (Eq. 10) for ``radius``."""
+        self.radius = float(radius)
+        X, self.volume = reference_tetrahedra(self.V, self.F, self.radius)
+        self.G = np.linalg.inv(X)                      # J = U_t G
+        self._GG = np.einsum("mik,mjk->mij", self.G, self.G)
+        self.weights = None
+        self._factor()
+
+    def _update_weights(self, w, threshold=2.0):
+        """Refactor only when the proxy weights changed by more than a factor
+        ``threshold`` somewhere (faces with w < threshold count as 1).
+
+        Any SPD proxy gives a descent direction (its targets carry the exact
+        gradient), so a slightly stale factorization only costs step quality,
+        while a refactorization costs ~40 back-substitutions.
+        """
+        w = np.where(w < threshold, 1.0, w)
+        if not np.any(w > 1.0):
+            if self.weights is not None:
+                self._factor(None)
+            return
+        old = np.ones_like(w) if self.weights is None else self.weights
+        if np.max(np.abs(np.log(w / old))) > np.log(threshold):
+            self._factor(w)
+
+    def _factor(self, weights=None):
+        """Factor K = sum_t w_t V_t G_t G_t^T (w = 1: the paper's matrix)."""
+        wv = self.volume if weights is None else self.volume * weights
+        K = sp.coo_matrix(((self._GG * wv[:, None, None]).reshape(-1),
+                           (self._coo_rows, self._coo_cols)),
+                          shape=(self.n, self.n)).tocsr()
+        self.K = K
+        self._solver = SPDSolver(K, backend=self.backend)
+        self.weights = weights
+        self.factorizations += 1
+
+    # -- energies ------------------------------------------------------------
+    def jacobians(self, U, G=None):
+        """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
+        G = self.G if G is None else G
+        return np.einsum("mic,mik->mck", U[self.F], G)
+
+    def energies(self, U, mu=0.0, G=None, volume=None):
+        """Paper energy and total (paper + mu * barrier) of the map U.
+
+        Returns
+        -------
+        paper : float
+        total : float
+            ``inf`` when a triangle is flipped or degenerate and mu > 0.
+        J, R : (m, 3, 3) float64
+        """
+        volume = self.volume if volume is None else volume
+        J = self.jacobians(U, G)
+        R = polar_rotations(J)
+        D = J - R
+        paper = float(np.dot(volume, np.einsum("mij,mij->m", D, D)))
+        if mu == 0.0:
+            return paper, paper, J, R
+        det = _det3(J)
+        if np.any(det <= 0):
+            return paper, np.inf, J, R
+        C = _cofactor3(J)
+        inv_norm2 = np.einsum("mij,mij->m", C, C) / (det * det)
+        total = paper + mu * float(np.dot(volume, inv_norm2 - 3.0))
+        return paper, total, J, R
+
+    def global_step(self, J, R, mu=0.0):
+        """One global step (Eq. 10): the minimiser of the quadratic proxy.
+
+        With per-face weights w_t (current factorization) the proxy is
+        sum_t w_t V_t ||U_t G_t - T_t||^2 whose gradient at the current map
+        equals the gradient of the energy, i.e.
+        T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1 and mu = 0 this is
+        exactly the paper's step with T_t = R_t.
+
+        Returns
+        -------
+        P : (n, 3) float64, unprojected positions.
+        """
+        if mu > 0.0:
+            Jinv_T = _cofactor3(J) / _det3(J)[:, None, None]
+            # dE/dJ = 2 (J - R) - 2 mu J^{-T} J^{-1} J^{-T}
+            half_grad = (J - R) - mu * np.einsum("mij,mkj,mkl->mil", Jinv_T, Jinv_T, Jinv_T)
+        else:
+            half_grad = J - R
+        if self.weights is None:
+            T = J - half_grad
+            wv = self.volume
+        else:
+            T = J - half_grad / self.weights[:, None, None]
+            wv = self.volume * self.weights
+        M = np.einsum("mik,mck->mic", self.G, T) * wv[:, None, None]
+        B = self._scatter @ M.reshape(-1, 3)
+        return self._solver.solve(B)
+
+    def barrier_weights(self, J, mu, cap=1e30):
+        """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.
+
+        This bounds the barrier's largest curvature 1 + 3 mu / sigma_min^4
+        from above (SLIM-style reweighting with one weight per face, so the
+        matrix stays the same for x, y and z): the proxy step cannot
+        overshoot on compressed faces, and the line search rarely backtracks.
+        """
+        C = _cofactor3(J)
+        d = _det3(J)
+        inv2 = np.einsum("mij,mij->m", C, C) / (d * d)
+        return np.minimum(1.0 + 3.0 * mu * inv2 * inv2, cap)
+
+    def project(self, P):
+        return self.radius * P / np.linalg.norm(P, axis=1)[:, None]
+
+    # -- radius step (Sec. 6.2) -----------------------------------------------
+    def optimal_radius(self, U, mu=0.0, bounds=(0.67, 1.5)):
+        """Radius minimising the energy with the directions of U fixed.
+
+        Each trial radius rebuilds the reference tetrahedra (they depend on r)
+        and re-solves the local step, so this is the exact minimiser of the
+        paper's energy over r (plus the barrier in certified mode).
+        """
+        D = U / np.linalg.norm(U, axis=1)[:, None]
+
+        def energy_at(log_r):
+            r = self.radius * np.exp(log_r)
+            X, vol = reference_tetrahedra(self.V, self.F, r)
+            G = np.linalg.inv(X)
+            return self.energies(r * D, mu, G=G, volume=vol)[1]
+
+        res = minimize_scalar(energy_at, bounds=(np.log(bounds[0]), np.log(bounds[1])),
+                              method="bounded", options={"xatol": 1e-5})
+        e_now = energy_at(0.0)
+        if res.fun < e_now:
+            return float(self.radius * np.exp(res.x))
+        return self.radius
+
+    # -- main loop -----------------------------------------------------------
+    def run(self, U0, mode="certified", max_iterations=300, tolerance=1e-5,
+            mu_start=None, mu_end=1e-4, mu_decay=0.25, optimize_radius=True, reweight=True, mu_floor=1e-3,
+            callback=None):
+        """Iterate local/global steps from the start map ``U0``.
+
+        Parameters
+        ----------
+        U0 : (n, 3) float64
+            Start map, any radius, centred at the origin; must be flip-free in
+            certified mode.
+        mode : {'certified', 'paper'}
+            'paper': the paper's loop exactly (local, global, project).
+            'certified': the same steps with the vanishing barrier and a
+            line search that never flips a triangle.
+        max_iterations : int
+            Cap on local/global iterations (all stages together).
+        tolerance : float
+            Stop a stage when the relative energy decrease of an iteration is
+            below this.
+        mu_start, mu_end, mu_decay : float
+            Barrier weight schedule (certified mode): start (default: so the
+            barrier is 1/10 of the start's paper energy, clamped to
+            [1e-3, 1]), end, and factor between stages.
+        optimize_radius : bool
+            Run the radius step after each stage.
+        callback : callable(iteration, paper_energy, total_energy, radius), optional
+
+        Returns
+        -------
+        ArapResult
+        """
+        if mode not in ("certified", "paper"):
+            raise ValueError(f"mode must be 'certified' or 'paper', got {mode!r}")
+        t_start = time.perf_counter()
+        U = self.project(np.asarray(U0, dtype=np.float64))
+        certified = mode == "certified"
+        if certified:
+            det0 = _det3(self.jacobians(U))
+            if np.any(det0 <= 0):
+                raise ValueError(f"start map has {int(np.sum(det0 <= 0))} flipped or "
+                                 "degenerate triangles; certified mode needs a bijective start")
+        mu = 0.0
+        if certified:
+            paper0, _, J0, _ = self.energies(U, 0.0)
+            C0 = _cofactor3(J0)
+            d0 = _det3(J0)
+            barrier0 = float(np.dot(self.volume, np.einsum("mij,mij->m", C0, C0) / d0 ** 2 - 3))
+            if mu_start is None:
+                mu_start = float(np.clip(0.1 * paper0 / max(barrier0, 1e-300), mu_floor, 1.0))
+            mu = mu_start
+        paper, total, J, R = self.energies(U, mu)
+        energy, total_energy, radius_hist = [paper], [total], [self.radius]
+        it = 0
+        converged = False
+        while it < max_iterations:
+            # ---- one stage at fixed radius and fixed mu ----
+            stage_converged = False
+            while it < max_iterations:
+                if certified and reweight:
+                    self._update_weights(self.barrier_weights(J, mu))
+                P = self.global_step(J, R, mu)
+                if certified:
+                    step = P - U
+                    alpha, accepted = 1.0, False
+                    for _ in range(30):
+                        self.trials += 1
+                        Un = self.project(U + alpha * step)
+                        pn, tn, Jn, Rn = self.energies(Un, mu)
+                        if np.isfinite(tn) and tn <= total:
+                            accepted = True
+                            break
+                        alpha *= 0.5
+                    if not accepted:
+                        stage_converged = True
+                        break
+                else:
+                    Un = self.project(P)
+                    pn, tn, Jn, Rn = self.energies(Un, 0.0)
+                it += 1
+                rel = (total - tn) / max(abs(total), 1e-300)
+                U, J, R, paper, total = Un, Jn, Rn, pn, tn
+                energy.append(paper)
+                total_energy.append(total)
+                radius_hist.append(self.radius)
+                if callback is not None:
+                    callback(it, paper, total, self.radius)
+                if abs(rel) < tolerance:
+                    stage_converged = True
+                    break
+            # ---- radius step, then lower the barrier ----
+            radius_changed = False
+            if optimize_radius and it < max_iterations:
+                r_new = self.optimal_radius(U, 0.0)
+                if abs(r_new - self.radius) > 1e-6 * self.radius:
+                    U = U * (r_new / self.radius)
+                    self.set_radius(r_new)
+                    radius_changed = True
+            if certified and mu > mu_end:
+                mu = max(mu * mu_decay, mu_end)
+                radius_changed = True
+            if radius_changed:
+                paper, total, J, R = self.energies(U, mu)
+                continue
+            converged = stage_converged
+            break
+        return ArapResult(U=U, radius=self.radius, iterations=it, energy=energy,
+                          total_energy=total_energy, radius_history=radius_hist,
+                          converged=converged, mode=mode,
+                          seconds=time.perf_counter() - t_start,
+                          factorizations=self.factorizations)

@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""Benchmark the whole chain on the shared clean meshes; print a Markdown table.
+
+usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out DIR]
+       [--init conformal] [--max-iterations N] [--json results.json]
+
+For every mesh: vertices, seconds per stage (load, clean, init, ARAP, repair,
+certify, save, total), iterations, the three measures (area-matched, as
+../shared/tools/sphere_eval.py prints them), collapse share, flips, and the
+limits from the core issue next to the paper's Table 2/3 values where it has
+the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
+files as an independent check and its D_rigidity is printed too.
+
+This is a measuring tool, not a test: run it by hand, paste the table into the
+README.
+"""
+import argparse
+import concurrent.futures
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+MESHES = ["fish_low_resolution.obj", "spot.obj", "fandisk.off", "hand_closed.obj", "bimba.obj",
+          "max-planck.obj", "moai.obj", "blob.off", "bumpy-cube.obj", "bunny_hr.obj", "igea.ply"]
+
+# D_rigidity limit, D_angle limit (None: no paper value), paper Table 3 "Ours", paper Table 1 s
+LIMITS = {
+    "fish_low_resolution.obj": (0.678, None, None, None),
+    "spot.obj": (0.692, None, None, None),
+    "fandisk.off": (0.1426, 2.1915, 0.1426, 10.79),
+    "hand_closed.obj": (0.993, None, None, 1246.84),
+    "bimba.obj": (0.5111, 2.1011, 0.5111, 654.87),
+    "max-planck.obj": (0.0947, 2.0805, 0.0947, 655.93),
+    "moai.obj": (0.2148, 2.1446, 0.2148, 49.92),
+    "blob.off": (0.0216, 2.5806, 0.1845, 62.61),
+    "bumpy-cube.obj": (0.0709, None, 0.0160, 156.62),
+    "bunny_hr.obj": (0.472, None, None, 708.89),
+    "igea.ply": (0.0396, None, None, None),
+    "igea_faces.ply": (0.0396, None, None, None),
+}
+
+
+def run_one(path, out_dir, init, max_iterations, checker):
+    from meshlab_arap_sphere.errors import ArapSphereError
+    from meshlab_arap_sphere.pipeline import map_file
+
+    name = os.path.basename(path)
+    stem = os.path.splitext(name)[0]
+    sphere = os.path.join(out_dir, stem + ".sphere.ply")
+    cleaned = os.path.join(out_dir, stem + ".cleaned.ply")
+    row = {"mesh": name}
+    try:
+        report = map_file(path, sphere, init=init, cleaned_path=cleaned,
+                          max_iterations=max_iterations)
+    except ArapSphereError as exc:
+        row["error"] = str(exc)
+        return row
+    row.update(vertices=report["vertices"], iterations=report["iterations"],
+               timings=report["timings"], metrics=report["metrics"],
+               certificate=report["certificate"], init=report["init"]["used"],
+               radius=report["radius"])
+    if checker:
+        out = subprocess.run([sys.executable, checker, cleaned, sphere, "--json"],
+                             capture_output=True, text=True)
+        try:
+            row["checker"] = json.loads(out.stdout)
+        except json.JSONDecodeError:
+            row["checker_error"] = out.stderr.strip()[-300:]
+    return row
+
+
+def fmt(x, spec=".4f"):
+    return "–" if x is None else format(x, spec)
+
+
+def table(rows):
+    head = ("| mesh | V | load | clean | init | ARAP | repair | save | total s | it | "
+            "D_area | D_angle (≤) | D_rigidity (≤) | checker D_rig | collapse | flips | degree | paper s |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['mesh']} | error: {r['error']} |")
+            continue
+        t, m, c = r["timings"], r["metrics"], r["certificate"]
+        lim = LIMITS.get(r["mesh"], (None, None, None, None))
+        chk = r.get("checker", {}).get("area_matched", {}).get("D_rigidity")
+        lines.append(
+            f"| {r['mesh']} | {r['vertices']} | {t.get('load', 0):.2f} | {t.get('clean', 0):.2f} | "
+            f"{t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
+            f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r['iterations']} | "
+            f"{m['D_area']:.4f} | {m['D_angle']:.4f} ({fmt(lim[1])}) | "
+            f"{m['D_rigidity']:.4f} ({fmt(lim[0])}) | {fmt(chk)} | {m['collapse_share']:.4f} | "
+            f"{c['flipped']} | {c['degree']:.6f} | {fmt(lim[3], '.0f')} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("meshes", nargs="*", help="mesh names in the shared clean folder, or paths")
+    ap.add_argument("--shared", default=str(REPO.parent / "shared"))
+    ap.add_argument("--jobs", type=int, default=1, help="meshes mapped in parallel (default 1, "
+                    "so per-stage times are not disturbed)")
+    ap.add_argument("--out", help="folder for the written maps (default: a temp folder)")
+    ap.add_argument("--init", default="auto")
+    ap.add_argument("--max-iterations", type=int, default=300)
+    ap.add_argument("--json", help="also write the raw results here")
+    args = ap.parse_args(argv)
+    clean = pathlib.Path(args.shared) / "meshes" / "clean"
+    names = args.meshes or MESHES
+    paths = [n if os.path.exists(n) else str(clean / n) for n in names]
+    checker = pathlib.Path(args.shared) / "tools" / "sphere_eval.py"
+    checker = str(checker) if checker.exists() else None
+    out_dir = args.out or tempfile.mkdtemp(prefix="arap-bench-")
+    os.makedirs(out_dir, exist_ok=True)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker)
+                   for p in paths]
+        rows = []
+        for fut in futures:
+            rows.append(fut.result())
+            print(f"done: {rows[-1]['mesh']}", file=sys.stderr, flush=True)
+    print(table(rows))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
