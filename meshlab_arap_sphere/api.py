@@ -127,7 +127,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     t = time.perf_counter()
     solver = ArapSphereSolver(V, F)
 
-    def progress(it, paper, total, radius):
+    def progress(it, _U, paper, total, radius):
         if it % 25 == 0:
             log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
 

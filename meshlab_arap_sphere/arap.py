@@ -65,7 +65,28 @@ def _cofactor3(A):
     return C
 
 
-def polar_rotations(J, iterations=30, tol=1e-12):
+def _inverse3(A):
+    """Inverses of (m, 3, 3) matrices via cofactors (faster than numpy's LAPACK loop)."""
+    return _cofactor3(A).transpose(0, 2, 1) / _det3(A)[:, None, None]
+
+
+def _cofactor_rows(X):
+    """Cofactors of 3x3 matrices stored as rows of a (9, k) array (row-major entries)."""
+    x0, x1, x2, x3, x4, x5, x6, x7, x8 = X
+    C = np.empty_like(X)
+    C[0] = x4 * x8 - x5 * x7
+    C[1] = x5 * x6 - x3 * x8
+    C[2] = x3 * x7 - x4 * x6
+    C[3] = x2 * x7 - x1 * x8
+    C[4] = x0 * x8 - x2 * x6
+    C[5] = x1 * x6 - x0 * x7
+    C[6] = x1 * x5 - x2 * x4
+    C[7] = x2 * x3 - x0 * x5
+    C[8] = x0 * x4 - x1 * x3
+    return C
+
+
+def polar_rotations(J, iterations=40, tol=1e-13):
     """Rotation factor R (det R = +1) of the polar decomposition J = R S.
 
     Parameters
@@ -80,41 +101,36 @@ def polar_rotations(J, iterations=30, tol=1e-12):
 
     Notes
     -----
-    Scaled Newton iteration X <- (g X + X^{-T} / g) / 2 (Higham), which
+    Scaled Newton iteration X <- (g X + X^{-T} / g) / 2 (Higham 1986), run on
+    all matrices at once with the nine entries stored as contiguous rows.  It
     converges quadratically for det J > 0 and needs no SVD; matrices with
-    det J <= 0 or that do not converge use numpy's SVD.
+    det J <= 0 use numpy's SVD.
     """
     J = np.asarray(J, dtype=np.float64)
+    m = len(J)
+    flat = J.reshape(m, 9)
+    scale = np.sqrt(np.einsum("mi,mi->m", flat, flat) / 3.0)
     det = _det3(J)
-    scale = np.sqrt(np.einsum("mij,mij->m", J, J) / 3.0)
-    good = det > 1e-12 * np.maximum(scale, 1e-300) ** 3
-    R = np.empty_like(J)
-    X = J[good] / scale[good, None, None]
-    active = np.arange(len(X))
+    good = det > 1e-14 * np.maximum(scale, 1e-300) ** 3
+    X = np.ascontiguousarray((flat[good] / scale[good, None]).T)       # (9, k)
     for _ in range(iterations):
-        Xa = X[active]
-        C = _cofactor3(Xa)
-        d = _det3(Xa)
-        Xinv_T = C / d[:, None, None]
-        # Frobenius-norm scaling (Higham 1986) speeds up the first iterations.
-        g = np.sqrt(np.sqrt(np.einsum("mij,mij->m", Xinv_T, Xinv_T)
-                            / np.einsum("mij,mij->m", Xa, Xa)))
-        Xn = 0.5 * (g[:, None, None] * Xa + Xinv_T / g[:, None, None])
-        change = np.abs(Xn - Xa).reshape(len(Xa), -1).max(axis=1)
-        X[active] = Xn
-        active = active[change > tol]
-        if len(active) == 0:
+        C = _cofactor_rows(X)
+        d = X[0] * C[0] + X[1] * C[1] + X[2] * C[2]
+        C /= d                                                       # X^{-T}
+        g = np.sqrt(np.sqrt(np.einsum("ik,ik->k", C, C) / np.einsum("ik,ik->k", X, X)))
+        Xn = 0.5 * (g * X + C / g)
+        change = np.abs(Xn - X).max() if Xn.size else 0.0
+        X = Xn
+        if change < tol:
             break
-    R[good] = X
+    R = np.empty_like(J)
+    R[good] = X.T.reshape(-1, 3, 3)
     bad = ~good
-    if len(active):
-        idx = np.flatnonzero(good)[active]
-        bad[idx] = True
     if bad.any():
         Ub, _, Vt = np.linalg.svd(J[bad])
-        s = np.sign(_det3(Ub @ Vt))
-        s[s == 0] = 1.0
-        Ub[:, :, 2] *= s[:, None]
+        sign = np.sign(_det3(Ub @ Vt))
+        sign[sign == 0] = 1.0
+        Ub[:, :, 2] *= sign[:, None]
         R[bad] = Ub @ Vt
     return R
 
@@ -254,6 +270,7 @@ class ArapSphereSolver:
         self._coo_rows, self._coo_cols = ii, jj
         self.factorizations = 0
         self.trials = 0
+        self.alphas = []
         self.radius = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
@@ -262,8 +279,8 @@ class ArapSphereSolver:
         """Rebuild reference tetrahedra and refactor K (Eq. 10) for ``radius``."""
         self.radius = float(radius)
         X, self.volume = reference_tetrahedra(self.V, self.F, self.radius)
-        self.G = np.linalg.inv(X)                      # J = U_t G
-        self._GG = np.einsum("mik,mjk->mij", self.G, self.G)
+        self.G = _inverse3(X)                          # J = U_t G
+        self._GG = self.G @ self.G.transpose(0, 2, 1)
         self.weights = None
         self._factor()
 
@@ -299,7 +316,7 @@ class ArapSphereSolver:
     def jacobians(self, U, G=None):
         """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
         G = self.G if G is None else G
-        return np.einsum("mic,mik->mck", U[self.F], G)
+        return np.matmul(U[self.F].transpose(0, 2, 1), G)
 
     def energies(self, U, mu=0.0, G=None, volume=None):
         """Paper energy and total (paper + mu * barrier) of the map U.
@@ -342,7 +359,7 @@ class ArapSphereSolver:
         if mu > 0.0:
             Jinv_T = _cofactor3(J) / _det3(J)[:, None, None]
             # dE/dJ = 2 (J - R) - 2 mu J^{-T} J^{-1} J^{-T}
-            half_grad = (J - R) - mu * np.einsum("mij,mkj,mkl->mil", Jinv_T, Jinv_T, Jinv_T)
+            half_grad = (J - R) - mu * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
         else:
             half_grad = J - R
         if self.weights is None:
@@ -351,7 +368,7 @@ class ArapSphereSolver:
         else:
             T = J - half_grad / self.weights[:, None, None]
             wv = self.volume * self.weights
-        M = np.einsum("mik,mck->mic", self.G, T) * wv[:, None, None]
+        M = (self.G @ T.transpose(0, 2, 1)) * wv[:, None, None]
         B = self._scatter @ M.reshape(-1, 3)
         return self._solver.solve(B)
 
@@ -372,31 +389,35 @@ class ArapSphereSolver:
         return self.radius * P / np.linalg.norm(P, axis=1)[:, None]
 
     # -- radius step (Sec. 6.2) -----------------------------------------------
-    def optimal_radius(self, U, mu=0.0, bounds=(0.67, 1.5)):
-        """Radius minimising the energy with the directions of U fixed.
+    def optimal_radius(self, U, bounds=(0.67, 1.5)):
+        """Radius that lowers the paper energy with the directions of U fixed.
 
-        Each trial radius rebuilds the reference tetrahedra (they depend on r)
-        and re-solves the local step, so this is the exact minimiser of the
-        paper's energy over r (plus the barrier in certified mode).
+        With the rotations R_t of the current map held fixed, the energy
+        E_R(r) = sum_t V_t(r) ||r D_t G_t(r) - R_t||^2 (D: unit directions;
+        reference tetrahedra and volumes depend on r) bounds the true energy
+        from above and touches it at the current radius, so minimising E_R
+        over r can only lower E: a majorize-minimize radius step, instead of
+        the paper's S_{k+1}/S_k rule (Eq. 11), which can drift and fold.
         """
         D = U / np.linalg.norm(U, axis=1)[:, None]
+        D_t = D[self.F].transpose(0, 2, 1)
+        R = polar_rotations(self.jacobians(U))
 
         def energy_at(log_r):
             r = self.radius * np.exp(log_r)
             X, vol = reference_tetrahedra(self.V, self.F, r)
-            G = np.linalg.inv(X)
-            return self.energies(r * D, mu, G=G, volume=vol)[1]
+            E = r * (D_t @ _inverse3(X)) - R
+            return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
 
         res = minimize_scalar(energy_at, bounds=(np.log(bounds[0]), np.log(bounds[1])),
-                              method="bounded", options={"xatol": 1e-5})
-        e_now = energy_at(0.0)
-        if res.fun < e_now:
+                              method="bounded", options={"xatol": 2e-4})
+        if res.fun < energy_at(0.0):
             return float(self.radius * np.exp(res.x))
         return self.radius
 
     # -- main loop -----------------------------------------------------------
     def run(self, U0, mode="certified", max_iterations=300, tolerance=1e-5,
-            mu_start=None, mu_end=1e-4, mu_decay=0.25, optimize_radius=True, reweight=True, mu_floor=1e-3,
+            mu_start=None, mu_end=1e-4, mu_decay=0.25, optimize_radius=True, reweight=True, mu_floor=1e-3, max_backtracks=10,
             callback=None):
         """Iterate local/global steps from the start map ``U0``.
 
@@ -420,7 +441,7 @@ class ArapSphereSolver:
             [1e-3, 1]), end, and factor between stages.
         optimize_radius : bool
             Run the radius step after each stage.
-        callback : callable(iteration, paper_energy, total_energy, radius), optional
+        callback : callable(iteration, U, paper_energy, total_energy, radius), optional
 
         Returns
         -------
@@ -459,7 +480,7 @@ class ArapSphereSolver:
                 if certified:
                     step = P - U
                     alpha, accepted = 1.0, False
-                    for _ in range(30):
+                    for _ in range(max_backtracks):
                         self.trials += 1
                         Un = self.project(U + alpha * step)
                         pn, tn, Jn, Rn = self.energies(Un, mu)
@@ -467,6 +488,7 @@ class ArapSphereSolver:
                             accepted = True
                             break
                         alpha *= 0.5
+                    self.alphas.append(alpha if accepted else 0.0)
                     if not accepted:
                         stage_converged = True
                         break
@@ -480,14 +502,14 @@ class ArapSphereSolver:
                 total_energy.append(total)
                 radius_hist.append(self.radius)
                 if callback is not None:
-                    callback(it, paper, total, self.radius)
+                    callback(it, U, paper, total, self.radius)
                 if abs(rel) < tolerance:
                     stage_converged = True
                     break
             # ---- radius step, then lower the barrier ----
             radius_changed = False
             if optimize_radius and it < max_iterations:
-                r_new = self.optimal_radius(U, 0.0)
+                r_new = self.optimal_radius(U)
                 if abs(r_new - self.radius) > 1e-6 * self.radius:
                     U = U * (r_new / self.radius)
                     self.set_radius(r_new)

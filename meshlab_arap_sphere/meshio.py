@@ -20,9 +20,16 @@ pymeshlab quirks handled here
   dropped.  :func:`load_mesh` compares the counts declared in the file (OBJ
   lines, OFF and PLY headers) with what was read, and rejects a mesh whose
   vertices all coincide.
+* An OBJ whose ``v`` lines wrap numbers as ``name(number)`` (numpy >= 2's
+  ``repr``: ``v np.float64(0.39) np.float64(-0.2) np.float64(0.1)``) is not
+  given to pymeshlab: :func:`_read_wrapped_obj` parses its positions and
+  triangles itself (non-finite coordinates, polygons and out-of-range indices
+  are rejected with the fact).
 * A failed pymeshlab call leaves global logger state behind that can later
   crash the interpreter; after every caught pymeshlab exception we run one
   successful filter on the same MeshSet (:func:`reset_after_failure`).
+  A failed ``load_new_mesh`` also leaves the process's working directory in
+  the file's folder; :func:`load_mesh` and :func:`save_mesh` restore it.
 """
 from __future__ import annotations
 
@@ -47,6 +54,26 @@ def _short(exc: BaseException) -> str:
     text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
     text = re.sub(r"Unable to open file: \S+ ?", "", text)
     return text[:_MAX_MESSAGE] + ("..." if len(text) > _MAX_MESSAGE else "")
+
+
+class _KeepCwd:
+    """Restore the working directory: a failed ``load_new_mesh`` leaves it in the file's folder."""
+
+    def __enter__(self):
+        try:
+            self.cwd = os.getcwd()
+        except OSError:
+            self.cwd = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.cwd is not None:
+            try:
+                if os.getcwd() != self.cwd:
+                    os.chdir(self.cwd)
+            except OSError:
+                os.chdir(self.cwd)
+        return False
 
 
 def reset_after_failure(ms) -> None:
@@ -111,6 +138,117 @@ def _declared_counts(path: str, ext: str):
     return None, None
 
 
+#: ``name(number)`` as numpy >= 2 prints a scalar: ``np.float64(0.5)``, ``float(1e-3)``.
+_WRAPPED_NUMBER = r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*\([ \t]*([^()\s]*)[ \t]*\)"
+#: A ``v`` line holding at least one wrapped number (checked on the raw bytes).
+_WRAPPED_V_LINE = re.compile(
+    rb"^[ \t]*v[ \t][^\n]*?" + _WRAPPED_NUMBER.encode(), re.M)
+_OBJ_VF_LINE = re.compile(r"^[ \t]*([vf])[ \t]+([^\n]*?)[ \t\r]*$", re.M)
+
+
+def _has_wrapped_numbers(path: str) -> bool:
+    """True if an OBJ file's ``v`` lines contain ``name(number)`` tokens."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError:
+        return False
+    return _WRAPPED_V_LINE.search(data) is not None
+
+
+def _read_wrapped_obj(path: str, name: str):
+    """Positions and triangles of an OBJ whose coordinates may be written as ``name(number)``.
+
+    Only ``v`` and ``f`` lines are read (``vt``, ``vn``, groups, materials are
+    ignored); ``f`` corners may be ``a``, ``a/b``, ``a//c`` or ``a/b/c``;
+    positive indices number all ``v`` lines of the file, negative ones count
+    back from the last ``v`` line before the face.
+
+    Returns
+    -------
+    V : (n, 3) float64, F : (m, 3) int64 (0-based)
+
+    Raises
+    ------
+    MeshInputError
+        A coordinate that is not a finite number, a ``v`` line with fewer than
+        3 numbers, a face with other than 3 corners, or a face index that is 0,
+        not an integer, or outside the vertices defined before it.
+    """
+    with open(path, "rb") as fh:
+        text = fh.read().decode("utf-8", "replace")
+    kinds, bodies, line_of = [], [], []
+    for match in _OBJ_VF_LINE.finditer(text):
+        kinds.append(match.group(1))
+        bodies.append(match.group(2))
+        line_of.append(match.start())
+    is_v = np.array([k == "v" for k in kinds], dtype=bool)
+
+    def line_number(i):
+        return text.count("\n", 0, line_of[i]) + 1
+
+    # ---- vertices: unwrap name(number) in one pass over all v lines, then parse
+    v_items = np.flatnonzero(is_v)
+    v_text = re.sub(_WRAPPED_NUMBER, r"\1", "\n".join(bodies[i] for i in v_items))
+    v_rows = v_text.split("\n") if len(v_items) else []
+    rows = [row.split() for row in v_rows]
+    short = [k for k, row in enumerate(rows) if len(row) < 3]
+    if short:
+        k = short[0]
+        raise MeshInputError(
+            f"{name}: line {line_number(v_items[k])}: vertex {k + 1} has fewer than 3 coordinates "
+            f"({bodies[v_items[k]][:60]!r})")
+    try:
+        V = np.array([row[:3] for row in rows], dtype=np.str_).astype(np.float64).reshape(-1, 3)
+    except ValueError:
+        for k, row in enumerate(rows):
+            try:
+                [float(t) for t in row[:3]]
+            except ValueError:
+                raise MeshInputError(
+                    f"{name}: line {line_number(v_items[k])}: vertex {k + 1} has a coordinate that "
+                    f"is not a number ({bodies[v_items[k]][:60]!r})") from None
+        raise
+    bad = ~np.isfinite(V).all(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise MeshInputError(
+            f"{name}: vertex {k + 1} (line {line_number(v_items[k])}) has coordinates {V[k].tolist()}, "
+            f"not finite numbers ({int(bad.sum())} such vertices in all)")
+
+    # ---- faces
+    f_items = np.flatnonzero(~is_v)
+    n_before = np.cumsum(is_v)[f_items]            # v lines defined before each face
+    corners = [[t.split("/", 1)[0] for t in bodies[i].split()] for i in f_items]
+    n_corners = np.array([len(c) for c in corners], dtype=np.int64)
+    if (n_corners > 3).any():
+        raise MeshInputError(
+            f"{name}: {int((n_corners > 3).sum())} faces have more than 3 corners (e.g. quads): "
+            "only triangle meshes are accepted; triangulate the mesh first")
+    if (n_corners < 3).any():
+        k = int(np.flatnonzero(n_corners < 3)[0])
+        raise MeshInputError(
+            f"{name}: line {line_number(f_items[k])}: face {k + 1} has {n_corners[k]} corners, "
+            "a triangle needs 3")
+    try:
+        raw = np.array(corners, dtype=np.str_).astype(np.int64).reshape(-1, 3)
+    except ValueError:
+        k = next(k for k, c in enumerate(corners) if not all(re.fullmatch(r"[-+]?\d+", t) for t in c))
+        raise MeshInputError(
+            f"{name}: line {line_number(f_items[k])}: face {k + 1} has a vertex index that is "
+            f"not an integer ({bodies[f_items[k]][:60]!r})") from None
+    F = np.where(raw < 0, raw + n_before[:, None], raw - 1)   # 1-based, or relative when negative
+    out_of_range = ((raw == 0) | (F < 0) | (F >= len(V))).any(axis=1)
+    if out_of_range.any():
+        k = int(np.flatnonzero(out_of_range)[0])
+        j = int(np.flatnonzero((raw[k] == 0) | (F[k] < 0) | (F[k] >= len(V)))[0])
+        raise MeshInputError(
+            f"{name}: face {k + 1} (line {line_number(f_items[k])}: 'f {bodies[f_items[k]][:60]}') "
+            f"refers to vertex {raw[k, j]}, which does not exist: the file has {len(V)} vertices "
+            f"({int(n_before[k])} before this face); {int(out_of_range.sum())} such faces in all")
+    return np.ascontiguousarray(V), np.ascontiguousarray(F, dtype=np.int64)
+
+
 def load_mesh(path):
     """Read a triangle mesh's positions and faces, in the file's vertex order.
 
@@ -141,13 +279,27 @@ def load_mesh(path):
     if os.path.getsize(path) == 0:
         raise MeshInputError(f"{name}: the file is empty")
 
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".obj" and _has_wrapped_numbers(path):
+        V, F = _read_wrapped_obj(path, name)
+        if len(V) == 0:
+            raise MeshInputError(f"{name}: the file contains no vertices")
+        if len(F) == 0:
+            raise MeshInputError(f"{name}: the file contains {len(V)} vertices but no faces (a point cloud?)")
+        if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
+            raise MeshInputError(
+                f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}")
+        return V, F
+
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
     try:
-        ms.load_new_mesh(path)
+        with _KeepCwd():
+            ms.load_new_mesh(path)
     except Exception as exc:  # pymeshlab raises PyMeshLabException (no public class)
-        reset_after_failure(ms)
+        with _KeepCwd():
+            reset_after_failure(ms)
         raise MeshInputError(f"{name}: cannot be read as a mesh ({_short(exc)})") from None
     try:
         mesh = ms.current_mesh()
@@ -174,7 +326,6 @@ def load_mesh(path):
         raise MeshInputError(
             f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}: "
             "the coordinates could not be read")
-    ext = os.path.splitext(path)[1].lower()
     declared_v, declared_f = _declared_counts(path, ext)
     if declared_v is not None and declared_v != len(V):
         raise MeshInputError(
@@ -267,9 +418,11 @@ def save_mesh(path, V, F, *, vertex_quality=None, face_quality=None) -> None:
     try:
         try:
             ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F, **mesh_kwargs), "mesh")
-            _save_with_pymeshlab(ms, tmp, flags)
+            with _KeepCwd():
+                _save_with_pymeshlab(ms, tmp, flags)
         except Exception as exc:
-            reset_after_failure(ms)
+            with _KeepCwd():
+                reset_after_failure(ms)
             raise MeshInputError(f"{os.path.basename(path)}: pymeshlab could not write it ({_short(exc)})") from None
         if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
             raise MeshInputError(f"{os.path.basename(path)}: pymeshlab wrote nothing")

@@ -21,7 +21,7 @@ BAD_NAMES = [
     "reject_two_components.obj",
 ]
 # make_bad_inputs.py writes these with '%r' % np.float64, which numpy >= 2 prints as
-# 'np.float64(0.39...)': pymeshlab then reads every coordinate as 0.
+# 'np.float64(0.39...)': pymeshlab would read every coordinate as 0, so load_mesh parses them itself.
 HAND_WRITTEN = {"any_bad_index.obj", "reject_nan_vertex.obj", "clean_triangle_soup.obj"}
 
 
@@ -64,13 +64,13 @@ def assert_valid_outward(V, F):
 def test_bad_inputs(bad_inputs, variant, name):
     path = bad_inputs[variant] / name
     assert path.exists()
-    if name.startswith("reject_") or (variant == "as_is" and name in HAND_WRITTEN):
+    if variant == "as_is" and name in HAND_WRITTEN:
+        assert "v np.float64(" in path.read_text()[:200]     # the case meshio must parse itself
+    if name.startswith("reject_"):
         with pytest.raises(errors.ArapSphereError) as info:
             load_and_clean(path)
         assert isinstance(info.value, (errors.MeshInputError, errors.InvalidMeshError))
         assert "\n" not in str(info.value) and len(str(info.value)) < 400
-        if variant == "as_is" and name in HAND_WRITTEN:
-            assert "same position" in str(info.value)
     elif name.startswith("clean_"):
         V, F, report = load_and_clean(path)
         assert_valid_outward(V, F)
@@ -99,6 +99,26 @@ def test_bad_input_messages(bad_inputs):
     for name, (error_type, text) in expectations.items():
         with pytest.raises(error_type, match=text):
             load_and_clean(d / name)
+
+
+def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs):
+    """The shipped generator's np.float64(...) OBJ files give the same arrays as the numpy-1 repr ones."""
+    V, F = load_mesh(bad_inputs["as_is"] / "clean_triangle_soup.obj")
+    V_legacy, F_legacy = load_mesh(bad_inputs["legacy_repr"] / "clean_triangle_soup.obj")
+    assert (len(V), len(F)) == (3840, 1280)
+    np.testing.assert_array_equal(V, V_legacy)
+    np.testing.assert_array_equal(F, F_legacy)
+    assert np.ptp(V, axis=0).min() > 1.9                  # really read, not zeros
+    V2, F2, report = clean_mesh(V, F)
+    assert_valid_outward(V2, F2)
+    assert len(V2) == 642 and [s["step"] for s in report.steps] == ["merge_duplicate_vertices"]
+
+    with pytest.raises(errors.MeshInputError, match=r"vertex 6 \(line 6\) has coordinates \[nan, nan, nan\], not finite"):
+        load_mesh(bad_inputs["as_is"] / "reject_nan_vertex.obj")
+    with pytest.raises(errors.MeshInputError,
+                       match=r"face 1281 \(line 1923: 'f 1 2 692'\) refers to vertex 692, which does not "
+                             r"exist: the file has 642 vertices"):
+        load_mesh(bad_inputs["as_is"] / "any_bad_index.obj")
 
 
 def test_clean_bad_inputs_steps(bad_inputs):
@@ -201,6 +221,84 @@ def test_load_keeps_file_vertex_order(tmp_path):
     V2, F2 = load_mesh(path)
     np.testing.assert_array_equal(V2, V[perm])
     np.testing.assert_array_equal(F2, np.argsort(perm)[F])
+
+
+def test_load_obj_with_wrapped_numbers(tmp_path):
+    """v lines with name(number) tokens (numpy >= 2 repr) are parsed by meshio, not read as zeros."""
+    path = tmp_path / "wrapped.obj"
+    path.write_text(
+        "# numpy 2 repr\n"
+        "mtllib x.mtl\n"
+        "o thing\n"
+        "v np.float64(0.5) np.float64(-1.25e-3) np.float64(2)\n"
+        "v float(1e-3) 3.5 numpy.float32(-0.0)\n"
+        "vt 0.1 0.2\n"
+        "vn 0 0 1\n"
+        "v  \t np.float64(-7) np.float64( 8.25 ) 9 1.0\n"        # extra w / spaces inside the parentheses
+        "v 1 1 1\r\n"
+        "usemtl m\n"
+        "s off\n"
+        "f 1 2 3\n"
+        "f 1/1/1 3/1/1 4/1/1\n"
+        "f -4//1 -1//1 -3//1\n"                                   # relative: vertices 1, 4, 2
+        "f 2/1 4/1 3/1\r\n")
+    V, F = load_mesh(path)
+    np.testing.assert_array_equal(V, [[0.5, -1.25e-3, 2.0], [1e-3, 3.5, -0.0], [-7.0, 8.25, 9.0], [1, 1, 1]])
+    np.testing.assert_array_equal(F, [[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
+    assert V.dtype == np.float64 and F.dtype == np.int64 and V.flags.c_contiguous and F.flags.c_contiguous
+
+    # relative indices count back from the v lines defined before the face, not from the file's end;
+    # positive ones may refer forward
+    path.write_text("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nf 1 2 4\nv 0 0 1\nf 1 2 -1\n")
+    np.testing.assert_array_equal(load_mesh(path)[1], [[0, 1, 2], [0, 1, 3], [0, 1, 3]])
+
+
+@pytest.mark.parametrize("body, message", [
+    ("v np.float64(nan) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+     r"vertex 1 \(line 1\) has coordinates \[nan, 0.0, 0.0\], not finite numbers \(1 such"),
+    ("v np.float64(0) 0 0\nv 1 np.float64(inf) 0\nv 0 1 0\nf 1 2 3\n", r"vertex 2 \(line 2\).*not finite"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3 4\n", "more than 3 corners"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "face 1 has 2 corners"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n",
+     r"face 2 \(line 5: 'f 1 2 9'\) refers to vertex 9, which does not exist: the file has 3 vertices"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", "refers to vertex 0"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf -4 -1 -2\n", "refers to vertex -4"),
+    ("v np.float64(0) 0 0\nf 1 -2 3\nv 1 0 0\nv 0 1 0\n", r"refers to vertex -2, .*\(1 before this face\)"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 x 3\n", "not an integer"),
+    ("v np.float64(zero) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "not a number"),
+    ("v np.float64(0) 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "fewer than 3 coordinates"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+    ("v np.float64(1) 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n", "same position"),
+])
+def test_load_obj_with_wrapped_numbers_errors(tmp_path, body, message):
+    path = tmp_path / "bad.obj"
+    path.write_text(body)
+    with pytest.raises(errors.MeshInputError, match=message) as info:
+        load_mesh(path)
+    assert "\n" not in str(info.value) and str(info.value).startswith("bad.obj: ")
+
+
+def test_wrapped_number_detection_only_on_v_lines(tmp_path):
+    """name(...) outside v lines (comments, material names) keeps the pymeshlab path."""
+    from meshlab_arap_sphere import meshio
+
+    path = tmp_path / "plain.obj"
+    path.write_text("# made by np.float64(1)\nmtllib a(1).mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert not meshio._has_wrapped_numbers(str(path))
+    path.write_text("v 0 0 0\nv 1 0 0\n  v 0 np.float64(1) 0\nf 1 2 3\n")
+    assert meshio._has_wrapped_numbers(str(path))
+    assert not meshio._has_wrapped_numbers(str(shared_mesh("spot.obj")))
+
+
+def test_failed_load_keeps_working_directory(tmp_path, monkeypatch):
+    """pymeshlab changes into the file's folder when a load fails; load_mesh must undo that."""
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\n" + b"\x00" * 99)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(errors.MeshInputError):
+        load_mesh("sub/bad.ply")
+    assert os.getcwd() == str(tmp_path)
 
 
 # ---------------------------------------------------------------- load errors

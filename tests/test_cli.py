@@ -185,7 +185,7 @@ def test_missing_output_directory_is_refused(tmp_path):
 # ------------------------------------- exit-code mapping, with a stand-in pipeline
 
 FAKE_REPORT = {
-    "certificate": {"certified": True, "flips": 0},
+    "certificate": {"certified": True, "flipped": 0},
     "metrics": {"D_rigidity": 0.1234, "D_angle": 2.011, "D_area": 2.1},
     "radius": 0.53291,
     "iterations": 17,

@@ -1,0 +1,144 @@
+"""Invariants of the ARAP sphere solver and of parametrize()."""
+import numpy as np
+import pytest
+
+from conftest import icosphere
+from meshlab_arap_sphere import parametrize
+from meshlab_arap_sphere.arap import ArapSphereSolver, polar_rotations, reference_tetrahedra
+from meshlab_arap_sphere.initial import initial_map
+from meshlab_arap_sphere.metrics import certify, distortion_metrics, flipped_faces
+
+
+def random_rotation(seed):
+    rng = np.random.default_rng(seed)
+    Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q *= np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] *= -1
+    return Q
+
+
+def test_polar_rotations_match_signed_svd():
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(500, 3, 3))
+    J[:5] *= 1e-4                                  # tiny, still det > 0 or < 0
+    R = polar_rotations(J)
+    U, s, Vt = np.linalg.svd(J)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    expected = U @ Vt
+    assert np.allclose(R, expected, atol=1e-8)
+    assert np.allclose(np.linalg.det(R), 1.0)
+
+
+def test_reference_tetrahedra_are_isometric_and_on_the_sphere():
+    V, F = icosphere(2)
+    V = V * 2.0
+    X, volume = reference_tetrahedra(V, F, radius=2.0)
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        ref = np.linalg.norm(X[:, :, i] - X[:, :, j], axis=1)
+        mesh = np.linalg.norm(V[F[:, i]] - V[F[:, j]], axis=1)
+        assert np.allclose(ref, mesh, rtol=1e-12)
+    # corners at distance r (circumcentre on the axis)
+    assert np.allclose(np.linalg.norm(X, axis=1), 2.0, rtol=1e-12)
+    assert np.allclose(volume, np.abs(np.linalg.det(X)) / 6.0)
+
+
+def test_icosphere_maps_to_itself():
+    V, F = icosphere(3)
+    sphere = parametrize(V, F)
+    assert sphere.certificate["certified"]
+    assert sphere.metrics["D_rigidity"] < 1e-3
+    assert abs(sphere.metrics["D_angle"] - 2.0) < 1e-3
+    # the map is the identity up to a rotation: orthogonal Procrustes
+    U = sphere.U / sphere.radius
+    H = U.T @ V
+    W, _, Zt = np.linalg.svd(H)
+    Q = W @ Zt
+    assert np.abs(U @ Q - V).max() < 0.02
+
+
+def test_energy_never_rises_at_fixed_radius(load_shared):
+    V, F = load_shared("fish_low_resolution.obj")
+    U0, _ = initial_map(V, F, "conformal")
+    solver = ArapSphereSolver(V, F)
+    result = solver.run(U0, optimize_radius=False, mu_decay=1.0, max_iterations=60,
+                        tolerance=0.0)
+    E = np.array(result.total_energy)
+    assert len(E) > 10
+    assert np.all(np.diff(E) <= 1e-12 * E[:-1])
+    assert E[-1] < 0.1 * E[0]
+    assert len(set(result.radius_history)) == 1
+
+
+def test_radius_step_lowers_energy(load_shared):
+    V, F = load_shared("spot.obj")
+    U0, _ = initial_map(V, F, "conformal")
+    solver = ArapSphereSolver(V, F)
+    res = solver.run(U0, mode="paper", optimize_radius=False, max_iterations=30)
+    before = solver.energies(res.U)[0]
+    r_new = solver.optimal_radius(res.U)
+    U_new = res.U * (r_new / solver.radius)
+    solver.set_radius(r_new)
+    after = solver.energies(U_new)[0]
+    assert r_new != pytest.approx(solver.r0)
+    assert after < before
+
+
+def test_certified_mode_never_flips_where_the_paper_loop_folds(load_shared):
+    V, F = load_shared("fish_low_resolution.obj")
+    U0, _ = initial_map(V, F, "conformal")
+    paper = ArapSphereSolver(V, F).run(U0, mode="paper", max_iterations=100)
+    assert flipped_faces(paper.U, F).sum() > 0          # the paper loop folds the fins
+    flips_seen = []
+    res = ArapSphereSolver(V, F).run(
+        U0, callback=lambda it, U, *rest: flips_seen.append(int(flipped_faces(U, F).sum())))
+    assert len(flips_seen) > 50 and max(flips_seen) == 0   # at no iteration
+    assert certify(res.U, F).certified
+    assert distortion_metrics(V, F, res.U)["D_rigidity"] < 0.678
+
+
+def test_paper_mode_is_repaired_and_certified(load_shared):
+    V, F = load_shared("fish_low_resolution.obj")
+    sphere = parametrize(V, F, mode="paper", max_iterations=100)
+    assert sphere.certificate["certified"]
+    assert sphere.repair["flipped_before"] > 0
+
+
+def test_invariant_under_vertex_order_and_rigid_motion(load_shared):
+    V, F = load_shared("spot.obj")
+    base = parametrize(V, F, max_iterations=40)
+    rng = np.random.default_rng(1)
+    perm = rng.permutation(len(V))
+    inverse = np.argsort(perm)
+    V_perm = V[perm]
+    F_perm = inverse[F][rng.permutation(len(F))]
+    moved = V_perm @ random_rotation(2).T * 3.0 + np.array([10.0, -4.0, 2.5])
+    other = parametrize(moved, F_perm, max_iterations=40)
+    assert other.certificate["certified"]
+    for key in ("D_rigidity", "D_angle", "D_area"):
+        assert other.metrics[key] == pytest.approx(base.metrics[key], rel=2e-3)
+    assert other.radius == pytest.approx(3.0 * base.radius, rel=2e-3)
+
+
+def test_unit_sphere_option(load_shared):
+    V, F = load_shared("fish_low_resolution.obj")
+    sphere = parametrize(V, F, unit_sphere=True, max_iterations=30)
+    assert np.allclose(np.linalg.norm(sphere.U, axis=1), 1.0, atol=1e-12)
+    assert sphere.radius == 1.0 and sphere.optimal_radius > 0
+
+
+def test_inward_mesh_is_reoriented_not_rejected():
+    V, F = icosphere(2)
+    sphere = parametrize(V, F[:, ::-1])
+    assert sphere.reoriented
+    assert sphere.certificate["certified"]
+    assert np.array_equal(sphere.F, F[:, ::-1][:, [0, 2, 1]])
+
+
+def test_scipy_backend_gives_the_same_map(load_shared):
+    V, F = load_shared("fish_low_resolution.obj")
+    U0, _ = initial_map(V, F, "tutte")
+    a = ArapSphereSolver(V, F, backend="cholespy").run(U0, max_iterations=20)
+    b = ArapSphereSolver(V, F, backend="scipy").run(U0, max_iterations=20)
+    assert np.allclose(a.U, b.U, atol=1e-6 * a.radius)

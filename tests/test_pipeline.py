@@ -1,0 +1,332 @@
+"""End-to-end tests of the pipeline through the command line (subprocesses).
+
+* every file ../shared/tools/make_bad_inputs.py writes, judged by its prefix
+  (reject_* / clean_* / any_*), with ../shared/tools/sphere_eval.py as the
+  independent check of the maps;
+* the real dirty meshes in ../shared/meshes/dirty (Y.off and stanford-bunny.obj
+  are marked slow);
+* map_file's all-or-nothing contract (in-process, failures injected);
+* the JSON report of samples/fish.obj.
+
+Tests that need ../shared skip cleanly when it is absent.
+"""
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO, TOOLS, icosphere, shared_mesh
+from meshlab_arap_sphere import errors, pipeline
+
+PYTHON = sys.executable
+FISH = REPO / "samples" / "fish.obj"
+GENERATOR = TOOLS / "make_bad_inputs.py"
+SPHERE_EVAL = TOOLS / "sphere_eval.py"
+
+#: Everything make_bad_inputs.py writes (test_generator_writes_exactly_these notices a new file).
+BAD_INPUTS = [
+    "reject_genus1_torus.obj", "reject_open_cap.obj", "reject_two_components.obj",
+    "reject_nan_vertex.obj", "reject_empty.obj", "reject_garbage.ply", "any_bad_index.obj",
+    "reject_nonmanifold_vertex.obj", "clean_inverted_sphere.obj", "clean_triangle_soup.obj",
+    "clean_small_hole.obj", "clean_with_debris.obj", "clean_unreferenced_vertex.obj",
+]
+#: What the one ``error:`` line must mention for each reject_* file.
+REJECT_MESSAGE = {
+    "reject_genus1_torus.obj": "genus 1",
+    "reject_open_cap.obj": "not closed",
+    "reject_two_components.obj": "2 connected components",
+    "reject_nan_vertex.obj": "not finite",
+    "reject_empty.obj": "empty",
+    "reject_garbage.ply": "cannot be read",
+    "reject_nonmanifold_vertex.obj": "connected components",
+}
+REPORT_TIMINGS = ("load", "clean", "init", "arap", "repair", "save", "total")
+REPORT_METRICS = ("D_area", "D_angle", "D_rigidity", "D_rigidity_worst", "collapse_share")
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def run_cli(*args, timeout=600):
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([PYTHON, "-m", "meshlab_arap_sphere", *map(str, args)],
+                          capture_output=True, text=True, cwd=REPO, env=env, timeout=timeout)
+
+
+def map_into(input_path, out_dir, *extra):
+    """Run ``run INPUT -o out/sphere.ply --report out/report.json --cleaned out/cleaned.ply``.
+
+    Returns (CompletedProcess, {'output', 'report', 'cleaned'} paths).
+    """
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"output": out_dir / "sphere.ply", "report": out_dir / "report.json",
+             "cleaned": out_dir / "cleaned.ply"}
+    result = run_cli("run", input_path, "-o", paths["output"], "--report", paths["report"],
+                     "--cleaned", paths["cleaned"], *extra)
+    return result, paths
+
+
+def assert_no_traceback(result):
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout, result.stderr[-3000:]
+
+
+def assert_rejected(result, out_dir, mentions=None):
+    """Exit 1, exactly one stderr line ``error: ...``, nothing (not even a temp file) written."""
+    assert_no_traceback(result)
+    assert result.returncode == 1, (result.returncode, result.stdout, result.stderr[-3000:])
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    if mentions is not None:
+        assert mentions in lines[0], lines[0]
+    assert os.listdir(out_dir) == []
+    return lines[0]
+
+
+def assert_certified(result, paths):
+    """Exit 0, the three files (and nothing else) written, the report certified."""
+    assert_no_traceback(result)
+    assert result.returncode == 0, (result.returncode, result.stdout, result.stderr[-3000:])
+    assert sorted(os.listdir(paths["output"].parent)) == ["cleaned.ply", "report.json", "sphere.ply"]
+    report = json.loads(paths["report"].read_text())
+    assert report["certificate"]["certified"] is True, report["certificate"]
+    return report
+
+
+def sphere_eval(mesh, sphere):
+    """Run the independent checker on (cleaned mesh, sphere mesh); return its JSON."""
+    result = subprocess.run([PYTHON, str(SPHERE_EVAL), str(mesh), str(sphere), "--json"],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, (result.stdout, result.stderr[-3000:])
+    return json.loads(result.stdout)
+
+
+def assert_bijective(paths):
+    ev = sphere_eval(paths["cleaned"], paths["output"])
+    assert ev["flipped"] == 0 and ev["degenerate"] == 0, ev
+    assert abs(ev["degree"] - 1) < 1e-6, ev
+    return ev
+
+
+def pymeshlab_load(path):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(path))
+    m = ms.current_mesh()
+    return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)
+
+
+# ---------------------------------------------------------------- make_bad_inputs.py
+
+
+@pytest.fixture(scope="module")
+def bad_dir(tmp_path_factory):
+    """Directory with the generator's files (generated once per module, as shipped)."""
+    if not GENERATOR.exists():
+        pytest.skip(f"{GENERATOR} not available")
+    out = tmp_path_factory.mktemp("bad_inputs")
+    subprocess.run([PYTHON, str(GENERATOR), str(out)], check=True, capture_output=True, timeout=300)
+    return out
+
+
+def test_generator_writes_exactly_these(bad_dir):
+    assert sorted(os.listdir(bad_dir)) == sorted(BAD_INPUTS)
+
+
+@pytest.mark.parametrize("name", BAD_INPUTS)
+def test_bad_input_end_to_end(bad_dir, name, tmp_path):
+    if not SPHERE_EVAL.exists():
+        pytest.skip(f"{SPHERE_EVAL} not available")
+    out = tmp_path / "out"
+    result, paths = map_into(bad_dir / name, out)
+    if name.startswith("reject_"):
+        assert_rejected(result, out, REJECT_MESSAGE[name])
+    elif name.startswith("clean_"):
+        assert_certified(result, paths)
+        assert_bijective(paths)
+    else:  # any_*: either outcome, but clean
+        assert name.startswith("any_")
+        assert_no_traceback(result)
+        assert result.returncode in (0, 1), (result.returncode, result.stderr[-3000:])
+        if result.returncode == 1:
+            assert_rejected(result, out)
+        else:
+            assert_certified(result, paths)
+            assert_bijective(paths)
+
+
+def test_bad_index_names_the_face(bad_dir, tmp_path):
+    """any_bad_index.obj (np.float64(...) coordinates) is read by meshio's own parser: the bad face is named."""
+    result, _ = map_into(bad_dir / "any_bad_index.obj", tmp_path)
+    line = assert_rejected(result, tmp_path)
+    assert "face 1281" in line and "vertex 692" in line and "642" in line
+
+
+# ---------------------------------------------------------------- real dirty meshes
+
+
+def test_fertility_rejected_genus_4(tmp_path):
+    result, _ = map_into(shared_mesh("fertility.off", "dirty"), tmp_path)
+    assert_rejected(result, tmp_path, "genus 4")
+
+
+def test_cow_off_left_intact(tmp_path):
+    """The coincident pair 621/2761 must not be merged: OUTPUT has exactly the input's faces."""
+    src = shared_mesh("cow.off", "dirty")
+    result, paths = map_into(src, tmp_path)
+    report = assert_certified(result, paths)
+    assert report["cleaning"]["changed"] is False and report["cleaning"]["steps"] == []
+    V0, F0 = pymeshlab_load(src)
+    U, G = pymeshlab_load(paths["output"])
+    assert len(V0) == len(U) == 2762
+    np.testing.assert_array_equal(G, F0)
+
+
+def test_cow_obj_pinched_vertex_split(tmp_path):
+    result, paths = map_into(shared_mesh("cow.obj", "dirty"), tmp_path)
+    report = assert_certified(result, paths)
+    assert report["vertices"] == 2904
+    assert len(pymeshlab_load(paths["output"])[0]) == 2904
+    assert [s["step"] for s in report["cleaning"]["steps"]] == ["split_non_manifold_vertices"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, n_vertices", [("Y.off", 16166), ("stanford-bunny.obj", 34834)])
+def test_large_dirty_meshes(name, n_vertices, tmp_path):
+    if not SPHERE_EVAL.exists():
+        pytest.skip(f"{SPHERE_EVAL} not available")
+    result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)
+    report = assert_certified(result, paths)
+    assert report["vertices"] == n_vertices
+    assert report["cleaning"]["changed"] is True
+    ev = assert_bijective(paths)
+    assert ev["vertices"] == n_vertices
+
+
+# ---------------------------------------------------------------- all or nothing (in-process)
+
+
+@pytest.fixture
+def small_input(tmp_path):
+    """An inward-oriented icosphere (cleaning re-orients it) in its own folder."""
+    from meshlab_arap_sphere.meshio import save_mesh
+
+    V, F = icosphere(2)
+    path = tmp_path / "in" / "ico.ply"
+    path.parent.mkdir()
+    save_mesh(path, V * 2.0, F[:, ::-1])
+    return path
+
+
+@pytest.mark.parametrize("exc", [errors.MeshInputError("disk full (injected)"), KeyboardInterrupt()])
+def test_failed_second_save_leaves_nothing(small_input, tmp_path, monkeypatch, exc):
+    out = tmp_path / "out"
+    out.mkdir()
+    real_save = pipeline.save_mesh
+    saved = []
+
+    def flaky_save(path, *args, **kwargs):
+        if saved:
+            raise exc
+        real_save(path, *args, **kwargs)
+        saved.append(path)
+
+    monkeypatch.setattr(pipeline, "save_mesh", flaky_save)
+    with pytest.raises(type(exc)):
+        pipeline.map_file(str(small_input), str(out / "sphere.ply"), cleaned_path=str(out / "cleaned.ply"),
+                          report_path=str(out / "report.json"))
+    assert len(saved) == 1 and pathlib.Path(saved[0]).name == "sphere.ply"   # the first save did happen
+    assert os.listdir(out) == []
+    assert os.listdir(small_input.parent) == ["ico.ply"]
+
+
+def test_failed_report_write_removes_the_meshes(small_input, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def failing_write(path, text, encoding="utf-8"):
+        raise errors.ArapSphereError(f"{path}: cannot write (injected)")
+
+    monkeypatch.setattr(pipeline, "atomic_write_text", failing_write)
+    with pytest.raises(errors.ArapSphereError, match="injected"):
+        pipeline.map_file(str(small_input), str(out / "sphere.ply"), cleaned_path=str(out / "cleaned.ply"),
+                          report_path=str(out / "report.json"))
+    assert os.listdir(out) == []
+
+
+def test_map_file_success_in_process(small_input, tmp_path):
+    """The same input without injected failures: all three files, certified (the control case)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    report = pipeline.map_file(str(small_input), str(out / "sphere.ply"), cleaned_path=str(out / "cleaned.ply"),
+                               report_path=str(out / "report.json"))
+    assert report["certificate"]["certified"] is True and report["mesh_changed_by_cleaning"] is True
+    assert [s["step"] for s in report["cleaning"]["steps"]] == ["reorient"]
+    assert sorted(os.listdir(out)) == ["cleaned.ply", "report.json", "sphere.ply"]
+
+
+# ---------------------------------------------------------------- the report
+
+
+@pytest.fixture(scope="module")
+def fish_run(tmp_path_factory):
+    if not FISH.exists():
+        pytest.skip(f"{FISH} not available")
+    out = tmp_path_factory.mktemp("fish")
+    result, paths = map_into(FISH, out)
+    return result, paths
+
+
+def _finite(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def test_fish_report_contents(fish_run):
+    result, paths = fish_run
+    report = assert_certified(result, paths)
+    for key in ("input", "cleaning", "init", "radius", "iterations", "energy_history", "timings",
+                "metrics", "certificate"):
+        assert key in report, key
+    assert report["input"]["path"] == str(FISH) and report["input"]["vertices"] > 0
+    assert report["input"]["faces"] > 0
+    assert isinstance(report["cleaning"]["changed"], bool) and isinstance(report["cleaning"]["steps"], list)
+    assert report["options"]["init"] == "auto"
+    # 'auto' is resolved before the initial map is built, so init.requested holds the resolved method
+    assert report["init"]["requested"] in ("auto", "tutte", "conformal", "harmonic")
+    assert report["init"]["used"] in ("tutte", "conformal", "harmonic")
+    assert _finite(report["radius"]) and report["radius"] > 0
+    assert isinstance(report["iterations"], int) and report["iterations"] >= 0
+    history = report["energy_history"]
+    assert len(history) > 0 and all(_finite(e) for e in history)
+    for key in REPORT_TIMINGS:
+        assert _finite(report["timings"][key]) and report["timings"][key] >= 0, key
+    assert report["timings"]["total"] >= report["timings"]["load"]
+    for key in REPORT_METRICS:
+        assert _finite(report["metrics"][key]), key
+    assert 0 <= report["metrics"]["collapse_share"] <= 1
+    assert report["certificate"]["certified"] is True
+
+
+def test_fish_output_radius_matches_report(fish_run):
+    result, paths = fish_run
+    report = assert_certified(result, paths)
+    U, _ = pymeshlab_load(paths["output"])
+    r = np.linalg.norm(U, axis=1)
+    np.testing.assert_allclose(r, report["radius"], rtol=1e-9)
+
+
+def test_unit_sphere(tmp_path):
+    if not FISH.exists():
+        pytest.skip(f"{FISH} not available")
+    result, paths = map_into(FISH, tmp_path, "--unit-sphere", "--init", "tutte")
+    report = assert_certified(result, paths)
+    assert report["init"]["requested"] == "tutte" and report["options"]["unit_sphere"] is True
+    U, _ = pymeshlab_load(paths["output"])
+    np.testing.assert_allclose(np.linalg.norm(U, axis=1), 1.0, atol=1e-12)
+    assert report["radius"] == pytest.approx(1.0)
