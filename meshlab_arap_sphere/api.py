@@ -120,6 +120,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
 
     t = time.perf_counter()
     U0, init_info = initial_map(V, F, DEFAULT_INIT if init == "auto" else init)
+    init_info["requested"] = init
     timings["init"] = time.perf_counter() - t
     log(f"initial map: {init_info['used']} ({timings['init']:.2f} s)"
         + (f"; {init_info['fallback_reason']}" if init_info.get("fallback_reason") else ""))

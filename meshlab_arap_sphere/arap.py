@@ -270,7 +270,7 @@ class ArapSphereSolver:
         self._coo_rows, self._coo_cols = ii, jj
         self.factorizations = 0
         self.trials = 0
-        self.alphas = []
+        self.converged = False
         self.radius = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
@@ -318,50 +318,73 @@ class ArapSphereSolver:
         G = self.G if G is None else G
         return np.matmul(U[self.F].transpose(0, 2, 1), G)
 
-    def energies(self, U, mu=0.0, G=None, volume=None):
-        """Paper energy and total (paper + mu * barrier) of the map U.
+    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0):
+        """Paper energy and the energy minimised, for the map U.
+
+        Parameters
+        ----------
+        U : (n, 3) float64
+        mu : float
+            Barrier weight.
+        similarity : float in [0, 1)
+            Weight beta of the as-similar-as-possible term: the minimised
+            energy is (1 - beta) ARAP + beta ASAP + mu barrier, where
+            ASAP(J) = min_{s, R} ||J - s R||^2 (the ARAP/ASAP hybrid of Liu et
+            al. 2008, trading rigidity for angle preservation).  0: the paper.
 
         Returns
         -------
         paper : float
+            The paper's energy (Eq. 4).
         total : float
-            ``inf`` when a triangle is flipped or degenerate and mu > 0.
+            The minimised energy; ``inf`` when a triangle is flipped or
+            degenerate and mu > 0.
         J, R : (m, 3, 3) float64
         """
         volume = self.volume if volume is None else volume
         J = self.jacobians(U, G)
         R = polar_rotations(J)
         D = J - R
-        paper = float(np.dot(volume, np.einsum("mij,mij->m", D, D)))
+        per_face = np.einsum("mij,mij->m", D, D)
+        paper = float(np.dot(volume, per_face))
+        total = paper
+        if similarity:
+            trace = np.einsum("mij,mij->m", R, J)
+            asap = np.einsum("mij,mij->m", J, J) - trace * trace / 3.0
+            total = float(np.dot(volume, (1.0 - similarity) * per_face + similarity * asap))
         if mu == 0.0:
-            return paper, paper, J, R
+            return paper, total, J, R
         det = _det3(J)
         if np.any(det <= 0):
             return paper, np.inf, J, R
         C = _cofactor3(J)
         inv_norm2 = np.einsum("mij,mij->m", C, C) / (det * det)
-        total = paper + mu * float(np.dot(volume, inv_norm2 - 3.0))
+        total += mu * float(np.dot(volume, inv_norm2 - 3.0))
         return paper, total, J, R
 
-    def global_step(self, J, R, mu=0.0):
+    def global_step(self, J, R, mu=0.0, similarity=0.0):
         """One global step (Eq. 10): the minimiser of the quadratic proxy.
 
         With per-face weights w_t (current factorization) the proxy is
         sum_t w_t V_t ||U_t G_t - T_t||^2 whose gradient at the current map
         equals the gradient of the energy, i.e.
-        T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1 and mu = 0 this is
-        exactly the paper's step with T_t = R_t.
+        T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1, mu = 0 and
+        similarity = 0 this is exactly the paper's step with T_t = R_t.
 
         Returns
         -------
         P : (n, 3) float64, unprojected positions.
         """
+        if similarity:
+            scale = np.einsum("mij,mij->m", R, J) / 3.0
+            target = R * (1.0 - similarity + similarity * scale)[:, None, None]
+        else:
+            target = R
+        half_grad = J - target
         if mu > 0.0:
             Jinv_T = _cofactor3(J) / _det3(J)[:, None, None]
-            # dE/dJ = 2 (J - R) - 2 mu J^{-T} J^{-1} J^{-T}
-            half_grad = (J - R) - mu * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
-        else:
-            half_grad = J - R
+            # d/dJ ||J^{-1}||^2 = -2 J^{-T} J^{-1} J^{-T}
+            half_grad = half_grad - mu * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
         if self.weights is None:
             T = J - half_grad
             wv = self.volume
@@ -416,10 +439,11 @@ class ArapSphereSolver:
         return self.radius
 
     # -- main loop -----------------------------------------------------------
-    def run(self, U0, mode="certified", max_iterations=300, tolerance=1e-5,
-            mu_start=None, mu_end=1e-4, mu_decay=0.25, optimize_radius=True, reweight=True, mu_floor=1e-3, max_backtracks=10,
-            callback=None):
-        """Iterate local/global steps from the start map ``U0``.
+    def iterate(self, U0, mode="certified", max_iterations=300, tolerance=1e-4,
+                mu_start=None, mu_end=1e-4, mu_decay=0.25, mu_floor=1e-3,
+                optimize_radius=True, reweight=True, max_backtracks=10,
+                similarity=0.0, max_stages=40):
+        """Local/global iterations from the start map ``U0``, one state per step.
 
         Parameters
         ----------
@@ -428,102 +452,129 @@ class ArapSphereSolver:
             certified mode.
         mode : {'certified', 'paper'}
             'paper': the paper's loop exactly (local, global, project).
-            'certified': the same steps with the vanishing barrier and a
-            line search that never flips a triangle.
+            'certified': the same steps with the vanishing barrier and a line
+            search that never flips a triangle.
         max_iterations : int
             Cap on local/global iterations (all stages together).
         tolerance : float
-            Stop a stage when the relative energy decrease of an iteration is
-            below this.
-        mu_start, mu_end, mu_decay : float
-            Barrier weight schedule (certified mode): start (default: so the
-            barrier is 1/10 of the start's paper energy, clamped to
-            [1e-3, 1]), end, and factor between stages.
+            A stage (fixed radius, fixed barrier weight) ends when the relative
+            decrease of the minimised energy in one iteration is below this.
+        mu_start, mu_end, mu_decay, mu_floor : float
+            Barrier weight schedule (certified mode): start (default: the
+            barrier is a tenth of the start's paper energy, clamped to
+            [mu_floor, 1]), end, factor between stages.
         optimize_radius : bool
-            Run the radius step after each stage.
+            Run the radius step after each stage (else r stays r0).
+        reweight : bool
+            Per-face proxy weights for the barrier (refactors when they change).
+        max_backtracks : int
+            Halvings of the step in the line search before a stage ends.
+        similarity : float
+            ASAP weight beta (0: the paper's energy), see :meth:`energies`.
+        max_stages : int
+            Cap on stages (radius or barrier changes).
+
+        Yields
+        ------
+        dict
+            ``iteration``, ``U`` (n, 3), ``energy`` (paper), ``total_energy``,
+            ``radius``, ``mu``, ``step`` (line-search step length).
+        """
+        if mode not in ("certified", "paper"):
+            raise ValueError(f"mode must be 'certified' or 'paper', got {mode!r}")
+        U = self.project(np.asarray(U0, dtype=np.float64))
+        certified = mode == "certified"
+        mu = 0.0
+        if certified:
+            det0 = _det3(self.jacobians(U))
+            if np.any(det0 <= 0):
+                raise ValueError(f"start map has {int(np.sum(det0 <= 0))} flipped or "
+                                 "degenerate triangles; certified mode needs a bijective start")
+            if mu_start is None:
+                paper0, _, J0, _ = self.energies(U)
+                C0 = _cofactor3(J0)
+                barrier0 = float(np.dot(self.volume, np.einsum("mij,mij->m", C0, C0)
+                                        / _det3(J0) ** 2 - 3.0))
+                mu_start = float(np.clip(0.1 * paper0 / max(barrier0, 1e-300), mu_floor, 1.0))
+            mu = mu_start
+        paper, total, J, R = self.energies(U, mu, similarity=similarity)
+        self.converged = False
+        yield {"iteration": 0, "U": U, "energy": paper, "total_energy": total,
+               "radius": self.radius, "mu": mu, "step": 0.0}
+        it = 0
+        for _stage in range(max_stages):
+            stage_converged = False
+            while it < max_iterations:
+                if certified and reweight:
+                    self._update_weights(self.barrier_weights(J, mu))
+                P = self.global_step(J, R, mu, similarity)
+                alpha = 1.0
+                if certified:
+                    step, accepted = P - U, False
+                    for _ in range(max_backtracks):
+                        self.trials += 1
+                        Un = self.project(U + alpha * step)
+                        pn, tn, Jn, Rn = self.energies(Un, mu, similarity=similarity)
+                        if np.isfinite(tn) and tn <= total:
+                            accepted = True
+                            break
+                        alpha *= 0.5
+                    if not accepted:
+                        stage_converged = True
+                        break
+                else:
+                    Un = self.project(P)
+                    pn, tn, Jn, Rn = self.energies(Un, 0.0, similarity=similarity)
+                it += 1
+                rel = (total - tn) / max(abs(total), 1e-300)
+                U, J, R, paper, total = Un, Jn, Rn, pn, tn
+                yield {"iteration": it, "U": U, "energy": paper, "total_energy": total,
+                       "radius": self.radius, "mu": mu, "step": alpha}
+                if abs(rel) < tolerance:
+                    stage_converged = True
+                    break
+            if it >= max_iterations:
+                break
+            # ---- radius step (Sec. 6.2), then lower the barrier ----
+            changed = False
+            if optimize_radius:
+                r_new = self.optimal_radius(U)
+                if abs(r_new - self.radius) > 1e-4 * self.radius:
+                    U = U * (r_new / self.radius)
+                    self.set_radius(r_new)
+                    changed = True
+            if certified and mu > mu_end:
+                mu = max(mu * mu_decay, mu_end)
+                changed = True
+            if not changed:
+                self.converged = stage_converged
+                break
+            paper, total, J, R = self.energies(U, mu, similarity=similarity)
+
+    def run(self, U0, callback=None, **options):
+        """Iterate to convergence; see :meth:`iterate` for the options.
+
+        Parameters
+        ----------
+        U0 : (n, 3) float64
         callback : callable(iteration, U, paper_energy, total_energy, radius), optional
 
         Returns
         -------
         ArapResult
         """
-        if mode not in ("certified", "paper"):
-            raise ValueError(f"mode must be 'certified' or 'paper', got {mode!r}")
         t_start = time.perf_counter()
-        U = self.project(np.asarray(U0, dtype=np.float64))
-        certified = mode == "certified"
-        if certified:
-            det0 = _det3(self.jacobians(U))
-            if np.any(det0 <= 0):
-                raise ValueError(f"start map has {int(np.sum(det0 <= 0))} flipped or "
-                                 "degenerate triangles; certified mode needs a bijective start")
-        mu = 0.0
-        if certified:
-            paper0, _, J0, _ = self.energies(U, 0.0)
-            C0 = _cofactor3(J0)
-            d0 = _det3(J0)
-            barrier0 = float(np.dot(self.volume, np.einsum("mij,mij->m", C0, C0) / d0 ** 2 - 3))
-            if mu_start is None:
-                mu_start = float(np.clip(0.1 * paper0 / max(barrier0, 1e-300), mu_floor, 1.0))
-            mu = mu_start
-        paper, total, J, R = self.energies(U, mu)
-        energy, total_energy, radius_hist = [paper], [total], [self.radius]
-        it = 0
-        converged = False
-        while it < max_iterations:
-            # ---- one stage at fixed radius and fixed mu ----
-            stage_converged = False
-            while it < max_iterations:
-                if certified and reweight:
-                    self._update_weights(self.barrier_weights(J, mu))
-                P = self.global_step(J, R, mu)
-                if certified:
-                    step = P - U
-                    alpha, accepted = 1.0, False
-                    for _ in range(max_backtracks):
-                        self.trials += 1
-                        Un = self.project(U + alpha * step)
-                        pn, tn, Jn, Rn = self.energies(Un, mu)
-                        if np.isfinite(tn) and tn <= total:
-                            accepted = True
-                            break
-                        alpha *= 0.5
-                    self.alphas.append(alpha if accepted else 0.0)
-                    if not accepted:
-                        stage_converged = True
-                        break
-                else:
-                    Un = self.project(P)
-                    pn, tn, Jn, Rn = self.energies(Un, 0.0)
-                it += 1
-                rel = (total - tn) / max(abs(total), 1e-300)
-                U, J, R, paper, total = Un, Jn, Rn, pn, tn
-                energy.append(paper)
-                total_energy.append(total)
-                radius_hist.append(self.radius)
-                if callback is not None:
-                    callback(it, U, paper, total, self.radius)
-                if abs(rel) < tolerance:
-                    stage_converged = True
-                    break
-            # ---- radius step, then lower the barrier ----
-            radius_changed = False
-            if optimize_radius and it < max_iterations:
-                r_new = self.optimal_radius(U)
-                if abs(r_new - self.radius) > 1e-6 * self.radius:
-                    U = U * (r_new / self.radius)
-                    self.set_radius(r_new)
-                    radius_changed = True
-            if certified and mu > mu_end:
-                mu = max(mu * mu_decay, mu_end)
-                radius_changed = True
-            if radius_changed:
-                paper, total, J, R = self.energies(U, mu)
-                continue
-            converged = stage_converged
-            break
-        return ArapResult(U=U, radius=self.radius, iterations=it, energy=energy,
-                          total_energy=total_energy, radius_history=radius_hist,
-                          converged=converged, mode=mode,
+        energy, total_energy, radius_hist = [], [], []
+        state = None
+        for state in self.iterate(U0, **options):
+            energy.append(state["energy"])
+            total_energy.append(state["total_energy"])
+            radius_hist.append(state["radius"])
+            if callback is not None and state["iteration"] > 0:
+                callback(state["iteration"], state["U"], state["energy"],
+                         state["total_energy"], state["radius"])
+        return ArapResult(U=state["U"], radius=self.radius, iterations=state["iteration"],
+                          energy=energy, total_energy=total_energy, radius_history=radius_hist,
+                          converged=self.converged, mode=options.get("mode", "certified"),
                           seconds=time.perf_counter() - t_start,
                           factorizations=self.factorizations)

@@ -113,7 +113,8 @@ def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs):
     assert_valid_outward(V2, F2)
     assert len(V2) == 642 and [s["step"] for s in report.steps] == ["merge_duplicate_vertices"]
 
-    with pytest.raises(errors.MeshInputError, match=r"vertex 6 \(line 6\) has coordinates \[nan, nan, nan\], not finite"):
+    with pytest.raises(errors.MeshInputError,
+                       match=r"vertex 6 \(line 6\) has coordinates \[nan, nan, nan\], not finite"):
         load_mesh(bad_inputs["as_is"] / "reject_nan_vertex.obj")
     with pytest.raises(errors.MeshInputError,
                        match=r"face 1281 \(line 1923: 'f 1 2 692'\) refers to vertex 692, which does not "
