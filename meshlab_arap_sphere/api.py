@@ -72,7 +72,7 @@ def _noop(_message):
 
 
 def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_MAX_ITERATIONS,
-                tolerance=DEFAULT_TOLERANCE, unit_sphere=False, log=None):
+                tolerance=DEFAULT_TOLERANCE, unit_sphere=False, similarity=0.0, log=None):
     """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
 
     Parameters
@@ -93,6 +93,10 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         Relative energy change at which a stage stops.
     unit_sphere : bool
         Scale the result to radius 1 (default: the optimal radius).
+    similarity : float in [0, 1)
+        Weight of the as-similar-as-possible term blended into the energy
+        (ARAP/ASAP hybrid).  0 (default): the paper's energy.  About 0.5
+        lowers the angle distortion at a small cost in rigidity (see README).
     log : callable(str), optional
         Progress messages.
 
@@ -108,6 +112,8 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     CertificationError
         No certified map could be produced.
     """
+    if not 0.0 <= similarity < 1.0:
+        raise ValueError(f"similarity must be in [0, 1), got {similarity!r}")
     if init not in INIT_METHODS:
         raise ValueError(f"init must be one of {', '.join(INIT_METHODS)}, got {init!r}")
     log = log or _noop
@@ -133,7 +139,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
             log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
 
     result = solver.run(U0, mode=mode, max_iterations=max_iterations, tolerance=tolerance,
-                        callback=progress)
+                        similarity=similarity, callback=progress)
     timings["arap"] = time.perf_counter() - t
     log(f"ARAP ({mode}): {result.iterations} iterations, radius {result.radius:.6g} "
         f"({timings['arap']:.2f} s)")
@@ -146,7 +152,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
             "re-running the certified solver from the initial map")
         solver = ArapSphereSolver(V, F)
         result = solver.run(U0, mode="certified", max_iterations=max_iterations,
-                            tolerance=tolerance, callback=progress)
+                            tolerance=tolerance, similarity=similarity, callback=progress)
         U = result.U
         repair_info["fallback"] = "certified solver"
     elif repair_info["flipped_before"]:

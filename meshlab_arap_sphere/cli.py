@@ -93,6 +93,16 @@ def _positive_float(text):
     return value
 
 
+def _unit_interval(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return value
+
+
 def _same_path(a, b):
     """True if paths a and b name the same file (also through symlinks/hardlinks)."""
     if os.path.exists(a) and os.path.exists(b):
@@ -181,6 +191,12 @@ def _add_run_parser(subparsers):
                    help="maximum ARAP iterations (default: the pipeline's)")
     p.add_argument("--tolerance", type=_positive_float, metavar="T",
                    help="relative energy change at which ARAP stops (default: the pipeline's)")
+    p.add_argument("--similarity", type=_unit_interval, metavar="BETA",
+                   help="blend weight of the as-similar-as-possible term, 0 <= BETA < 1 "
+                        "(default 0: the paper's energy; ~0.5 lowers angle distortion)")
+    p.add_argument("--mode", choices=("certified", "paper"),
+                   help="certified (default): flip-free loop; paper: the paper's plain loop, "
+                        "then flip repair")
     p.add_argument("-v", "--verbose", action="store_true",
                    help="progress on stderr; traceback on internal errors")
     p.set_defaults(func=_cmd_run)
@@ -209,6 +225,10 @@ def _cmd_run(args, log):
         options["max_iterations"] = args.max_iterations
     if args.tolerance is not None:
         options["tolerance"] = args.tolerance
+    if args.similarity is not None:
+        options["similarity"] = args.similarity
+    if args.mode is not None:
+        options["mode"] = args.mode
     report = map_file(args.input, args.output, init=args.init, report_path=args.report,
                       cleaned_path=args.cleaned, unit_sphere=args.unit_sphere, log=log,
                       **options)

@@ -39,7 +39,7 @@ def _jsonable(value):
 
 def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_path=None,
              unit_sphere=False, max_iterations=DEFAULT_MAX_ITERATIONS,
-             tolerance=DEFAULT_TOLERANCE, mode="certified", log=None):
+             tolerance=DEFAULT_TOLERANCE, mode="certified", similarity=0.0, log=None):
     """Map the mesh in ``input_path`` onto a sphere and write ``output_path``.
 
     Parameters
@@ -50,7 +50,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         Sphere mesh: vertices on the sphere (centre origin, radius the optimal
         r in the input's units, or 1 with ``unit_sphere``), faces exactly those
         of the cleaned input, same vertex order.
-    init, unit_sphere, max_iterations, tolerance, mode
+    init, unit_sphere, max_iterations, tolerance, mode, similarity
         As in :func:`meshlab_arap_sphere.parametrize`.
     report_path : str, optional
         JSON report (input facts, cleaning steps, init, radius, iterations,
@@ -78,7 +78,8 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
               "output": os.path.abspath(output_path),
               "cleaned_output": os.path.abspath(cleaned_path) if cleaned_path else None,
               "options": {"init": init, "mode": mode, "unit_sphere": bool(unit_sphere),
-                          "max_iterations": int(max_iterations), "tolerance": float(tolerance)},
+                          "max_iterations": int(max_iterations), "tolerance": float(tolerance),
+                          "similarity": float(similarity)},
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
@@ -96,7 +97,8 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
 
     try:
         sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
-                             tolerance=tolerance, unit_sphere=unit_sphere, log=log)
+                             tolerance=tolerance, unit_sphere=unit_sphere,
+                             similarity=similarity, log=log)
     except CertificationError as exc:
         report["certificate"] = {"certified": False, "reasons": [str(exc)]}
         timings["total"] = time.perf_counter() - t_total
