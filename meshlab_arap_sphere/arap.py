@@ -284,21 +284,27 @@ class ArapSphereSolver:
         self.weights = None
         self._factor()
 
-    def _update_weights(self, w, threshold=2.0):
-        """Refactor only when the proxy weights changed by more than a factor
-        ``threshold`` somewhere (faces with w < threshold count as 1).
+    def _update_weights(self, w, threshold=2.0, min_age=3, force=False):
+        """Refactor K with new proxy weights only when it pays.
 
-        Any SPD proxy gives a descent direction (its targets carry the exact
-        gradient), so a slightly stale factorization only costs step quality,
-        while a refactorization costs ~40 back-substitutions.
+        Faces with w < threshold count as 1.  Any SPD proxy gives a descent
+        direction (the targets carry the exact gradient), so a stale
+        factorization costs step quality, not correctness: while faces
+        decompress their weights fall, the stale proxy is stiffer than needed
+        and the steps merely shorter.  So the factor is refreshed only when a
+        weight changed by more than ``threshold`` and the factor is at least
+        ``min_age`` iterations old, or when ``force`` (the last step had to
+        backtrack).
         """
+        self._factor_age += 1
         w = np.where(w < threshold, 1.0, w)
         if not np.any(w > 1.0):
             if self.weights is not None:
                 self._factor(None)
             return
         old = np.ones_like(w) if self.weights is None else self.weights
-        if np.max(np.abs(np.log(w / old))) > np.log(threshold):
+        if (np.max(np.abs(np.log(w / old))) > np.log(threshold)
+                and (force or self._factor_age >= min_age or self.weights is None)):
             self._factor(w)
 
     def _factor(self, weights=None):
@@ -311,6 +317,7 @@ class ArapSphereSolver:
         self._solver = SPDSolver(K, backend=self.backend)
         self.weights = weights
         self.factorizations += 1
+        self._factor_age = 0
 
     # -- energies ------------------------------------------------------------
     def jacobians(self, U, G=None):
@@ -502,11 +509,12 @@ class ArapSphereSolver:
         yield {"iteration": 0, "U": U, "energy": paper, "total_energy": total,
                "radius": self.radius, "mu": mu, "step": 0.0}
         it = 0
+        alpha = 1.0
         for _stage in range(max_stages):
             stage_converged = False
             while it < max_iterations:
                 if certified and reweight:
-                    self._update_weights(self.barrier_weights(J, mu))
+                    self._update_weights(self.barrier_weights(J, mu), force=alpha < 1.0)
                 P = self.global_step(J, R, mu, similarity)
                 alpha = 1.0
                 if certified:
