@@ -14,7 +14,14 @@ def __getattr__(name):
     if name == "ArapSphereSolver":
         from .arap import ArapSphereSolver
         return ArapSphereSolver
+    if name in ("MeshSet", "filter_list", "print_filter_parameter_list"):
+        from . import plugin
+        return getattr(plugin, name)
+    if name == "run_filter_script":
+        from .filterscript import run_filter_script
+        return run_filter_script
     raise AttributeError(f"module 'meshlab_arap_sphere' has no attribute {name!r}")
 
 
-__all__ = ["parametrize", "SphereMap", "ArapSphereSolver", "__version__"]
+__all__ = ["parametrize", "SphereMap", "ArapSphereSolver", "MeshSet", "filter_list",
+           "print_filter_parameter_list", "run_filter_script", "__version__"]

@@ -7,6 +7,7 @@ this function.
 """
 import dataclasses
 import time
+import warnings
 
 import numpy as np
 
@@ -51,6 +52,8 @@ class SphereMap:
         Whether the input faces were reversed (inward-facing input).
     timings : dict
         Seconds per stage.
+    warnings : list of str
+        "Works but suspicious" findings (also issued as Python warnings).
     """
 
     U: np.ndarray
@@ -65,6 +68,7 @@ class SphereMap:
     repair: dict
     reoriented: bool
     timings: dict
+    warnings: list = dataclasses.field(default_factory=list)
 
 
 def _noop(_message):
@@ -133,6 +137,9 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
 
     t = time.perf_counter()
     solver = ArapSphereSolver(V, F)
+    found = _large_triangle_warning(V, F, solver.r0)
+    for message in found:
+        warnings.warn(message, stacklevel=2)
 
     def progress(it, _U, paper, total, radius):
         if it % 25 == 0:
@@ -176,4 +183,25 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
                  "total_energy": list(map(float, result.total_energy)),
                  "radius": list(map(float, result.radius_history))},
         iterations=int(result.iterations), init=init_info, repair=repair_info,
-        reoriented=bool(reoriented), timings=timings)
+        reoriented=bool(reoriented), timings=timings, warnings=found)
+
+
+def _large_triangle_warning(V, F, r0, share_limit=0.05):
+    """A warning when much of the surface is in triangles too large for the sphere.
+
+    A triangle whose circumradius exceeds r0 / 2 cannot lie flat on the
+    sphere with little distortion (the paper's isometric placement needs
+    circumradius <= r); such meshes (long flat triangles on CAD ends) map with
+    high distortion and should be remeshed first.
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    lengths = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
+               * np.linalg.norm(a - c, axis=1))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    large = lengths / (4.0 * area) > 0.5 * r0
+    share = float(area[large].sum() / area.sum())
+    if share <= share_limit:
+        return []
+    return [f"{int(large.sum())} triangles ({100 * share:.0f}% of the area) have a circumradius "
+            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere, expect "
+            "high distortion; remesh the input finer for a better map"]

@@ -32,7 +32,6 @@ directions fixed: the energy cannot rise.
 """
 import dataclasses
 import time
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -419,7 +418,7 @@ class ArapSphereSolver:
         return self.radius * P / np.linalg.norm(P, axis=1)[:, None]
 
     # -- radius step (Sec. 6.2) -----------------------------------------------
-    def optimal_radius(self, U, bounds=(0.67, 1.5)):
+    def optimal_radius(self, U, bounds=(0.67, 1.5), limits=(0.5, 2.0)):
         """Radius that lowers the paper energy with the directions of U fixed.
 
         With the rotations R_t of the current map held fixed, the energy
@@ -439,7 +438,15 @@ class ArapSphereSolver:
             E = r * (D_t @ _inverse3(X)) - R
             return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
 
-        res = minimize_scalar(energy_at, bounds=(np.log(bounds[0]), np.log(bounds[1])),
+        # one step searches bounds x the current radius, and the radius never
+        # leaves limits x r0: on meshes whose triangles are as large as the
+        # sphere (no isometric placement exists) the energy can keep asking
+        # for a smaller sphere, which only crushes the map.
+        low = max(np.log(bounds[0]), np.log(limits[0] * self.r0 / self.radius))
+        high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
+        if high <= low:
+            return self.radius
+        res = minimize_scalar(energy_at, bounds=(low, high),
                               method="bounded", options={"xatol": 2e-4})
         if res.fun < energy_at(0.0):
             return float(self.radius * np.exp(res.x))

@@ -197,6 +197,14 @@ def _add_run_parser(subparsers):
     p.add_argument("--mode", choices=("certified", "paper"),
                    help="certified (default): flip-free loop; paper: the paper's plain loop, "
                         "then flip repair")
+    p.add_argument("--uv", metavar="UV.obj",
+                   help="also write the cleaned mesh as .obj with longitude/latitude wedge "
+                        "texture coordinates of the map")
+    p.add_argument("--texture", choices=("checker",),
+                   help="with --uv: write a checkerboard PNG referenced by the .obj's material")
+    p.add_argument("--plots", metavar="PREFIX",
+                   help="write PREFIX.energy.png (energy per iteration) and "
+                        "PREFIX.distortion.png (per-face distortion histogram); needs matplotlib")
     p.add_argument("-v", "--verbose", action="store_true",
                    help="progress on stderr; traceback on internal errors")
     p.set_defaults(func=_cmd_run)
@@ -218,6 +226,14 @@ def _cmd_run(args, log):
             if other is not None and _same_path(args.report, other):
                 raise PathError(f"--report would overwrite the mesh file {other}")
 
+    if args.texture is not None and args.uv is None:
+        raise PathError("--texture needs --uv")
+    if args.uv is not None:
+        _check_writable_target(args.uv, "uv mesh", args.input, (".obj",))
+    if args.plots is not None:
+        from meshlab_arap_sphere.render import _matplotlib
+        _matplotlib()                               # fail before mapping, not after
+
     from meshlab_arap_sphere.pipeline import map_file
 
     options = {}  # not given on the command line: let map_file use its own defaults
@@ -231,6 +247,7 @@ def _cmd_run(args, log):
         options["mode"] = args.mode
     report = map_file(args.input, args.output, init=args.init, report_path=args.report,
                       cleaned_path=args.cleaned, unit_sphere=args.unit_sphere, log=log,
+                      uv_path=args.uv, texture=args.texture, plots_prefix=args.plots,
                       **options)
     if not _get(report, "certificate", "certified", default=False):  # also numpy bools
         # map_file should raise CertificationError instead; never report success here.
@@ -252,7 +269,17 @@ def _cmd_run(args, log):
 # ``_cmd_<name>(args, log) -> int`` raises ArapSphereError (e.g. PathError) for bad
 # input and lets main() turn exceptions into exit codes.
 # --------------------------------------------------------------------------
-_SUBCOMMANDS = (_add_run_parser,)
+from meshlab_arap_sphere.batch import add_batch_parser as _add_batch_parser  # noqa: E402
+
+def _add_script_parser(subparsers):
+    from meshlab_arap_sphere.filterscript import add_script_parser  # stdlib-only at import
+    add_script_parser(subparsers)
+
+
+from meshlab_arap_sphere.remesh import add_remesh_parser as _add_remesh_parser  # noqa: E402  stdlib-only at import
+from meshlab_arap_sphere.render import add_render_parser as _add_render_parser  # noqa: E402  stdlib-only at import
+_SUBCOMMANDS = (_add_run_parser, _add_batch_parser, _add_script_parser, _add_remesh_parser,
+                _add_render_parser)
 
 
 def build_parser():
@@ -275,6 +302,12 @@ def main(argv=None):
     args = build_parser().parse_args(argv)  # exits 2 on usage errors, 0 on --help/--version
     verbose = getattr(args, "verbose", False)
     log = _make_log(verbose)
+    import warnings
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"warning: {_one_line(str(message))}", file=sys.stderr, flush=True)
+
+    warnings.showwarning = one_line_warning     # "works but suspicious": one line, no source
     try:
         return args.func(args, log)
     except KeyboardInterrupt:

@@ -77,3 +77,13 @@ class InitialMapError(ArapSphereError):
 
 class CertificationError(ArapSphereError):
     """The computed map could not be certified (flips, degenerate faces, degree != 1)."""
+
+
+class FilterScriptError(ArapSphereError, ValueError):
+    """A filter script or filter call is refused: unsafe or malformed XML, an
+    unknown filter or parameter, or a bad parameter value (the message names
+    the script line), or a step that failed while the script ran."""
+
+
+class BatchError(ArapSphereError):
+    """The batch as a whole cannot run (bad INDIR/OUTDIR, OUTDIR locked, missing extra)."""

@@ -27,7 +27,6 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from .errors import InitialMapError
 from .linsolve import SPDSolver as _SPDSolver

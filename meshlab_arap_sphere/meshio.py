@@ -33,6 +33,7 @@ pymeshlab quirks handled here
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import tempfile
@@ -353,6 +354,40 @@ def _save_with_pymeshlab(ms, target: str, flags: dict) -> None:
             raise
 
 
+@contextlib.contextmanager
+def atomic_output(path, suffix=None):
+    """Context manager yielding a temporary path beside ``path``; on success the
+    file gets the usual permissions (0666 less the umask; mkstemp makes 0600) and
+    is renamed onto ``path`` in one step, on any failure it is removed.
+
+    Parameters
+    ----------
+    path : str
+        Final file name.
+    suffix : str, optional
+        Suffix of the temporary name (writers that pick the format by extension
+        need the real one); default ``.tmp``.
+    """
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".",
+                                   suffix=suffix or ".tmp")
+    except OSError as exc:
+        raise ArapSphereError(f"{path}: cannot write ({exc.strerror})") from None
+    os.close(fd)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
 def save_mesh(path, V, F, *, vertex_quality=None, face_quality=None) -> None:
     """Write a triangle mesh atomically (temporary file + ``os.replace``).
 
@@ -412,25 +447,20 @@ def save_mesh(path, V, F, *, vertex_quality=None, face_quality=None) -> None:
         save_polygonal=False,
     )
 
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".", suffix=ext)
-    os.close(fd)
     ms = pymeshlab.MeshSet()
     try:
-        try:
-            ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F, **mesh_kwargs), "mesh")
-            with _KeepCwd():
-                _save_with_pymeshlab(ms, tmp, flags)
-        except Exception as exc:
-            with _KeepCwd():
-                reset_after_failure(ms)
-            raise MeshInputError(f"{os.path.basename(path)}: pymeshlab could not write it ({_short(exc)})") from None
-        if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
-            raise MeshInputError(f"{os.path.basename(path)}: pymeshlab wrote nothing")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        with atomic_output(path, suffix=ext) as tmp:
+            try:
+                ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F, **mesh_kwargs), "mesh")
+                with _KeepCwd():
+                    _save_with_pymeshlab(ms, tmp, flags)
+            except Exception as exc:
+                with _KeepCwd():
+                    reset_after_failure(ms)
+                raise MeshInputError(f"{os.path.basename(path)}: pymeshlab could not write it "
+                                     f"({_short(exc)})") from None
+            if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
+                raise MeshInputError(f"{os.path.basename(path)}: pymeshlab wrote nothing")
     finally:
         ms.clear()
 
@@ -443,21 +473,11 @@ def atomic_write_text(path, text: str, encoding: str = "utf-8") -> None:
     ArapSphereError
         The directory does not exist or is not writable; no partial file is left.
     """
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
     try:
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+        with atomic_output(path) as tmp:
+            with open(tmp, "w", encoding=encoding) as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
     except OSError as exc:
         raise ArapSphereError(f"{path}: cannot write ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding=encoding) as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError):
-            raise ArapSphereError(f"{path}: cannot write ({exc.strerror})") from None
-        raise

@@ -39,7 +39,8 @@ def _jsonable(value):
 
 def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_path=None,
              unit_sphere=False, max_iterations=DEFAULT_MAX_ITERATIONS,
-             tolerance=DEFAULT_TOLERANCE, mode="certified", similarity=0.0, log=None):
+             tolerance=DEFAULT_TOLERANCE, mode="certified", similarity=0.0, uv_path=None,
+             texture=None, plots_prefix=None, log=None):
     """Map the mesh in ``input_path`` onto a sphere and write ``output_path``.
 
     Parameters
@@ -58,6 +59,12 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         map cannot be certified (then OUTPUT is not written).
     cleaned_path : str, optional
         The cleaned mesh that OUTPUT corresponds to.
+    uv_path : str, optional
+        An .obj of the cleaned mesh with longitude/latitude wedge texture
+        coordinates of the map; ``texture='checker'`` adds a checkerboard PNG
+        and its material.
+    plots_prefix : str, optional
+        Write ``<prefix>.energy.png`` and ``<prefix>.distortion.png``.
     log : callable(str), optional
 
     Returns
@@ -116,6 +123,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         energy_history=sphere.history["energy"],
         total_energy_history=sphere.history["total_energy"],
         radius_history=sphere.history["radius"], repair=sphere.repair,
+        warnings=sphere.warnings,
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},
     )
@@ -131,6 +139,14 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         if cleaned_path:
             save_mesh(cleaned_path, V, sphere.F)
             written.append(cleaned_path)
+        if uv_path:
+            from .texture import write_uv_obj
+            written.extend(write_uv_obj(uv_path, V, sphere.F, sphere.U, texture=texture,
+                                        return_info=True)["files"])
+        if plots_prefix:
+            from .render import write_plots
+            written.extend(write_plots(plots_prefix, V, sphere.F, sphere.U,
+                                       sphere.history["energy"]))
         timings["save"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_total
         report["timings"] = timings

@@ -7,7 +7,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import CLEAN, LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
+from conftest import LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
 from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.cleaning import clean_mesh
 from meshlab_arap_sphere.meshio import atomic_write_text, load_mesh, save_mesh

@@ -223,7 +223,8 @@ def test_run_calls_map_file_with_the_contract(fake_pipeline, tmp_path, capsys):
     assert callable(log)
     assert kwargs == {"init": "tutte", "report_path": str(tmp_path / "r.json"),
                       "cleaned_path": str(tmp_path / "c.ply"), "unit_sphere": True,
-                      "max_iterations": 50, "tolerance": 1e-6}
+                      "max_iterations": 50, "tolerance": 1e-6,
+                      "uv_path": None, "texture": None, "plots_prefix": None}
     captured = capsys.readouterr()
     assert captured.err == ""  # no -v: the log callable is silent
     assert captured.out == ("fish.obj: 945 vertices, radius 0.5329, D_rigidity 0.1234, "
@@ -236,7 +237,8 @@ def test_run_defaults(fake_pipeline, tmp_path, capsys):
     kwargs.pop("log")
     # iteration limits not given: map_file's own defaults apply
     assert kwargs == {"init": "auto", "report_path": None, "cleaned_path": None,
-                      "unit_sphere": False}
+                      "unit_sphere": False, "uv_path": None, "texture": None,
+                      "plots_prefix": None}
     captured = capsys.readouterr()
     assert "stand-in progress line" in captured.err  # -v: progress on stderr
     assert len(captured.out.splitlines()) == 1

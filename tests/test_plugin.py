@@ -1,0 +1,206 @@
+"""meshlab_arap_sphere.MeshSet: native filters unchanged, our filters, layers, attributes, scripts."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pymeshlab = pytest.importorskip("pymeshlab")
+
+from conftest import TOOLS, icosphere, shared_mesh  # noqa: E402
+
+from meshlab_arap_sphere import MeshSet, filter_list, print_filter_parameter_list  # noqa: E402
+from meshlab_arap_sphere.errors import FilterScriptError  # noqa: E402
+from meshlab_arap_sphere.plugin import SPHERE_ATTRIBUTE, read_ply_vertex_attributes  # noqa: E402
+
+FISH = "fish_low_resolution.obj"
+
+
+def _arrays(mesh):
+    mesh.compact()
+    return np.array(mesh.vertex_matrix()), np.array(mesh.face_matrix())
+
+
+@pytest.fixture(scope="module")
+def fish_mapped():
+    ms = MeshSet()
+    ms.load_new_mesh(str(shared_mesh(FISH)))
+    result = ms.generate_spherical_parametrization_arap()
+    return ms, result
+
+
+def test_is_a_pymeshlab_meshset_and_lists_our_filters():
+    ms = MeshSet()
+    assert isinstance(ms, pymeshlab.MeshSet)
+    names = filter_list()
+    assert "generate_spherical_parametrization_arap" in names
+    assert {"meshing_clean_for_spherical_parametrization", "compute_spherical_initial_map",
+            "compute_spherical_parametrization_arap", "apply_spherical_flip_repair"} <= set(names)
+    assert not set(names) & set(pymeshlab.filter_list())
+    for name in names:
+        assert callable(getattr(ms, name))
+
+
+def test_print_filter_parameter_list(capsys):
+    print_filter_parameter_list("generate_spherical_parametrization_arap")
+    out = capsys.readouterr().out
+    assert "max_iterations : int = 300" in out
+    assert "radius : PercentageValue = PureValue(0)" in out
+    with pytest.raises(FilterScriptError):
+        print_filter_parameter_list("no_such_filter")
+
+
+def test_native_filters_unchanged_through_subclass():
+    ms, ref = MeshSet(), pymeshlab.MeshSet()
+    for m in (ms, ref):
+        m.create_sphere(subdiv=3)
+        m.meshing_remove_duplicate_vertices()
+        m.meshing_decimation_quadric_edge_collapse(targetfacenum=300)
+    topo = ms.get_topological_measures()
+    assert isinstance(topo, dict) and topo["genus"] == 0 and topo["boundary_edges"] == 0
+    assert topo == ref.get_topological_measures()
+    V, F = _arrays(ms.current_mesh())
+    V0, F0 = _arrays(ref.current_mesh())
+    assert len(F) <= 300 and np.array_equal(F, F0) and np.array_equal(V, V0)
+    with pytest.raises(pymeshlab.PyMeshLabException):
+        ms.meshing_merge_close_vertices(threshold=0.1)      # bare float refused, as in pymeshlab
+
+
+def test_apply_filter_and_method_forms_identical():
+    V, F = icosphere(2)
+    V = V * np.array([1.0, 0.7, 0.5])
+    out = []
+    for form in ("method", "apply"):
+        ms = MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(V, F), "ico")
+        kw = dict(init="tutte", max_iterations=30, texcoords=False)
+        r = ms.generate_spherical_parametrization_arap(**kw) if form == "method" else \
+            ms.apply_filter("generate_spherical_parametrization_arap", **kw)
+        out.append((r, _arrays(ms.current_mesh())))
+    (r1, (U1, F1)), (r2, (U2, F2)) = out
+    assert r1 == r2 and np.array_equal(U1, U2) and np.array_equal(F1, F2)
+
+
+def test_bad_parameters_refused():
+    ms = MeshSet()
+    ms.create_sphere(subdiv=1)
+    with pytest.raises(FilterScriptError, match="unknown parameter"):
+        ms.generate_spherical_parametrization_arap(iterations=3)
+    with pytest.raises(FilterScriptError, match="PercentageValue"):
+        ms.generate_spherical_parametrization_arap(radius=2.0)
+    with pytest.raises(FilterScriptError, match="one of"):
+        ms.compute_spherical_initial_map(method="spectral")
+    with pytest.raises(FilterScriptError, match="compute_spherical_initial_map first"):
+        ms.compute_spherical_parametrization_arap()     # needs compute_spherical_initial_map first
+
+
+def test_generate_two_layers_certified_and_sphere_eval(fish_mapped, tmp_path):
+    ms, result = fish_mapped
+    assert ms.mesh_number() == 2
+    assert result["certified"] and result["flipped"] == 0 and abs(result["degree"] - 1) < 1e-9
+    assert result["iterations"] >= 1 and result["radius"] > 0
+    source_id, sphere_id = ms.sphere_layers()
+    V, F = _arrays(ms.mesh(source_id))
+    U, G = _arrays(ms.mesh(sphere_id))
+    V_in, F_in = pymeshlab_load(shared_mesh(FISH))
+    assert np.array_equal(V, V_in) and np.array_equal(F, G)
+    r = np.linalg.norm(U, axis=1)
+    assert np.ptp(r) / r.mean() < 1e-9
+    assert np.array_equal(ms.mesh(source_id).vertex_custom_point_attribute_matrix(SPHERE_ATTRIBUTE), U)
+    q = ms.mesh(sphere_id).face_scalar_array()
+    assert len(q) == len(F) and np.all(q >= 0) and q.max() > 0
+    assert ms.mesh(sphere_id).has_wedge_tex_coord()
+    ms.set_current_mesh(source_id)
+    ms.save_current_mesh(str(tmp_path / "mesh.ply"), save_wedge_texcoord=False)
+    ms.set_current_mesh(sphere_id)
+    ms.save_current_mesh(str(tmp_path / "sphere.ply"), save_wedge_texcoord=False)
+    proc = subprocess.run([sys.executable, str(TOOLS / "sphere_eval.py"), str(tmp_path / "mesh.ply"),
+                           str(tmp_path / "sphere.ply"), "--json"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    ev = json.loads(proc.stdout)
+    assert ev["flipped"] == 0 and ev["degenerate"] == 0 and abs(ev["degree"] - 1) < 1e-6
+
+
+def pymeshlab_load(path):
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(path))
+    return _arrays(ms.current_mesh())     # copy while ms is alive (meshes are references)
+
+
+def test_sphere_attribute_survives_ply_round_trip(fish_mapped, tmp_path):
+    ms, _ = fish_mapped
+    source_id, sphere_id = ms.sphere_layers()
+    ms.set_current_mesh(source_id)
+    path = tmp_path / "with_attr.ply"
+    ms.save_current_mesh(str(path), binary=True, **{f"__ca_vp__{SPHERE_ATTRIBUTE}": True})
+    back = read_ply_vertex_attributes(path)
+    U = ms.mesh(sphere_id).vertex_matrix()
+    assert back[SPHERE_ATTRIBUTE].shape == U.shape
+    assert np.array_equal(back[SPHERE_ATTRIBUTE], U)          # binary double: bit exact
+    assert np.array_equal(np.c_[back["x"], back["y"], back["z"]], ms.mesh(source_id).vertex_matrix())
+
+
+def test_stepwise_filters_certified():
+    ms = MeshSet()
+    ms.load_new_mesh(str(shared_mesh("cow.obj", "dirty")))
+    r = ms.meshing_clean_for_spherical_parametrization()
+    assert r["changed"] and ms.get_topological_measures()["genus"] == 0
+    assert ms.compute_spherical_initial_map(method="tutte")["method"] == "tutte"
+    arap = ms.compute_spherical_parametrization_arap(max_iterations=20)
+    assert arap["iterations"] >= 1
+    rep = ms.apply_spherical_flip_repair()
+    assert rep["flipped_after"] == 0 and rep["certified"]
+    assert ms.mesh_number() == 1
+
+
+def test_saved_script_replays_to_same_sphere(tmp_path):
+    from meshlab_arap_sphere.filterscript import run_filter_script
+
+    path = str(shared_mesh(FISH))
+    ms = MeshSet()
+    ms.load_new_mesh(path)
+    ms.meshing_remove_unreferenced_vertices()
+    ms.generate_spherical_parametrization_arap(max_iterations=40)
+    ms.get_topological_measures()
+    script = tmp_path / "session.mlx"
+    ms.save_filter_script(str(script))
+    text = script.read_text()
+    assert text.count("<pyfilter") == 1 and "Remove Unreferenced Vertices" in text
+    assert "Delete Current Mesh" not in text                  # our layer bookkeeping is not recorded
+    replay = MeshSet()
+    replay.load_new_mesh(path)
+    run_filter_script(str(script), replay)
+    assert replay.mesh_number() == 2
+    assert np.array_equal(replay.current_mesh().vertex_matrix(), ms.mesh(ms.sphere_layers()[1]).vertex_matrix())
+    # MeshLab's own loader skips <pyfilter> and runs the native steps
+    native = pymeshlab.MeshSet()
+    native.load_new_mesh(path)
+    native.load_filter_script(str(script))
+    native.apply_filter_script()
+    assert native.mesh_number() == 1
+
+
+def _doc_blocks():
+    import re
+
+    from conftest import REPO
+    readme = (REPO / "README.md").read_text(encoding="utf-8") if (REPO / "README.md").exists() else ""
+    text = ""
+    for title in ("## Use from pymeshlab", "## Filter scripts"):
+        if title in readme:
+            text += readme.split(title, 1)[1].split("\n## ", 1)[0]
+    if "```python" not in text:
+        text = (REPO / "docs" / "pymeshlab.md").read_text(encoding="utf-8")
+    return re.findall(r"```python\n(.*?)```", text, re.S)
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_doc_examples_run(index, tmp_path, monkeypatch):
+    from conftest import SHARED
+    shared_mesh(FISH)
+    monkeypatch.setenv("ARAP_SPHERE_SHARED", str(SHARED))
+    monkeypatch.chdir(tmp_path)
+    blocks = _doc_blocks()
+    assert len(blocks) >= 2
+    exec(compile(blocks[index], f"doc block {index}", "exec"), {})
