@@ -37,7 +37,8 @@ setup(
         "cholespy>=2.0",
     ],
     extras_require={
-        "test": ["pytest>=7"],
+        # the test extra pulls in the optional features too, so CI exercises them
+        "test": ["pytest>=7", "matplotlib", "dask[distributed]"],
         "dask": ["dask[distributed]"],
         "plots": ["matplotlib"],
     },

@@ -8,7 +8,7 @@ Usage::
                       [--init ...] [--unit-sphere] [--max-iterations N] [--tolerance T]
                       [--similarity BETA] [--mode certified|paper] [-v]
 
-Behaviour (see docs/batch.md for the user-facing description)
+Behaviour (see the README "Batch" section for the user-facing description)
 -------------------------------------------------------------
 * INDIR is walked recursively; files whose extension is in
   :data:`MESH_EXTENSIONS` (or that match ``--pattern``) are inputs.  OUTDIR

@@ -549,6 +549,46 @@ def cmd_script(args, log):
         if target is not None and os.path.exists(script) and _same_path(target, script):
             raise PathError(f"{target} is the script file; refusing to overwrite it")
 
+    report = run_script_file(script, args.input, args.output, report_path=args.report,
+                             cleaned_path=args.cleaned, log=log)
+    cert = report.get("certificate") or {}
+    summary = f"{os.path.basename(args.input)}: {report['vertices']} vertices"
+    if cert:
+        summary += f", {cert.get('flipped')} flips, certified"
+    print(summary + f" (script {os.path.basename(script)})", flush=True)
+    return 0
+
+
+def run_script_file(script, input_path, output_path, *, report_path=None, cleaned_path=None,
+                    log=None):
+    """Run a .mlx script on a mesh file and write the current layer.
+
+    Parameters
+    ----------
+    script : str
+        The .mlx file (validated completely before anything runs).
+    input_path, output_path : str
+    report_path : str, optional
+        JSON report: per-step results, certificate, vertices, faces.
+    cleaned_path : str, optional
+        The sphere's source layer (same faces and vertex order as OUTPUT);
+        needs a script that maps a sphere.
+    log : callable(str), optional
+
+    Returns
+    -------
+    dict
+        The report (``certificate`` is None when the script maps no sphere;
+        ``mesh_changed_by_cleaning`` tells whether the source layer differs
+        from the input).
+
+    Raises
+    ------
+    FilterScriptError, ArapSphereError, CertificationError
+        Nothing is written then.
+    """
+    log = log or (lambda _message: None)
+    from .cli import PathError
     steps = parse_filter_script(script)            # validates everything before any work
     log(f"{os.path.basename(script)}: {len(steps)} steps validated")
 
@@ -560,9 +600,9 @@ def cmd_script(args, log):
     from .pipeline import _jsonable
     from .plugin import MeshSet
 
-    V, F = load_mesh(args.input)
+    V, F = load_mesh(input_path)
     ms = MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F), os.path.splitext(os.path.basename(args.input))[0])
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F), os.path.splitext(os.path.basename(input_path))[0])
     results = run_parsed_script(ms, steps, log=log)
 
     def arrays(mesh_id):
@@ -573,7 +613,7 @@ def cmd_script(args, log):
                 np.array(mesh.face_scalar_array(), dtype=np.float64) if mesh.has_face_scalar() else None)
 
     layers = ms.sphere_layers()
-    if args.cleaned is not None and layers is None:
+    if cleaned_path is not None and layers is None:
         raise PathError("--cleaned needs a script that maps a sphere (generate_spherical_parametrization_arap)")
     U, G, quality = arrays(ms.current_mesh_id())
     certificate = None
@@ -582,22 +622,26 @@ def cmd_script(args, log):
         if not certificate.certified:
             from .errors import CertificationError
             raise CertificationError("the sphere map is not certified: " + "; ".join(certificate.reasons))
+    changed = True
+    if layers is not None:
+        Vs, Fs, qs = arrays(layers[0])
+        changed = not (Vs.shape == V.shape and np.array_equal(Fs, F) and np.array_equal(Vs, V))
+    report = {"script": os.path.abspath(script), "input": os.path.abspath(input_path),
+              "output": os.path.abspath(output_path),
+              "steps": [{"line": s.line, "kind": s.kind, "name": s.name, "result": r}
+                        for s, r in zip(steps, results)],
+              "certificate": certificate.as_dict() if certificate else None,
+              "mesh_changed_by_cleaning": bool(changed),
+              "vertices": int(len(U)), "faces": int(len(G))}
     written = []
     try:
-        save_mesh(args.output, U, G, face_quality=quality)
-        written.append(args.output)
-        if args.cleaned is not None:
-            Vs, Fs, qs = arrays(layers[0])
-            save_mesh(args.cleaned, Vs, Fs, face_quality=qs)
-            written.append(args.cleaned)
-        if args.report is not None:
-            report = {"script": os.path.abspath(script), "input": os.path.abspath(args.input),
-                      "output": os.path.abspath(args.output),
-                      "steps": [{"line": s.line, "kind": s.kind, "name": s.name, "result": r}
-                                for s, r in zip(steps, results)],
-                      "certificate": certificate.as_dict() if certificate else None,
-                      "vertices": int(len(U)), "faces": int(len(G))}
-            atomic_write_text(args.report, json.dumps(_jsonable(report), indent=1))
+        save_mesh(output_path, U, G, face_quality=quality)
+        written.append(output_path)
+        if cleaned_path is not None:
+            save_mesh(cleaned_path, Vs, Fs, face_quality=qs)
+            written.append(cleaned_path)
+        if report_path is not None:
+            atomic_write_text(report_path, json.dumps(_jsonable(report), indent=1))
     except BaseException:
         for path in written:
             try:
@@ -605,8 +649,4 @@ def cmd_script(args, log):
             except OSError:
                 pass
         raise
-    summary = f"{os.path.basename(args.input)}: {len(steps)} steps, {len(U)} vertices"
-    if certificate is not None:
-        summary += f", {certificate.flipped} flips, certified"
-    print(summary, flush=True)
-    return 0
+    return _jsonable(report)
