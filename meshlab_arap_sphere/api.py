@@ -54,6 +54,8 @@ class SphereMap:
         Seconds per stage.
     warnings : list of str
         "Works but suspicious" findings (also issued as Python warnings).
+    mesh_facts : dict
+        What validation measured (Euler characteristic, genus, signed volume, ...).
     """
 
     U: np.ndarray
@@ -69,6 +71,7 @@ class SphereMap:
     reoriented: bool
     timings: dict
     warnings: list = dataclasses.field(default_factory=list)
+    mesh_facts: dict = dataclasses.field(default_factory=dict)
 
 
 def _noop(_message):
@@ -183,7 +186,8 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
                  "total_energy": list(map(float, result.total_energy)),
                  "radius": list(map(float, result.radius_history))},
         iterations=int(result.iterations), init=init_info, repair=repair_info,
-        reoriented=bool(reoriented), timings=timings, warnings=found)
+        reoriented=bool(reoriented), timings=timings, warnings=found,
+        mesh_facts=facts.as_dict())
 
 
 def _large_triangle_warning(V, F, r0, share_limit=0.05):

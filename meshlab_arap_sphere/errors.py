@@ -87,3 +87,11 @@ class FilterScriptError(ArapSphereError, ValueError):
 
 class BatchError(ArapSphereError):
     """The batch as a whole cannot run (bad INDIR/OUTDIR, OUTDIR locked, missing extra)."""
+
+
+class SphereMismatchError(MeshInputError):
+    """A sphere mesh given for reuse is not a map of the (cleaned) input."""
+
+
+class MissingDependencyError(ArapSphereError):
+    """An optional dependency (e.g. matplotlib for pictures) is not installed."""

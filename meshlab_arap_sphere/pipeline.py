@@ -123,7 +123,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         energy_history=sphere.history["energy"],
         total_energy_history=sphere.history["total_energy"],
         radius_history=sphere.history["radius"], repair=sphere.repair,
-        warnings=sphere.warnings,
+        warnings=sphere.warnings, mesh_facts=sphere.mesh_facts,
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},
     )

@@ -26,6 +26,11 @@ Filters (``verb_target_method`` like pymeshlab's)
     Local repair of flipped faces of the current layer's sphere map.
 ``generate_spherical_parametrization_arap``
     The whole chain; adds a new layer holding the certified sphere.
+``generate_resampled_icosphere_through_sphere``
+    Icosphere pulled back onto the current mesh through its certified sphere
+    (the ``sphere_position`` attribute, or the current layer being the sphere
+    layer; else a map is computed first); adds a new layer, returns sizes and
+    the two-sided Hausdorff RMS/max as fractions of the bbox diagonal.
 
 Per-vertex data and .ply
 ------------------------
@@ -35,8 +40,9 @@ attributes to *binary* .ply (``save_current_mesh(path,
 **{'__ca_vp__sphere_position': True})``) but does not read them back;
 :func:`read_ply_vertex_attributes` is the reader.  The per-face rigidity
 distortion is the face quality of both layers, and ``texcoords=True`` adds
-per-wedge longitude/latitude texture coordinates (u = longitude / 2 pi,
-v = latitude / pi + 1/2, seams handled per face).
+per-wedge longitude/latitude texture coordinates
+(:func:`meshlab_arap_sphere.texture.sphere_wedge_uv`: seam and poles handled
+per face).
 """
 from __future__ import annotations
 
@@ -50,6 +56,7 @@ import numpy as np
 import pymeshlab
 
 from .errors import ArapSphereError, FilterScriptError, InvalidMeshError
+from .texture import sphere_wedge_uv
 
 __all__ = ["MeshSet", "filter_list", "print_filter_parameter_list", "read_ply_vertex_attributes",
            "SPHERE_ATTRIBUTE", "INITIAL_MAP_ATTRIBUTE", "FILTERS"]
@@ -270,30 +277,6 @@ def _set_point_attribute(ms, name, values):
     return mesh
 
 
-def spherical_texcoords(U, F):
-    """Per-wedge longitude/latitude texture coordinates of a sphere map.
-
-    Parameters
-    ----------
-    U : (n, 3) float64 sphere positions (centre at the origin).
-    F : (m, 3) int64 faces.
-
-    Returns
-    -------
-    (3 m, 2) float64
-        Face-major wedge coordinates: u = longitude / 2 pi in [0, 1) (faces
-        crossing the -180 degree meridian get u > 1 on their western
-        corners so no face spans the texture), v = latitude / pi + 1/2.
-    """
-    P = U / np.linalg.norm(U, axis=1)[:, None]
-    lon = (np.arctan2(P[:, 1], P[:, 0]) / (2 * np.pi)) % 1.0
-    lat = np.arcsin(np.clip(P[:, 2], -1.0, 1.0)) / np.pi + 0.5
-    u = lon[F]
-    wraps = (u.max(axis=1) - u.min(axis=1)) > 0.5
-    u = np.where(wraps[:, None] & (u < 0.5), u + 1.0, u)
-    return np.stack([u.reshape(-1), lat[F].reshape(-1)], axis=1)
-
-
 def _scale_for(ms_mesh_bbox_diag, radius_param):
     """Target radius from a length parameter (0 = keep the optimal radius)."""
     value = radius_param.value()
@@ -452,7 +435,7 @@ def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, tex
     quality = np.nan_to_num(per_face_rigidity(V, F_map, U), nan=0.0)
     extra = {"f_scalar_array": quality}
     if texcoords:
-        extra["w_tex_coords_matrix"] = spherical_texcoords(U, F_map)
+        extra["w_tex_coords_matrix"] = sphere_wedge_uv(U, F_map).reshape(-1, 2)
     source = _replace_current(ms, V, F_map, **extra)
     source.add_vertex_custom_point_attribute(np.ascontiguousarray(U), SPHERE_ATTRIBUTE)
     sphere_mesh = pymeshlab.Mesh(vertex_matrix=U, face_matrix=F_map, **extra)
@@ -460,6 +443,73 @@ def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, tex
     ms._last_sphere = {"sphere_id": ms.current_mesh_id(), "source_id": source.id()}
     return _summary(sphere, out_radius) | {"source_layer": int(source.id()),
                                            "sphere_layer": int(ms.current_mesh_id())}
+
+
+def _sphere_of_current(ms):
+    """(V, F, U, where, surface label) of the current layer's certified sphere map, or None.
+
+    ``where`` is 'attribute' (the layer carries ``sphere_position``) or
+    'sphere layer' (the layer is the sphere made by the last
+    generate_spherical_parametrization_arap; the surface is its source layer).
+    """
+    from .metrics import certify
+
+    V, F = _current_arrays(ms)
+    mesh = ms.current_mesh()
+    candidates = []
+    U = _vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
+    if U is not None and len(U) == len(V):
+        candidates.append((V, F, U, "attribute", mesh.label()))
+    last = ms._last_sphere
+    if last is not None and last["sphere_id"] == ms.current_mesh_id():
+        try:
+            source = ms.mesh(last["source_id"])
+        except Exception:  # noqa: BLE001 - the source layer was deleted
+            source = None
+        if source is not None and source.vertex_number() == len(V):
+            if not source.is_compact():
+                source.compact()
+            V_src = np.array(source.vertex_matrix(), dtype=np.float64)
+            F_src = np.array(source.face_matrix(), dtype=np.int64)
+            if np.array_equal(F_src, F):
+                candidates.append((V_src, F, V, "sphere layer", source.label()))
+    for V_s, F_s, U_s, where, label in candidates:
+        if certify(U_s, F_s, radius_tol=1e-6).certified:
+            return V_s, F_s, U_s, where, label
+    return None
+
+
+@_register("generate_resampled_icosphere_through_sphere",
+           "remesh the current mesh onto icosphere connectivity through its certified sphere map "
+           "(its own, or computed first) as a NEW layer: closed, manifold, genus 0",
+           [Param("level", "int", 6, "icosphere level: 10*4^level+2 vertices (6: 40962)",
+                  minimum=0, maximum=9),
+            Param("vertices", "int", 0,
+                  "if > 0: the smallest level with at least this many vertices (overrides level)",
+                  minimum=0),
+            Param("layer_name", "str", "", "label of the new layer (default: '<label>_remeshed')")])
+def _remesh(ms, level, vertices, layer_name):
+    from .remesh import hausdorff_report, icosphere_level_for, resample_through_sphere
+
+    found = _sphere_of_current(ms)
+    if found is None:
+        from .api import parametrize
+
+        V, F = _current_arrays(ms)
+        sphere = parametrize(V, F)
+        V, F, U, where, label = V, sphere.F, sphere.U, "computed", ms.current_mesh().label()
+    else:
+        V, F, U, where, label = found
+    if vertices > 0:
+        level = icosphere_level_for(vertices)
+    V_new, F_new, info = resample_through_sphere(V, F, U, level, return_info=True)
+    hd = hausdorff_report(V, F, V_new, F_new)
+    pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=V_new, face_matrix=F_new),
+                               layer_name or f"{label}_remeshed")
+    return {"level": int(level), "vertices": int(len(V_new)), "faces": int(len(F_new)),
+            "hausdorff_rms": float(hd["rms_rel"]), "hausdorff_max": float(hd["max_rel"]),
+            "sphere": where, "located_by_fallback": int(info["fallback"]),
+            "remeshed_layer": int(ms.current_mesh_id())}
 
 
 # --------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import json
 import os
 import time
 
-from .errors import CertificationError, MeshInputError
+from .errors import CertificationError, SphereMismatchError
 
 __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
            "resample_through_sphere", "hausdorff_report", "remesh_file",
@@ -32,10 +32,6 @@ __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
 DEFAULT_LEVEL = 6
 #: largest accepted level (10 * 4**9 + 2 = 2.6 M vertices).
 MAX_LEVEL = 9
-
-
-class SphereMismatchError(MeshInputError):
-    """The sphere mesh given with ``--sphere`` is not a map of the (cleaned) input."""
 
 
 # --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 
-from .errors import ArapSphereError, MeshInputError
+from .errors import MeshInputError, MissingDependencyError
 
 __all__ = ["render_map", "render_panels", "write_plots", "decimate_for_display",
            "MissingDependencyError", "add_render_parser", "cmd_render"]
@@ -31,10 +31,6 @@ DEFAULT_MAX_FACES = 30000
 DEFAULT_SIZE = (1600, 800)
 #: default viewing direction (azimuth about +y, elevation), degrees; y is up.
 DEFAULT_VIEW = (-30.0, 20.0)
-
-
-class MissingDependencyError(ArapSphereError):
-    """An optional dependency (matplotlib) is not installed."""
 
 
 def _matplotlib():

@@ -5,7 +5,7 @@ usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out D
        [--init conformal] [--max-iterations N] [--json results.json]
 
 For every mesh: vertices, seconds per stage (load, clean, init, ARAP, repair,
-certify, save, total), iterations, the three measures (area-matched, as
+save, total), peak memory of the process, iterations, the three measures (area-matched, as
 ../shared/tools/sphere_eval.py prints them), collapse share, flips, and the
 limits from the core issue next to the paper's Table 2/3 values where it has
 the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
@@ -46,7 +46,7 @@ LIMITS = {
 }
 
 
-def run_one(path, out_dir, init, max_iterations, checker):
+def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0):
     from meshlab_arap_sphere.errors import ArapSphereError
     from meshlab_arap_sphere.pipeline import map_file
 
@@ -57,11 +57,14 @@ def run_one(path, out_dir, init, max_iterations, checker):
     row = {"mesh": name}
     try:
         report = map_file(path, sphere, init=init, cleaned_path=cleaned,
-                          max_iterations=max_iterations)
+                          max_iterations=max_iterations, similarity=similarity)
     except ArapSphereError as exc:
         row["error"] = str(exc)
         return row
-    row.update(vertices=report["vertices"], iterations=report["iterations"],
+    import resource
+
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # kB on Linux
+    row.update(vertices=report["vertices"], iterations=report["iterations"], peak_mb=peak_mb,
                timings=report["timings"], metrics=report["metrics"],
                certificate=report["certificate"], init=report["init"]["used"],
                radius=report["radius"])
@@ -80,7 +83,7 @@ def fmt(x, spec=".4f"):
 
 
 def table(rows):
-    head = ("| mesh | V | load | clean | init | ARAP | repair | save | total s | it | "
+    head = ("| mesh | V | load | clean | init | ARAP | repair | save | total s | peak MB | it | "
             "D_area | D_angle (≤) | D_rigidity (≤) | checker D_rig | collapse | flips | degree | paper s |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
@@ -93,7 +96,8 @@ def table(rows):
         lines.append(
             f"| {r['mesh']} | {r['vertices']} | {t.get('load', 0):.2f} | {t.get('clean', 0):.2f} | "
             f"{t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
-            f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r['iterations']} | "
+            f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r.get('peak_mb', 0):.0f} | "
+            f"{r['iterations']} | "
             f"{m['D_area']:.4f} | {m['D_angle']:.4f} ({fmt(lim[1])}) | "
             f"{m['D_rigidity']:.4f} ({fmt(lim[0])}) | {fmt(chk)} | {m['collapse_share']:.4f} | "
             f"{c['flipped']} | {c['degree']:.6f} | {fmt(lim[3], '.0f')} |")
@@ -109,6 +113,8 @@ def main(argv=None):
     ap.add_argument("--out", help="folder for the written maps (default: a temp folder)")
     ap.add_argument("--init", default="auto")
     ap.add_argument("--max-iterations", type=int, default=300)
+    ap.add_argument("--similarity", type=float, default=0.0,
+                    help="ASAP blend weight (0: the paper's energy)")
     ap.add_argument("--json", help="also write the raw results here")
     args = ap.parse_args(argv)
     clean = pathlib.Path(args.shared) / "meshes" / "clean"
@@ -118,9 +124,11 @@ def main(argv=None):
     checker = str(checker) if checker.exists() else None
     out_dir = args.out or tempfile.mkdtemp(prefix="arap-bench-")
     os.makedirs(out_dir, exist_ok=True)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker)
-                   for p in paths]
+    # one process per mesh, so the peak memory column is that mesh's alone
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs,
+                                                max_tasks_per_child=1) as pool:
+        futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker,
+                               args.similarity) for p in paths]
         rows = []
         for fut in futures:
             rows.append(fut.result())

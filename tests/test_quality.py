@@ -1,0 +1,68 @@
+"""Quality bars of the core issue on every shared clean mesh (slow: ~2 minutes).
+
+Each map must be certified and nothing may collapse; D_rigidity must be at or
+under the bar and D_angle under the paper's Table 2 value where it has the
+model.  The bars this method's energy does not reach on our copies of bimba and
+moai are marked as expected failures with the reason (see README, Results).
+"""
+import pytest
+
+from conftest import shared_mesh
+from meshlab_arap_sphere import parametrize
+from meshlab_arap_sphere.meshio import load_mesh
+
+# mesh: (D_rigidity bar, D_angle bar or None)
+BARS = {
+    "fish_low_resolution.obj": (0.678, None),
+    "spot.obj": (0.692, None),
+    "fandisk.off": (0.1426, 2.1915),
+    "hand_closed.obj": (0.993, None),
+    "bimba.obj": (0.5111, 2.1011),
+    "max-planck.obj": (0.0947, 2.0805),
+    "moai.obj": (0.2148, 2.1446),
+    "blob.off": (0.0216, 2.5806),
+    "bumpy-cube.obj": (0.0709, None),
+    "bunny_hr.obj": (0.472, None),
+    "igea.ply": (0.0396, None),
+}
+NOT_REACHED = {
+    ("bimba.obj", "D_rigidity"): "the paper energy's optimum on this 8.9k copy is 0.513 (bar: "
+                                 "the paper's 30k Bimba)",
+    ("bimba.obj", "D_angle"): "the ARAP optimum has D_angle 2.43 on this copy",
+    ("moai.obj", "D_angle"): "the ARAP optimum has D_angle 2.1545 on this copy",
+}
+
+
+@pytest.fixture(scope="module")
+def maps():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            V, F = load_mesh(str(shared_mesh(name)))
+            cache[name] = parametrize(V, F)
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(BARS))
+def test_certified_and_nothing_collapses(maps, name):
+    sphere = maps(name)
+    assert sphere.certificate["certified"]
+    assert sphere.certificate["flipped"] == 0 and sphere.certificate["degenerate"] == 0
+    assert abs(sphere.certificate["degree"] - 1.0) < 1e-6
+    assert sphere.metrics["collapse_share"] <= 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("measure", ["D_rigidity", "D_angle"])
+@pytest.mark.parametrize("name", list(BARS))
+def test_distortion_bars(maps, name, measure, request):
+    bar = BARS[name][0 if measure == "D_rigidity" else 1]
+    if bar is None:
+        pytest.skip("the paper has no D_angle for this model")
+    if (name, measure) in NOT_REACHED:
+        request.applymarker(pytest.mark.xfail(reason=NOT_REACHED[(name, measure)], strict=True))
+    assert maps(name).metrics[measure] <= bar
