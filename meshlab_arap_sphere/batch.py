@@ -6,7 +6,7 @@ Usage::
                       [--timeout SECONDS] [--max-memory MB] [--script PRESET.mlx]
                       [--dask ADDRESS | --dask-local N] [--strict]
                       [--init ...] [--unit-sphere] [--max-iterations N] [--tolerance T]
-                      [--similarity BETA] [--mode certified|paper] [-v]
+                      [--similarity BETA] [--mode certified|paper] [--thumbnails] [-v]
 
 Behaviour (see the README "Batch" section for the user-facing description)
 -------------------------------------------------------------
@@ -15,7 +15,10 @@ Behaviour (see the README "Batch" section for the user-facing description)
   mirrors the tree: ``<stem>.sphere.ply``, ``<stem>.report.json`` and
   ``<stem>.cleaned.ply`` (only when cleaning changed the mesh).  Two inputs
   in one folder with the same stem (``a.obj``, ``a.ply``) use the full file
-  name instead (``a.obj.sphere.ply``, ``a.ply.sphere.ply``).
+  name instead (``a.obj.sphere.ply``, ``a.ply.sphere.ply``).  With
+  ``--thumbnails`` also ``<stem>.thumb.png`` (:data:`THUMB_SIZE`, rendered by
+  the worker after a successful map, before the report; matplotlib is
+  checked up front).
 * Every mesh runs in its own child process (``sys.executable -c ...`` calling
   :func:`_worker_main`), in its own session, so a segfault, a ``--timeout``
   (the whole process group is killed) or ``--max-memory`` (``RLIMIT_AS`` in
@@ -36,7 +39,8 @@ Behaviour (see the README "Batch" section for the user-facing description)
   ``--resume`` skips an input only if that report parses, is certified, was
   made with the same options (and script) from the same input, and every
   recorded output still has its recorded size and hash.  Anything else is
-  recomputed, so ``kill -9`` at any moment followed by ``--resume`` ends
+  recomputed (with ``--thumbnails`` a missing or changed thumbnail too;
+  without, thumbnails are not looked at), so ``kill -9`` at any moment followed by ``--resume`` ends
   complete.  Leftover temporary files are removed at start (under the lock).
 * OUTDIR is locked for the whole batch (``.arap-sphere-batch.lock``, created
   with ``O_EXCL``, holding the pid and host, and ``flock``-ed).  A second
@@ -55,7 +59,6 @@ contains the substring.  It exists for the crash-isolation tests only.
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import errno
@@ -89,6 +92,11 @@ SUMMARY_JSON = "summary.json"
 SUMMARY_FIELDS = ("path", "status", "reason", "vertices", "seconds", "radius",
                   "D_area", "D_angle", "D_rigidity", "flips")
 TMP_TAG = ".batch-tmp"
+THUMB_SUFFIX = ".thumb.png"
+#: pixel size of a ``--thumbnails`` render (width, height).
+THUMB_SIZE = (400, 200)
+#: faces drawn per thumbnail panel before decimation.
+THUMB_MAX_FACES = 8000
 RESULT_MARKER = "@@ARAP_SPHERE_BATCH_RESULT@@"
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
 #: Mapping options of ``run`` forwarded to map_file when given.
@@ -250,6 +258,7 @@ class Job:
     sphere: str
     report: str
     cleaned: str
+    thumbnail: str = ""      # <name>.thumb.png (written only with --thumbnails)
 
 
 def _matches(name, rel, patterns):
@@ -359,7 +368,8 @@ def plan_jobs(inputs, outdir):
         jobs.append(Job(rel=rel, input=os.path.abspath(path), size=size, out_dir=out_dir,
                         sphere=os.path.join(out_dir, base + ".sphere.ply"),
                         report=os.path.join(out_dir, base + ".report.json"),
-                        cleaned=os.path.join(out_dir, base + ".cleaned.ply")))
+                        cleaned=os.path.join(out_dir, base + ".cleaned.ply"),
+                        thumbnail=os.path.join(out_dir, base + THUMB_SUFFIX)))
     return jobs
 
 
@@ -380,8 +390,8 @@ def check_job_paths(job, outdir):
     if not _inside(os.path.realpath(job.out_dir), out_real):   # raced with a symlink swap
         raise BatchError(f"output folder {job.out_dir} resolves outside OUTDIR")
     in_real = os.path.realpath(job.input)
-    for p in (job.sphere, job.report, job.cleaned):
-        if os.path.realpath(p) == in_real:
+    for p in (job.sphere, job.report, job.cleaned, job.thumbnail):
+        if p and os.path.realpath(p) == in_real:
             raise BatchError(f"output {p} would overwrite the input")
 
 
@@ -401,7 +411,7 @@ def remove_leftover_temps(outdir):
     (``.<output name>.<random>...``) are removed.  Call it only while holding
     the OUTDIR lock.
     """
-    ours = (".sphere.ply.", ".cleaned.ply.", ".report.json.", TMP_TAG,
+    ours = (".sphere.ply.", ".cleaned.ply.", ".report.json.", THUMB_SUFFIX + ".", TMP_TAG,
             "." + SUMMARY_CSV + ".", "." + SUMMARY_JSON + ".")
     count = 0
     for dirpath, dirnames, filenames in os.walk(outdir):
@@ -415,7 +425,10 @@ def remove_leftover_temps(outdir):
 def _remove_job_temps(job):
     for p in _temp_names(job):
         _remove(p)
-    for final in (job["sphere"], job["cleaned"], job["report"], *_temp_names(job)):
+    finals = [job["sphere"], job["cleaned"], job["report"], *_temp_names(job)]
+    if job.get("thumbnail"):
+        finals.append(job["thumbnail"])
+    for final in finals:
         pattern = os.path.join(os.path.dirname(final), glob.escape("." + os.path.basename(final)) + ".*")
         for p in glob.glob(pattern):
             _remove(p)
@@ -482,6 +495,8 @@ def _worker_main(spec_json):
             report = _run_mapping(spec, tmp_report, tmp_cleaned, log)
             _commit(spec, report, tmp_cleaned)
             result.update(status="ok", report=spec["report"])
+        except ThumbnailError as exc:
+            result.update(status="failed", reason=_one_line(exc))
         except CertificationError as exc:
             result.update(status="failed", reason="not certified: " + _one_line(exc))
             if os.path.exists(tmp_report):     # map_file writes the report of an uncertified map
@@ -521,8 +536,44 @@ def _run_mapping(spec, tmp_report, tmp_cleaned, log):
                     cleaned_path=tmp_cleaned, log=log, **options)
 
 
+class ThumbnailError(Exception):
+    """The map succeeded but its ``--thumbnails`` render could not be written."""
+
+
+def _write_thumbnail(spec, cleaned, report):
+    """Render ``<name>.thumb.png`` (model | sphere) atomically; raise ThumbnailError.
+
+    Same picture as ``arap-sphere render`` (faces coloured by rigidity
+    distortion on one scale, the sphere turned like the model), with short
+    labels so it reads at :data:`THUMB_SIZE`; meshes are decimated to
+    :data:`THUMB_MAX_FACES` faces for drawing.
+    """
+    try:
+        from meshlab_arap_sphere.metrics import per_face_rigidity
+        from meshlab_arap_sphere.render import (_colour_scale, decimate_for_display, display_rotation,
+                                                load_mesh_and_sphere, render_panels)
+
+        V, F, U = load_mesh_and_sphere(cleaned or spec["input"], spec["sphere"])
+        rigidity = per_face_rigidity(V, F, U)
+        U = U @ display_rotation(V, U).T
+        # decimated here, not in render_panels, so the small panels carry no "decimated" note
+        V2, F2, values = decimate_for_display(V, F, rigidity, THUMB_MAX_FACES)
+        U2, F3, sphere_values = decimate_for_display(U, F, rigidity, THUMB_MAX_FACES)
+        d_rig = ((report.get("metrics") or {}).get("D_rigidity"))
+        title = os.path.basename(spec["rel"]) + (f"   D_rigidity {d_rig:.4f}" if d_rig is not None else "")
+        render_panels(spec["thumbnail"],
+                      [{"V": V2, "F": F2, "values": values, "label": "model"},
+                       {"V": U2, "F": F3, "values": sphere_values, "label": "sphere"}],
+                      size=THUMB_SIZE, title=title, colorbar=dict(_colour_scale(rigidity), label=""),
+                      max_faces=max(len(F2), len(F3)))
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any library error becomes this input's failure
+        raise ThumbnailError(f"thumbnail: {type(exc).__name__}: {_one_line(exc)}") from None
+
+
 def _commit(spec, report, tmp_cleaned):
-    """Put the cleaned mesh in place (if needed) and write the final report last."""
+    """Put the cleaned mesh in place (if needed), render the thumbnail, write the report last."""
     from meshlab_arap_sphere.meshio import atomic_write_text
 
     if not (report.get("certificate") or {}).get("certified"):
@@ -534,6 +585,13 @@ def _commit(spec, report, tmp_cleaned):
         _remove(tmp_cleaned)
         _remove(spec["cleaned"])               # a stale one from an earlier run
         cleaned = None
+    if spec.get("thumbnails"):
+        _write_thumbnail(spec, cleaned, report)
+        thumbnail = _file_record(spec["thumbnail"])
+    else:
+        if spec.get("thumbnail"):
+            _remove(spec["thumbnail"])         # a stale one would show an older map
+        thumbnail = None
     st = os.stat(spec["input"])
     report = dict(report)
     report["cleaned_output"] = cleaned
@@ -545,6 +603,7 @@ def _commit(spec, report, tmp_cleaned):
         "script": spec.get("script_record"),
         "sphere": _file_record(spec["sphere"]),
         "cleaned": _file_record(cleaned) if cleaned else None,
+        "thumbnail": thumbnail,
     }
     atomic_write_text(spec["report"], json.dumps(report, indent=1))
 
@@ -644,8 +703,9 @@ def run_job(spec):
         result = {"status": "failed", "reason": reason, "report": None}
     if result["status"] != "ok":
         _remove_job_temps(spec)
-        for p in (spec["sphere"], spec["cleaned"]):    # no half-set of outputs for a non-ok input
-            _remove(p)
+        for p in (spec["sphere"], spec["cleaned"], spec.get("thumbnail")):  # no half-set of outputs
+            if p:
+                _remove(p)
         if result.get("report") is None:
             _remove(spec["report"])
     result.update(seconds=seconds, returncode=rc,
@@ -657,8 +717,12 @@ def run_job(spec):
 # resume: is a previous result complete and valid?
 # --------------------------------------------------------------------------
 
-def load_valid_report(job, resolved_options, script_record):
-    """The report of ``job`` if its outputs are complete and valid for these options, else None."""
+def load_valid_report(job, resolved_options, script_record, thumbnails=False):
+    """The report of ``job`` if its outputs are complete and valid for these options, else None.
+
+    With ``thumbnails`` the recorded ``<name>.thumb.png`` must exist unchanged too;
+    without, the thumbnail is not looked at.
+    """
     try:
         with open(job.report, encoding="utf-8") as fh:
             report = json.load(fh)
@@ -676,6 +740,9 @@ def load_valid_report(job, resolved_options, script_record):
             if _file_record(job.cleaned) != batch["cleaned"]:
                 return None
         elif os.path.exists(job.cleaned):
+            return None
+        if thumbnails and (not batch.get("thumbnail")
+                           or _file_record(job.thumbnail) != batch["thumbnail"]):
             return None
         return report
     except (OSError, ValueError, KeyError, TypeError):
@@ -858,16 +925,6 @@ def _run_dask(specs, address, local_n, on_done, tick, log):
 # the subcommand
 # --------------------------------------------------------------------------
 
-def _positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
-
-
 def add_batch_parser(subparsers):
     """Register ``batch`` on the CLI's subparsers (same mapping options as ``run``)."""
     from meshlab_arap_sphere import cli
@@ -890,12 +947,15 @@ def add_batch_parser(subparsers):
                         "repeatable). Default: " + " ".join(MESH_EXTENSIONS))
     p.add_argument("--resume", action="store_true",
                    help="skip inputs whose outputs are complete and valid (same options)")
-    p.add_argument("--timeout", type=_positive_float, metavar="SECONDS",
+    p.add_argument("--timeout", type=cli._positive_float, metavar="SECONDS",
                    help="per-mesh time limit; the worker is killed and the input marked failed")
     p.add_argument("--max-memory", type=cli._positive_int, metavar="MB",
                    help="per-mesh address-space limit (RLIMIT_AS) of the worker process")
     p.add_argument("--strict", action="store_true",
                    help=f"rejected inputs also make the exit status {EXIT_INPUTS_FAILED}")
+    p.add_argument("--thumbnails", action="store_true",
+                   help=f"also write a {THUMB_SIZE[0]}x{THUMB_SIZE[1]} render (model | sphere, coloured "
+                        f"by rigidity distortion) per mesh: <name>{THUMB_SUFFIX} (needs matplotlib)")
     p.add_argument("--script", metavar="PRESET.mlx",
                    help="map each mesh with this MeshLab filter-script preset "
                         "(meshlab_arap_sphere.filterscript.run_script_file)")
@@ -998,6 +1058,14 @@ def cmd_batch(args, log):
         if importlib.util.find_spec("distributed") is None:
             raise BatchError("--dask/--dask-local need dask.distributed: pip install '.[dask]'")
 
+    if args.thumbnails:
+        from meshlab_arap_sphere.errors import MissingDependencyError
+        from meshlab_arap_sphere.render import _matplotlib
+        try:
+            _matplotlib()
+        except MissingDependencyError as exc:
+            raise BatchError(f"--thumbnails: {exc}") from None
+
     given, resolved = _mapping_options(args)
     script = script_record = None
     options = given
@@ -1035,7 +1103,7 @@ def cmd_batch(args, log):
                 rows[job.rel] = _row_from_report(job.rel, "failed", _one_line(exc), None, None)
                 continue
             if args.resume:
-                report = load_valid_report(job, resolved, script_record)
+                report = load_valid_report(job, resolved, script_record, args.thumbnails)
                 if report is not None:
                     row = _row_from_report(job.rel, "ok", "", (report.get("timings") or {}).get("total"),
                                            report)
@@ -1054,7 +1122,8 @@ def cmd_batch(args, log):
             spec = dataclasses.asdict(job)
             spec.update(options=options, resolved_options=resolved, script=script,
                         script_record=script_record, timeout=args.timeout,
-                        max_memory_mb=args.max_memory, verbose=args.verbose, threads=threads)
+                        max_memory_mb=args.max_memory, verbose=args.verbose, threads=threads,
+                        thumbnails=args.thumbnails)
             specs.append(spec)
 
         meta = {"version": __version__, "indir": os.path.abspath(indir), "outdir": outdir,

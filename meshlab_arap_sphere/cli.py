@@ -210,21 +210,31 @@ def _add_run_parser(subparsers):
     p.set_defaults(func=_cmd_run)
 
 
-def _cmd_run(args, log):
-    if not os.path.exists(args.input):
-        raise PathError(f"input file not found: {args.input}")
-    if not os.path.isfile(args.input):
-        raise PathError(f"input is not a file: {args.input}")
-    _check_writable_target(args.output, "output", args.input, OUTPUT_EXTENSIONS)
-    if args.cleaned is not None:
-        _check_writable_target(args.cleaned, "cleaned mesh", args.input, OUTPUT_EXTENSIONS)
-        if _same_path(args.cleaned, args.output):
-            raise PathError(f"--cleaned and -o are the same file: {args.output}")
-    if args.report is not None:
-        _check_writable_target(args.report, "report", args.input)
-        for other in (args.output, args.cleaned):
-            if other is not None and _same_path(args.report, other):
+def check_io_paths(input_path, output, cleaned=None, report=None):
+    """Refuse, before any work, paths that would fail late or overwrite the input.
+
+    INPUT must be an existing file; OUTPUT (and CLEANED) need a mesh extension
+    pymeshlab writes, an existing directory, and must differ from INPUT and
+    from each other; REPORT must not be one of the mesh files.
+    """
+    if not os.path.exists(input_path):
+        raise PathError(f"input file not found: {input_path}")
+    if not os.path.isfile(input_path):
+        raise PathError(f"input is not a file: {input_path}")
+    _check_writable_target(output, "output", input_path, OUTPUT_EXTENSIONS)
+    if cleaned is not None:
+        _check_writable_target(cleaned, "cleaned mesh", input_path, OUTPUT_EXTENSIONS)
+        if _same_path(cleaned, output):
+            raise PathError(f"--cleaned and -o are the same file: {output}")
+    if report is not None:
+        _check_writable_target(report, "report", input_path)
+        for other in (output, cleaned):
+            if other is not None and _same_path(report, other):
                 raise PathError(f"--report would overwrite the mesh file {other}")
+
+
+def _cmd_run(args, log):
+    check_io_paths(args.input, args.output, args.cleaned, args.report)
 
     if args.texture is not None and args.uv is None:
         raise PathError("--texture needs --uv")

@@ -528,23 +528,13 @@ def add_script_parser(subparsers):
 
 def cmd_script(args, log):
     """Run ``arap-sphere script``; see :func:`add_script_parser`.  Returns the exit code."""
-    from .cli import OUTPUT_EXTENSIONS, PathError, _check_writable_target, _same_path
+    from .cli import PathError, _same_path, check_io_paths
 
     script = args.script
     if not os.path.exists(script) and os.path.exists(preset_path(os.path.basename(script))) \
             and os.path.dirname(script) == "":
         script = preset_path(script)
-    if not os.path.exists(args.input):
-        raise PathError(f"input file not found: {args.input}")
-    if not os.path.isfile(args.input):
-        raise PathError(f"input is not a file: {args.input}")
-    _check_writable_target(args.output, "output", args.input, OUTPUT_EXTENSIONS)
-    if args.cleaned is not None:
-        _check_writable_target(args.cleaned, "cleaned mesh", args.input, OUTPUT_EXTENSIONS)
-        if _same_path(args.cleaned, args.output):
-            raise PathError(f"--cleaned and -o are the same file: {args.output}")
-    if args.report is not None:
-        _check_writable_target(args.report, "report", args.input)
+    check_io_paths(args.input, args.output, args.cleaned, args.report)
     for target in (args.output, args.cleaned, args.report):
         if target is not None and os.path.exists(script) and _same_path(target, script):
             raise PathError(f"{target} is the script file; refusing to overwrite it")

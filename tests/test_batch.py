@@ -383,3 +383,46 @@ def test_scan_and_plan_units(tmp_path):
     assert jobs["s/z.stl"].report == str(tmp_path / "out" / "s" / "z.report.json")
     inputs, _ = batch.scan_inputs(str(root), str(tmp_path / "out"), ["s/*", "*.txt"])
     assert [r for r, _p, _s in inputs] == ["notes.txt", "s/z.stl"]
+
+
+def test_thumbnails_written_resumed_and_refused_without_matplotlib(tmp_path):
+    pytest.importorskip("matplotlib")
+    import matplotlib.image
+
+    indir = tmp_path / "in"
+    indir.mkdir()
+    shutil.copy(CLEAN / "fish_low_resolution.obj", indir / "fish.obj")
+    out = tmp_path / "out"
+    proc = run_batch(indir, "-o", out, "--thumbnails")
+    assert proc.returncode == 0, proc.stderr
+    thumb = out / "fish.thumb.png"
+    image = matplotlib.image.imread(str(thumb))
+    assert image.shape[:2] == (batch.THUMB_SIZE[1], batch.THUMB_SIZE[0])
+    assert image[..., :3].std() > 0.05                        # not blank
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != batch.LOCK_NAME]
+    with open(out / "summary.csv", encoding="utf-8") as fh:
+        assert fh.readline().strip() == ",".join(batch.SUMMARY_FIELDS)   # summary unchanged
+    report = json.loads((out / "fish.report.json").read_text())
+    assert report["batch"]["thumbnail"]["sha256"] == hashlib.sha256(thumb.read_bytes()).hexdigest()
+
+    def resumed(*extra):
+        p = run_batch(indir, "-o", out, "--resume", *extra)
+        assert p.returncode == 0, p.stderr
+        return json.loads((out / "summary.json").read_text())["inputs"][0]["resumed"]
+
+    assert resumed("--thumbnails")
+    thumb.unlink()
+    assert resumed()                                          # not asked for: not missing
+    assert not thumb.exists()
+    assert not resumed("--thumbnails") and thumb.exists()     # asked for and missing: redone
+
+    # matplotlib missing: refused before anything is written
+    fake = tmp_path / "no_mpl" / "matplotlib"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('matplotlib hidden by the test')\n")
+    out2 = tmp_path / "out2"
+    env = {"PYTHONPATH": str(fake.parent) + os.pathsep + str(REPO)}
+    proc = run_batch(indir, "-o", out2, "--thumbnails", env=env)
+    assert proc.returncode == 1 and "--thumbnails" in proc.stderr and "matplotlib" in proc.stderr
+    assert not out2.exists()
+    assert run_batch(indir, "-o", out2, env=env).returncode == 0 and not (out2 / "fish.thumb.png").exists()

@@ -204,3 +204,82 @@ def test_doc_examples_run(index, tmp_path, monkeypatch):
     blocks = _doc_blocks()
     assert len(blocks) >= 2
     exec(compile(blocks[index], f"doc block {index}", "exec"), {})
+
+
+# --------------------------------------------------------------------------
+# generate_resampled_icosphere_through_sphere
+# --------------------------------------------------------------------------
+REMESH = "generate_resampled_icosphere_through_sphere"
+
+
+def test_remesh_filter_listed_with_parameters(capsys):
+    assert REMESH in filter_list()
+    print_filter_parameter_list(REMESH)
+    out = capsys.readouterr().out
+    assert "level : int = 6" in out and "vertices : int = 0" in out
+    ms = MeshSet()
+    ms.create_sphere(subdiv=1)
+    with pytest.raises(FilterScriptError, match="<= 9"):
+        ms.apply_filter(REMESH, level=10)
+
+
+def test_remesh_filter_new_closed_genus0_layer():
+    from meshlab_arap_sphere.validation import check_mesh
+
+    ms = MeshSet()
+    ms.load_new_mesh(str(shared_mesh(FISH)))
+    r = ms.generate_resampled_icosphere_through_sphere(level=3)      # no sphere yet: computed
+    assert r["sphere"] == "computed" and ms.mesh_number() == 2
+    assert ms.current_mesh_id() == r["remeshed_layer"]
+    assert ms.current_mesh().label() == FISH + "_remeshed"
+    V, F = _arrays(ms.current_mesh())
+    assert r["vertices"] == len(V) == 642 and r["faces"] == len(F) == 1280
+    facts = check_mesh(V, F)
+    assert facts.genus == 0
+    assert 0 < r["hausdorff_rms"] < 0.01 and r["hausdorff_rms"] <= r["hausdorff_max"] < 0.06
+
+
+def test_remesh_filter_reuses_sphere_and_replays(tmp_path):
+    from meshlab_arap_sphere.filterscript import run_filter_script
+
+    path = str(shared_mesh(FISH))
+    ms = MeshSet()
+    ms.load_new_mesh(path)
+    g = ms.generate_spherical_parametrization_arap()
+    on_sphere = ms.generate_resampled_icosphere_through_sphere(level=3)   # current = sphere layer
+    assert on_sphere["sphere"] == "sphere layer" and ms.mesh_number() == 3
+    remeshed = _arrays(ms.current_mesh())
+    script = tmp_path / "remesh.mlx"
+    ms.save_filter_script(str(script))
+    text = script.read_text()
+    assert text.count("<pyfilter") == 2 and f'<pyfilter name="{REMESH}"' in text
+    replay = MeshSet()
+    replay.load_new_mesh(path)
+    _, results = run_filter_script(str(script), replay)
+    assert replay.mesh_number() == 3 and _same_remesh_result(results[-1], on_sphere)
+    assert np.array_equal(replay.current_mesh().vertex_matrix(), remeshed[0])
+    # the source layer's sphere_position attribute gives the same remesh
+    ms.set_current_mesh(g["source_layer"])
+    on_source = ms.apply_filter(REMESH, vertices=600)                     # level 3 via vertices
+    assert on_source["sphere"] == "attribute" and on_source["level"] == 3
+    assert np.allclose(_arrays(ms.current_mesh())[0], remeshed[0], rtol=0, atol=1e-9)
+
+
+def _same_remesh_result(a, b):
+    """Equal result dicts; pymeshlab's Hausdorff sampling is random, so those two only nearly."""
+    keys = ("hausdorff_rms", "hausdorff_max")
+    return ({k: v for k, v in a.items() if k not in keys} == {k: v for k, v in b.items() if k not in keys}
+            and all(abs(a[k] - b[k]) <= 0.05 * b[k] for k in keys))
+
+
+def test_remesh_filter_apply_and_method_forms_identical():
+    out = []
+    for form in ("method", "apply"):
+        ms = MeshSet()
+        ms.load_new_mesh(str(shared_mesh(FISH)))
+        ms.generate_spherical_parametrization_arap()
+        r = ms.generate_resampled_icosphere_through_sphere(level=3) if form == "method" else \
+            ms.apply_filter(REMESH, level=3)
+        out.append((r, _arrays(ms.current_mesh())))
+    (r1, (V1, F1)), (r2, (V2, F2)) = out
+    assert _same_remesh_result(r1, r2) and np.array_equal(V1, V2) and np.array_equal(F1, F2)
