@@ -13,8 +13,8 @@ need a region that is no longer a disc), the caller falls back to the
 certified solver.
 """
 import numpy as np
-import scipy.sparse as sp
 
+from .initial import uniform_laplacian
 from .linsolve import SPDSolver
 from .metrics import degenerate_faces, face_orientation
 
@@ -22,14 +22,6 @@ from .metrics import degenerate_faces, face_orientation
 def bad_faces(U, F):
     """Faces that are flipped or degenerate on the sphere, (m,) bool."""
     return (face_orientation(U, F) <= 0) | degenerate_faces(U, F)
-
-
-def _vertex_adjacency(F, n):
-    i = F.reshape(-1)
-    j = np.roll(F, -1, axis=1).reshape(-1)
-    A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
-    A = ((A + A.T) > 0).astype(np.float64)
-    return A
 
 
 def repair_flips(F, U, *, max_rounds=12, first_rings=1):
@@ -61,9 +53,8 @@ def repair_flips(F, U, *, max_rounds=12, first_rings=1):
             "rounds": 0, "freed_vertices": 0}
     if not bad.any():
         return U, info
-    A = _vertex_adjacency(F, n)
-    degree = np.asarray(A.sum(axis=1)).ravel()
-    L = sp.diags(degree) - A                      # uniform (Tutte) Laplacian
+    L = uniform_laplacian(F, n).tocsr()           # Tutte weights: D - A
+    A = (L != 0).astype(np.float64)               # adjacency (+ diagonal) for ring growth
     free = np.zeros(n, dtype=bool)
     free[F[bad].reshape(-1)] = True
     for _ in range(first_rings):
