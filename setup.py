@@ -35,6 +35,7 @@ setup(
         "scipy>=1.10",
         "fast-simplification>=0.1.7",
         "cholespy>=2.0",
+        "tqdm>=4.60",          # batch progress bar
     ],
     extras_require={
         # the test extra pulls in the optional features too, so CI exercises them
