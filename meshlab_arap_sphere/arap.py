@@ -17,18 +17,20 @@ Certified mode (the default) adds a vanishing barrier
 mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
 collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
 the triangle is not flipped on the sphere).  Its gradient only changes the
-target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}), so the
-matrix K and its factorization are the paper's.  Every step is followed by a
-line search that keeps all triangles positively oriented and the energy
+target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}); the
+matrix is the paper's K, except that strongly compressed triangles get a larger
+proxy weight (SLIM-style, refactored only when the weights change by more
+than 2x).  Every step is followed by a line search that keeps all triangles positively oriented and the energy
 decreasing, and mu is lowered geometrically, an interior-point path whose
 limit is the paper's energy.  Starting from a bijective map the loop
 therefore never folds a triangle: the paper's loop (mode='paper') can fold
 ears, fingers and fins, which then need flip repair.
 
 The radius step replaces the paper's update rule r_{k+1} = sqrt(S_{k+1}/S_k)
-r_k (Eq. 11), which read literally drifts and can fold the map, by an exact
-one-dimensional minimisation of the same energy over r with the map's
-directions fixed: the energy cannot rise.
+r_k (Eq. 11), which read literally drifts and can fold the map, by a
+one-dimensional minimisation over r of an upper bound of the same energy (the
+map's directions and the rotations fixed) that touches it at the current r:
+the energy cannot rise (majorize-minimize).
 """
 import dataclasses
 import time
