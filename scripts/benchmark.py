@@ -3,6 +3,7 @@
 
 usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out DIR]
        [--init conformal] [--max-iterations N] [--json results.json]
+       [--scaling 5000,20000,134345,500000] [--plot time.png]
 
 For every mesh: vertices, seconds per stage (load, clean, init, ARAP, repair,
 save, total), peak memory of the process, iterations, the three measures (area-matched, as
@@ -10,6 +11,12 @@ save, total), peak memory of the process, iterations, the three measures (area-m
 limits from the core issue next to the paper's Table 2/3 values where it has
 the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
 files as an independent check and its D_rigidity is printed too.
+
+With ``--scaling N1,N2,...`` it instead maps igea at those vertex counts
+(decimated with fast-simplification below 134k, midpoint-subdivided and
+decimated back above: igea subdivided once has ~537k vertices) and, with
+``--plot``, writes a log-log PNG of seconds against vertices with the fitted
+growth exponent.
 
 This is a measuring tool, not a test: run it by hand, paste the table into the
 README.
@@ -78,6 +85,51 @@ def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0):
     return row
 
 
+def igea_at(n_target, shared, out_dir):
+    """Write igea resized to about ``n_target`` vertices; return the path."""
+    import numpy as np
+    import pymeshlab
+    import fast_simplification
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(pathlib.Path(shared) / "meshes" / "clean" / "igea.ply"))
+    while ms.current_mesh().vertex_number() < n_target:
+        ms.meshing_surface_subdivision_midpoint(iterations=1)
+    m = ms.current_mesh()
+    V, F = m.vertex_matrix(), m.face_matrix()
+    if len(V) > 1.02 * n_target:
+        V, F = fast_simplification.simplify(V, F.astype(np.int32),
+                                            target_reduction=1.0 - n_target / len(V))
+    path = os.path.join(out_dir, f"igea_{len(V)}.ply")
+    out = pymeshlab.MeshSet()
+    out.add_mesh(pymeshlab.Mesh(np.asarray(V, float), np.asarray(F, np.int32)))
+    out.save_current_mesh(path, binary=True, save_vertex_color=False, save_vertex_normal=False)
+    return path
+
+
+def plot_scaling(rows, path):
+    """Log-log seconds (total) against vertices, with the least-squares exponent."""
+    import numpy as np
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if "error" not in r]
+    n = np.array([r["vertices"] for r in ok], float)
+    t = np.array([r["timings"]["total"] for r in ok], float)
+    slope = np.polyfit(np.log(n), np.log(t), 1)[0] if len(ok) > 1 else float("nan")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.loglog(n, t, "o-", label=f"whole CLI run (slope {slope:.2f})")
+    ax.loglog(n, t[0] * n / n[0], ":", color="gray", label="n^1")
+    ax.set_xlabel("vertices")
+    ax.set_ylabel("seconds")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    return slope
+
+
 def fmt(x, spec=".4f"):
     return "–" if x is None else format(x, spec)
 
@@ -116,10 +168,16 @@ def main(argv=None):
     ap.add_argument("--similarity", type=float, default=0.0,
                     help="ASAP blend weight (0: the paper's energy)")
     ap.add_argument("--json", help="also write the raw results here")
+    ap.add_argument("--scaling", help="comma-separated vertex counts of resized igea meshes")
+    ap.add_argument("--plot", help="with --scaling: log-log PNG of time against vertices")
     args = ap.parse_args(argv)
     clean = pathlib.Path(args.shared) / "meshes" / "clean"
     names = args.meshes or MESHES
     paths = [n if os.path.exists(n) else str(clean / n) for n in names]
+    if args.scaling:
+        scratch = args.out or tempfile.mkdtemp(prefix="arap-bench-")
+        os.makedirs(scratch, exist_ok=True)
+        paths = [igea_at(int(n), args.shared, scratch) for n in args.scaling.split(",")]
     checker = pathlib.Path(args.shared) / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
     out_dir = args.out or tempfile.mkdtemp(prefix="arap-bench-")
@@ -134,6 +192,9 @@ def main(argv=None):
             rows.append(fut.result())
             print(f"done: {rows[-1]['mesh']}", file=sys.stderr, flush=True)
     print(table(rows))
+    if args.scaling and args.plot:
+        slope = plot_scaling(rows, args.plot)
+        print(f"\ngrowth exponent (log-log slope of total seconds): {slope:.2f}; plot: {args.plot}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)
