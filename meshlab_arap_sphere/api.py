@@ -175,7 +175,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     radius = 1.0 if unit_sphere else optimal_radius
     U = U * (radius / np.linalg.norm(U, axis=1)[:, None])
     certificate = certify(U, F)
-    metrics = map_report(V, F, U)
+    metrics = map_report(V, F, U, certificate)
     timings["certify"] = time.perf_counter() - t
     if not certificate.certified:
         raise CertificationError("the map could not be certified: " + "; ".join(certificate.reasons))

@@ -410,7 +410,7 @@ def certify(U, F, *, radius_tol=1e-9):
     return Certificate(not reasons, flipped, degenerate, float(degree), radius, spread, reasons)
 
 
-def map_report(V, F, U):
+def map_report(V, F, U, certificate=None):
     """Certificate fields, area-matched distortion and a 'raw' sub-dict.
 
     Parameters
@@ -418,6 +418,8 @@ def map_report(V, F, U):
     V : (n, 3) float64
     F : (m, 3) int64
     U : (n, 3) float64
+    certificate : Certificate, optional
+        ``certify(U, F)`` if already computed.
 
     Returns
     -------
@@ -427,7 +429,7 @@ def map_report(V, F, U):
         ``radius_mean`` (radius of ``U`` as given) and ``raw`` (distortion with
         ``U`` scaled like the mesh).
     """
-    report = certify(U, F).as_dict()
+    report = (certify(U, F) if certificate is None else certificate).as_dict()
     report["radius_mean"] = report.pop("radius")
     report.update(distortion_metrics(V, F, U, area_matched=True))
     report["raw"] = distortion_metrics(V, F, U, area_matched=False)
