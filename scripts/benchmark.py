@@ -94,7 +94,7 @@ def igea_at(n_target, shared, out_dir):
     ms = pymeshlab.MeshSet()
     ms.load_new_mesh(str(pathlib.Path(shared) / "meshes" / "clean" / "igea.ply"))
     while ms.current_mesh().vertex_number() < n_target:
-        ms.meshing_surface_subdivision_midpoint(iterations=1)
+        ms.meshing_surface_subdivision_midpoint(iterations=1, threshold=pymeshlab.PureValue(0.0))
     m = ms.current_mesh()
     V, F = m.vertex_matrix(), m.face_matrix()
     if len(V) > 1.02 * n_target:
