@@ -183,8 +183,12 @@ def main(argv=None):
     out_dir = args.out or tempfile.mkdtemp(prefix="arap-bench-")
     os.makedirs(out_dir, exist_ok=True)
     # one process per mesh, so the peak memory column is that mesh's alone
-    with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs,
-                                                max_tasks_per_child=1) as pool:
+    # (spawned, not forked: a forked child would count its parent's memory)
+    import multiprocessing
+
+    with concurrent.futures.ProcessPoolExecutor(
+            max_workers=args.jobs, max_tasks_per_child=1,
+            mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker,
                                args.similarity) for p in paths]
         rows = []
