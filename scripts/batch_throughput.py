@@ -7,7 +7,7 @@ usage: python scripts/batch_throughput.py [--shared DIR] [--jobs 1 2] [--meshes 
 The shared clean meshes are copied into a temporary INDIR (symlinks would point
 outside INDIR and be skipped by the batch), then the batch runs once per -j
 value into a fresh OUTDIR, timed by wall clock from process start to exit.
-Default meshes: the shared clean set up to bunny_hr.obj (igea.ply, ~100 s on
+Default meshes: the shared clean set up to bunny_hr.obj (igea.ply, ~40 s on
 its own, and its igea_faces.ply twin left out); ``--all`` adds them.  The
 1-minute load average before and after each run is printed too, because on a
 shared machine other work skews the numbers.  A measuring tool, not a test.
