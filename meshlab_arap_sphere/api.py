@@ -16,7 +16,7 @@ from .errors import CertificationError
 from .initial import initial_map
 from .metrics import certify, map_report
 from .repair import repair_flips
-from .validation import validate_mesh
+from .validation import orient_outward, validate_mesh
 
 INIT_METHODS = ("auto", "conformal", "tutte", "harmonic")
 DEFAULT_INIT = "conformal"      # 'auto': fastest start that reaches the targets
@@ -79,7 +79,8 @@ def _noop(_message):
 
 
 def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_MAX_ITERATIONS,
-                tolerance=DEFAULT_TOLERANCE, unit_sphere=False, similarity=0.0, log=None):
+                tolerance=DEFAULT_TOLERANCE, unit_sphere=False, similarity=0.0, log=None,
+                assume_valid=False):
     """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
 
     Parameters
@@ -106,6 +107,10 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         lowers the angle distortion at a small cost in rigidity (see README).
     log : callable(str), optional
         Progress messages.
+    assume_valid : bool
+        Skip validation (only the outward re-orientation is done): for callers
+        that just validated the mesh, such as the file pipeline after
+        :func:`~meshlab_arap_sphere.cleaning.clean_mesh`.
 
     Returns
     -------
@@ -126,7 +131,12 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     log = log or _noop
     timings = {}
     t = time.perf_counter()
-    V, F, facts, reoriented = validate_mesh(V, F)
+    if assume_valid:
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        F, reoriented = orient_outward(V, np.ascontiguousarray(F, dtype=np.int64))
+        facts = None
+    else:
+        V, F, facts, reoriented = validate_mesh(V, F)
     timings["validate"] = time.perf_counter() - t
     if reoriented:
         log("input faces point inward: reversed their orientation")
@@ -187,7 +197,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
                  "radius": list(map(float, result.radius_history))},
         iterations=int(result.iterations), init=init_info, repair=repair_info,
         reoriented=bool(reoriented), timings=timings, warnings=found,
-        mesh_facts=facts.as_dict())
+        mesh_facts=facts.as_dict() if facts is not None else {})
 
 
 def _large_triangle_warning(V, F, r0, share_limit=0.05):

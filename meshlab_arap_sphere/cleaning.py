@@ -53,6 +53,8 @@ class CleaningReport:
     vertices_after: int = 0
     faces_before: int = 0
     faces_after: int = 0
+    #: what the final validation measured (MeshFacts.as_dict(), outward orientation)
+    facts: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         """JSON-serialisable dict of the report."""
@@ -266,7 +268,7 @@ def clean_mesh(V, F, *, max_hole_edges=100, debris_fraction=0.01, max_hole_perim
     report = CleaningReport(vertices_before=len(V), faces_before=len(F),
                             vertices_after=len(V), faces_after=len(F))
     try:
-        check_mesh(V, F)
+        facts = check_mesh(V, F)
     except InvalidMeshError as error:
         _refuse_unfixable(V, F, error)
         original_error = error
@@ -274,6 +276,7 @@ def clean_mesh(V, F, *, max_hole_edges=100, debris_fraction=0.01, max_hole_perim
         F_out, flipped = orient_outward(V, F)
         if flipped:
             report.add("reorient", f"signed volume was negative: flipped all {len(F)} faces", len(F))
+        report.facts = _outward_facts(facts, flipped)
         return V, F_out, report
 
     V, F, removed = _remove_unreferenced(V, F)
@@ -356,7 +359,7 @@ def clean_mesh(V, F, *, max_hole_edges=100, debris_fraction=0.01, max_hole_perim
         report.add("remove_unreferenced_vertices", f"removed {removed} vertices left without faces", removed)
 
     try:
-        check_mesh(V, F)
+        facts = check_mesh(V, F)
     except GenusError as error:
         raise GenusError(f"after cleaning: {error}") from None
     except InvalidMeshError as error:
@@ -364,8 +367,17 @@ def clean_mesh(V, F, *, max_hole_edges=100, debris_fraction=0.01, max_hole_perim
     F, flipped = orient_outward(V, F)
     if flipped:
         report.add("reorient", f"signed volume was negative: flipped all {len(F)} faces", len(F))
+    report.facts = _outward_facts(facts, flipped)
     report.vertices_after, report.faces_after = len(V), len(F)
     return V, np.ascontiguousarray(F, dtype=np.int64), report
+
+
+def _outward_facts(facts, flipped):
+    """The validation facts as a dict, for the outward-oriented result."""
+    out = facts.as_dict()
+    if flipped:
+        out["signed_volume"] = -out["signed_volume"]
+    return out
 
 
 def _remove_debris(V, F, debris_fraction, report):

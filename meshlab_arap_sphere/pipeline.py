@@ -105,7 +105,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
     try:
         sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
                              tolerance=tolerance, unit_sphere=unit_sphere,
-                             similarity=similarity, log=log)
+                             similarity=similarity, log=log, assume_valid=True)
     except CertificationError as exc:
         report["certificate"] = {"certified": False, "reasons": [str(exc)]}
         timings["total"] = time.perf_counter() - t_total
@@ -118,12 +118,13 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
     report.update(
         vertices=int(len(sphere.U)), faces=int(len(sphere.F)),
         mesh_changed_by_cleaning=bool(changed),
-        reoriented=sphere.reoriented, init=sphere.init, radius=sphere.radius,
+        reoriented=sphere.reoriented or any(step["step"] == "reorient" for step in cleaning.steps),
+        init=sphere.init, radius=sphere.radius,
         optimal_radius=sphere.optimal_radius, iterations=sphere.iterations,
         energy_history=sphere.history["energy"],
         total_energy_history=sphere.history["total_energy"],
         radius_history=sphere.history["radius"], repair=sphere.repair,
-        warnings=sphere.warnings, mesh_facts=sphere.mesh_facts,
+        warnings=sphere.warnings, mesh_facts=cleaning.facts,
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},
     )
