@@ -177,7 +177,20 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         repair_info["fallback"] = "certified solver"
     elif repair_info["flipped_before"]:
         log(f"flip repair: {repair_info['flipped_before']} flipped faces fixed "
-            f"({repair_info['freed_vertices']} vertices re-solved)")
+            f"({repair_info['freed_vertices']} vertices re-solved); polishing with the "
+            "certified loop")
+        # The harmonic re-solve squeezes the repaired region (ears, fins); the
+        # certified loop, started from this now bijective map, restores it
+        # without folding anything again.
+        history = result
+        result = solver.run(U, mode="certified", max_iterations=max_iterations,
+                            tolerance=tolerance, similarity=similarity, callback=progress)
+        U = result.U
+        repair_info["polish_iterations"] = int(result.iterations)
+        result.energy = history.energy + result.energy
+        result.total_energy = history.total_energy + result.total_energy
+        result.radius_history = history.radius_history + result.radius_history
+        result.iterations += history.iterations
     timings["repair"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -102,7 +102,10 @@ def test_paper_mode_is_repaired_and_certified(load_shared):
     V, F = load_shared("fish_low_resolution.obj")
     sphere = parametrize(V, F, mode="paper", max_iterations=100)
     assert sphere.certificate["certified"]
-    assert sphere.repair["flipped_before"] > 0
+    assert sphere.repair["flipped_before"] > 0 and sphere.repair["fallback"] is None
+    # the harmonic repair squeezes the fins; the certified polish undoes that
+    assert sphere.repair["polish_iterations"] > 0
+    assert sphere.metrics["collapse_share"] <= 0.02
 
 
 def test_invariant_under_vertex_order_and_rigid_motion(load_shared):
