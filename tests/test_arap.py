@@ -100,7 +100,7 @@ def test_certified_mode_never_flips_where_the_paper_loop_folds(load_shared):
 
 def test_paper_mode_is_repaired_and_certified(load_shared):
     V, F = load_shared("fish_low_resolution.obj")
-    sphere = parametrize(V, F, mode="paper", max_iterations=100)
+    sphere = parametrize(V, F, mode="paper")
     assert sphere.certificate["certified"]
     assert sphere.repair["flipped_before"] > 0 and sphere.repair["fallback"] is None
     # the harmonic repair squeezes the fins; the certified polish undoes that
