@@ -965,18 +965,7 @@ def add_batch_parser(subparsers):
                             "(workers must see INDIR and OUTDIR at the same paths)")
     where.add_argument("--dask-local", type=cli._positive_int, metavar="N",
                        help="start a local dask cluster with N workers")
-    p.add_argument("--init", choices=cli.INIT_METHODS, default="auto",
-                   help="initial map (default: auto)")
-    p.add_argument("--unit-sphere", action="store_true",
-                   help="map onto the unit sphere instead of the area-matching radius")
-    p.add_argument("--max-iterations", type=cli._positive_int, metavar="N",
-                   help="maximum ARAP iterations (default: the pipeline's)")
-    p.add_argument("--tolerance", type=cli._positive_float, metavar="T",
-                   help="relative energy change at which ARAP stops (default: the pipeline's)")
-    p.add_argument("--similarity", type=cli._unit_interval, metavar="BETA",
-                   help="as-similar-as-possible blend weight, 0 <= BETA < 1 (default 0)")
-    p.add_argument("--mode", choices=("certified", "paper"),
-                   help="certified (default) or paper (see `run --help`)")
+    cli.add_mapping_options(p)
     p.add_argument("-v", "--verbose", action="store_true",
                    help="one line per finished input on stderr; worker logs and tracebacks")
     p.set_defaults(func=cmd_batch)

@@ -168,25 +168,12 @@ def format_summary(name, report):
 # subcommand: run
 # --------------------------------------------------------------------------
 
-def _add_run_parser(subparsers):
-    p = subparsers.add_parser(
-        "run",
-        help="map one closed genus-0 triangle mesh onto a sphere",
-        description="Clean INPUT, build an initial spherical map, optimise it as rigidly as "
-                    "possible, repair flipped faces, certify the result and write it to OUTPUT. "
-                    "OUTPUT's vertices are in the order of the cleaned mesh (see --cleaned).")
-    p.add_argument("input", metavar="INPUT", help="input mesh (any format pymeshlab reads)")
-    p.add_argument("-o", "--output", metavar="OUTPUT", required=True,
-                   help=f"output sphere mesh ({' '.join(OUTPUT_EXTENSIONS)}); never the input")
+def add_mapping_options(p):
+    """The mapping options shared by ``run`` and ``batch`` (map_file's keywords)."""
     p.add_argument("--init", choices=INIT_METHODS, default="auto",
                    help="initial map (default: auto)")
-    p.add_argument("--report", metavar="REPORT.json",
-                   help="write the full JSON report (certificate, metrics, timings) here")
-    p.add_argument("--cleaned", metavar="CLEANED",
-                   help="write the cleaned input mesh here; its vertices correspond one to one to "
-                        "OUTPUT's. Needed whenever cleaning or re-orientation changed the input")
     p.add_argument("--unit-sphere", action="store_true",
-                   help="map onto the unit sphere instead of the area-matching radius")
+                   help="map onto the unit sphere instead of the sphere of optimal radius")
     p.add_argument("--max-iterations", type=_positive_int, metavar="N",
                    help="maximum ARAP iterations (default: the pipeline's)")
     p.add_argument("--tolerance", type=_positive_float, metavar="T",
@@ -197,6 +184,24 @@ def _add_run_parser(subparsers):
     p.add_argument("--mode", choices=("certified", "paper"),
                    help="certified (default): flip-free loop; paper: the paper's plain loop, "
                         "then flip repair")
+
+
+def _add_run_parser(subparsers):
+    p = subparsers.add_parser(
+        "run",
+        help="map one closed genus-0 triangle mesh onto a sphere",
+        description="Clean INPUT, build an initial spherical map, optimise it as rigidly as "
+                    "possible, repair flipped faces, certify the result and write it to OUTPUT. "
+                    "OUTPUT's vertices are in the order of the cleaned mesh (see --cleaned).")
+    p.add_argument("input", metavar="INPUT", help="input mesh (any format pymeshlab reads)")
+    p.add_argument("-o", "--output", metavar="OUTPUT", required=True,
+                   help=f"output sphere mesh ({' '.join(OUTPUT_EXTENSIONS)}); never the input")
+    p.add_argument("--report", metavar="REPORT.json",
+                   help="write the full JSON report (certificate, metrics, timings) here")
+    p.add_argument("--cleaned", metavar="CLEANED",
+                   help="write the cleaned input mesh here; its vertices correspond one to one to "
+                        "OUTPUT's. Needed whenever cleaning or re-orientation changed the input")
+    add_mapping_options(p)
     p.add_argument("--uv", metavar="UV.obj",
                    help="also write the cleaned mesh as .obj with longitude/latitude wedge "
                         "texture coordinates of the map")
