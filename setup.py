@@ -35,6 +35,7 @@ setup(
         "scipy>=1.10",
         "fast-simplification>=0.1.7",
         "cholespy>=2.0",
+        "numba>=0.59",         # compiled per-triangle kernels (numpy fallback without it)
         "tqdm>=4.60",          # batch progress bar
     ],
     extras_require={

@@ -10,8 +10,9 @@ energy is (Eq. 4)
     E(U, R) = sum_t V_t || J_t - R_t ||_F^2 ,       |u_i| = r .
 
 The local step takes R_t = polar(J_t) with det R_t > 0 (Eq. 8); the global
-step solves the sparse SPD system K P = B(R) of Eq. 10 (same K for x, y, z,
-factored once per radius) and projects onto the sphere.
+step solves the sparse SPD system K P = B(R) of Eq. 10 (same K for x, y, z)
+and projects onto the sphere.  The per-triangle work runs in the compiled
+kernels of :mod:`.kernels` when numba is installed.
 
 Certified mode (the default) adds a vanishing barrier
 mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
@@ -19,8 +20,10 @@ collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
 the triangle is not flipped on the sphere).  Its gradient only changes the
 target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}); the
 matrix is the paper's K, except that strongly compressed triangles get a larger
-proxy weight (SLIM-style, refactored only when the weights change by more
-than 2x).  Every step is followed by a line search that keeps all triangles positively oriented and the energy
+proxy weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or
+radius only rebuilds its values; the solve is conjugate gradients
+preconditioned with the last factorization, refreshed only when CG has cost
+about as much as a factorization.  Every step is followed by a line search that keeps all triangles positively oriented and the energy
 decreasing, and mu is lowered geometrically, an interior-point path whose
 limit is the paper's energy.  Starting from a bijective map the loop
 therefore never folds a triangle: the paper's loop (mode='paper') can fold
@@ -39,6 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import minimize_scalar
 
+from . import kernels
 from .linsolve import SPDSolver
 
 # ---------------------------------------------------------------------------
@@ -140,7 +144,38 @@ def polar_rotations(J, iterations=40, tol=1e-13):
 # Reference tetrahedra (paper Sec. 5, Fig. 4)
 
 
-def reference_tetrahedra(V, F, radius):
+def triangle_layouts(V, F):
+    """Planar layout of every triangle, the radius-independent part of Fig. 4.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Returns
+    -------
+    layout : (m, 10) float64
+        Columns ``l1, x2, y2`` (corners at (0, 0), (l1, 0), (x2, y2)),
+        ``cx, cy, rho2`` (circumcentre and squared circumradius),
+        ``gx, gy, rg2`` (centroid and mean squared corner distance to it) and
+        ``cross`` (twice the area).
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    l1 = np.linalg.norm(e1, axis=1)
+    cross = np.linalg.norm(np.cross(e1, e2), axis=1)
+    x2 = np.einsum("ij,ij->i", e2, e1) / l1
+    y2 = cross / l1
+    # circumcentre of (0,0), (l1,0), (x2,y2)
+    cx = 0.5 * l1
+    cy = (x2 * x2 + y2 * y2 - x2 * l1) / (2.0 * y2)
+    rho2 = cx * cx + cy * cy
+    gx, gy = (l1 + x2) / 3.0, y2 / 3.0
+    rg2 = ((gx * gx + gy * gy) + ((l1 - gx) ** 2 + gy * gy) + ((x2 - gx) ** 2 + (y2 - gy) ** 2)) / 3.0
+    return np.stack([l1, x2, y2, cx, cy, rho2, gx, gy, rg2, cross], axis=1)
+
+
+def reference_tetrahedra(V, F, radius, layout=None):
     """Each triangle laid isometrically on the sphere, apex at the origin.
 
     Parameters
@@ -148,6 +183,8 @@ def reference_tetrahedra(V, F, radius):
     V : (n, 3) float64
     F : (m, 3) int64
     radius : float
+    layout : (m, 10) float64, optional
+        :func:`triangle_layouts` of (V, F), when already computed.
 
     Returns
     -------
@@ -165,22 +202,8 @@ def reference_tetrahedra(V, F, radius):
     rho > r / 2 the centroid is put on the axis instead (corners then at about
     distance r), which keeps the tetrahedron well shaped.
     """
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = b - a, c - a
-    l1 = np.linalg.norm(e1, axis=1)
-    cross = np.linalg.norm(np.cross(e1, e2), axis=1)
-    x2 = np.einsum("ij,ij->i", e2, e1) / l1
-    y2 = cross / l1
-    P = np.zeros((len(F), 2, 3))          # 2D corners as columns
-    P[:, 0, 1] = l1
-    P[:, 0, 2] = x2
-    P[:, 1, 2] = y2
-    # circumcentre of (0,0), (l1,0), (x2,y2)
-    cx = 0.5 * l1
-    cy = (x2 * x2 + y2 * y2 - x2 * l1) / (2.0 * y2)
-    rho2 = cx * cx + cy * cy
-    gx, gy = (l1 + x2) / 3.0, y2 / 3.0
-    rg2 = ((P[:, 0, :] - gx[:, None]) ** 2 + (P[:, 1, :] - gy[:, None]) ** 2).mean(axis=1)
+    L = triangle_layouts(V, F) if layout is None else layout
+    l1, x2, y2, cx, cy, rho2, gx, gy, rg2, cross = L.T
     r2 = radius * radius
     use_circ = rho2 <= 0.25 * r2
     centre_x = np.where(use_circ, cx, gx)
@@ -188,8 +211,12 @@ def reference_tetrahedra(V, F, radius):
     h = np.where(use_circ, np.sqrt(np.maximum(r2 - rho2, 0.0)),
                  np.sqrt(np.maximum(r2 - rg2, 0.25 * r2)))
     X = np.empty((len(F), 3, 3))
-    X[:, 0, :] = P[:, 0, :] - centre_x[:, None]
-    X[:, 1, :] = P[:, 1, :] - centre_y[:, None]
+    X[:, 0, 0] = -centre_x
+    X[:, 0, 1] = l1 - centre_x
+    X[:, 0, 2] = x2 - centre_x
+    X[:, 1, 0] = -centre_y
+    X[:, 1, 1] = -centre_y
+    X[:, 1, 2] = y2 - centre_y
     X[:, 2, :] = h[:, None]
     volume = h * cross / 6.0              # (1/3) * base area (cross/2) * height
     return X, volume
@@ -245,6 +272,9 @@ class ArapSphereSolver:
         Start radius; default r0 = sqrt(sum A_t / 4 pi) (paper Sec. 6.2).
     backend : {'auto', 'cholespy', 'scipy'}
         Sparse Cholesky backend.
+    use_kernels : bool
+        Use the compiled per-triangle kernels of :mod:`.kernels` when numba
+        is installed (False: the vectorised numpy code, same results).
 
     Examples
     --------
@@ -253,72 +283,141 @@ class ArapSphereSolver:
     >>> U, r = result.U, result.radius
     """
 
-    def __init__(self, V, F, radius=None, backend="auto"):
+    def __init__(self, V, F, radius=None, backend="auto", use_kernels=True):
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self.n = len(self.V)
         self.m = len(self.F)
         self.backend = backend
+        self.use_kernels = use_kernels
         a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
+        self.layout = triangle_layouts(self.V, self.F)
         # Scatter matrix: (n x 3m), rows = vertices, columns = face corners.
         self._scatter = sp.csr_matrix(
             (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
             shape=(self.n, 3 * self.m))
+        # Pattern of K (Eq. 10): entry (F[t,a], F[t,b]) gets w_t V_t (G_t G_t^T)[a, b].
+        # The pattern is fixed, so rebuilding K for new weights or a new radius
+        # is one bincount, and the solve reuses an older factorization as a
+        # preconditioner (conjugate gradients) instead of refactoring.
         ii = np.repeat(self.F, 3, axis=1).reshape(-1)
         jj = np.tile(self.F, (1, 3)).reshape(-1)
-        self._coo_rows, self._coo_cols = ii, jj
+        pattern = sp.csr_matrix((np.arange(1, len(ii) + 1, dtype=np.float64), (ii, jj)),
+                                shape=(self.n, self.n))
+        pattern.sum_duplicates()
+        pattern.sort_indices()
+        key = ii * self.n + jj
+        csr_keys = (np.repeat(np.arange(self.n), np.diff(pattern.indptr)) * self.n
+                    + pattern.indices)
+        self._slot = np.searchsorted(csr_keys, key)
+        self._indptr, self._indices = pattern.indptr, pattern.indices
         self.factorizations = 0
+        self.cg_rtol = 1e-2
+        self.refactor_budget = 40       # measured: factorization / back-solve = 38 (30k), 66 (134k)
+        self.weight_floor = 1.0
+        self.weight_scale = 1.0
+        self.cg_iterations = 0
+        self.solves = 0
         self.trials = 0
         self.converged = False
         self.radius = None
+        self._precond = None
+        self.weights = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
     # -- geometry that depends on the radius ---------------------------------
     def set_radius(self, radius):
-        """Rebuild reference tetrahedra and refactor K (Eq. 10) for ``radius``."""
+        """Rebuild reference tetrahedra and K (Eq. 10) for ``radius``."""
         self.radius = float(radius)
-        X, self.volume = reference_tetrahedra(self.V, self.F, self.radius)
+        X, self.volume = reference_tetrahedra(self.V, self.F, self.radius, self.layout)
         self.G = _inverse3(X)                          # J = U_t G
-        self._GG = self.G @ self.G.transpose(0, 2, 1)
-        self.weights = None
-        self._factor()
+        self._GG = (self.G @ self.G.transpose(0, 2, 1)).reshape(-1)
+        self.set_weights(None)
 
-    def _update_weights(self, w, threshold=2.0, min_age=3, force=False):
-        """Refactor K with new proxy weights only when it pays.
+    def set_weights(self, weights):
+        """Use proxy weights w_t (None: all 1, the paper's matrix) in K."""
+        if weights is None and self.weights is None and getattr(self, "K", None) is not None \
+                and self._K_radius == self.radius:
+            return
+        self._K_radius = self.radius
+        self.weights = weights
+        wv = self.volume if weights is None else self.volume * weights
+        data = np.bincount(self._slot, weights=self._GG * np.repeat(wv, 9),
+                           minlength=len(self._indices))
+        self.K = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
+        self._precond_exact = False
 
-        Faces with w < threshold count as 1.  Any SPD proxy gives a descent
-        direction (the targets carry the exact gradient), so a stale
-        factorization costs step quality, not correctness: while faces
-        decompress their weights fall, the stale proxy is stiffer than needed
-        and the steps merely shorter.  So the factor is refreshed only when a
-        weight changed by more than ``threshold`` and the factor is at least
-        ``min_age`` iterations old, or when ``force`` (the last step had to
-        backtrack).
-        """
-        self._factor_age += 1
-        w = np.where(w < threshold, 1.0, w)
+    def _update_weights(self, w):
+        """Proxy weights from :meth:`barrier_weights`, with weights under
+        ``weight_floor`` rounded to 1: on the faces that are not compressed
+        the paper's matrix is kept, so K (and its factorization) often does
+        not change at all."""
+        w = np.where(w < self.weight_floor, 1.0, w)
         if not np.any(w > 1.0):
             if self.weights is not None:
-                self._factor(None)
+                self.set_weights(None)
             return
-        old = np.ones_like(w) if self.weights is None else self.weights
-        if (np.max(np.abs(np.log(w / old))) > np.log(threshold)
-                and (force or self._factor_age >= min_age or self.weights is None)):
-            self._factor(w)
+        self.set_weights(w)
 
-    def _factor(self, weights=None):
-        """Factor K = sum_t w_t V_t G_t G_t^T (w = 1: the paper's matrix)."""
-        wv = self.volume if weights is None else self.volume * weights
-        K = sp.coo_matrix(((self._GG * wv[:, None, None]).reshape(-1),
-                           (self._coo_rows, self._coo_cols)),
-                          shape=(self.n, self.n)).tocsr()
-        self.K = K
-        self._solver = SPDSolver(K, backend=self.backend)
-        self.weights = weights
+    def _refactor(self):
+        self._precond = SPDSolver(self.K, backend=self.backend)
+        self._precond_exact = True
         self.factorizations += 1
-        self._factor_age = 0
+        self._cg_since_factor = 0
+
+    def solve(self, B, x0, rtol=None, max_cg=30):
+        """Solve K X = B, (n, 3), by conjugate gradients preconditioned with a factorization.
+
+        The factorization is of an earlier K (other proxy weights or radius)
+        and is used directly when it is of the current K.  It is refreshed
+        when the CG iterations since the last factorization exceed
+        ``refactor_budget`` (about the cost of one factorization in
+        back-substitutions: rent-or-buy, never more than twice the best choice
+        in hindsight; a count, not a clock, so that runs are reproducible), or
+        when CG does not reach ``rtol`` (the residual relative to the start's)
+        in ``max_cg`` iterations.  CG starts
+        at ``x0`` (the current map), so every iterate lowers the quadratic
+        proxy from there: an inexact solve is still a descent step.
+        """
+        self.solves += 1
+        if self._precond is None:
+            self._refactor()
+        if self._precond_exact:
+            return self._precond.solve(B)
+        K, M = self.K, self._precond
+        X = np.zeros_like(B) if x0 is None else np.array(x0, dtype=np.float64)
+        Rk = B - K @ X
+        r0 = np.linalg.norm(Rk, axis=0)
+        rtol = self.cg_rtol if rtol is None else rtol
+        target = np.maximum(rtol * r0, 1e-13 * np.linalg.norm(B, axis=0))
+        Z = M.solve(Rk)
+        Pk = Z.copy()
+        rz = np.einsum("ij,ij->j", Rk, Z)
+        done = r0 <= target
+        for k in range(1, max_cg + 1):
+            KP = K @ Pk
+            pkp = np.einsum("ij,ij->j", Pk, KP)
+            alpha = np.where(done, 0.0, rz / np.where(pkp > 0, pkp, 1.0))
+            X += alpha * Pk
+            Rk -= alpha * KP
+            done |= np.linalg.norm(Rk, axis=0) <= target
+            if done.all():
+                break
+            Z = M.solve(Rk)
+            rz_new = np.einsum("ij,ij->j", Rk, Z)
+            beta = rz_new / np.where(rz > 0, rz, 1.0)
+            Pk = Z + beta * Pk
+            rz = rz_new
+        self.cg_iterations += k
+        self._cg_since_factor += k
+        if not done.all():
+            self._refactor()
+            return self._precond.solve(B)
+        if self._cg_since_factor > self.refactor_budget:
+            self._refactor()
+        return X
 
     # -- energies ------------------------------------------------------------
     def jacobians(self, U, G=None):
@@ -350,6 +449,9 @@ class ArapSphereSolver:
         J, R : (m, 3, 3) float64
         """
         volume = self.volume if volume is None else volume
+        if kernels.HAVE_NUMBA and self.use_kernels:
+            return kernels.evaluate(U, self.F, self.G if G is None else G, volume,
+                                    mu, similarity)
         J = self.jacobians(U, G)
         R = polar_rotations(J)
         D = J - R
@@ -370,7 +472,7 @@ class ArapSphereSolver:
         total += mu * float(np.dot(volume, inv_norm2 - 3.0))
         return paper, total, J, R
 
-    def global_step(self, J, R, mu=0.0, similarity=0.0):
+    def global_step(self, J, R, mu=0.0, similarity=0.0, x0=None):
         """One global step (Eq. 10): the minimiser of the quadratic proxy.
 
         With per-face weights w_t (current factorization) the proxy is
@@ -379,10 +481,21 @@ class ArapSphereSolver:
         T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1, mu = 0 and
         similarity = 0 this is exactly the paper's step with T_t = R_t.
 
+        Parameters
+        ----------
+        J, R : (m, 3, 3) float64
+            Jacobians and rotations of the current map.
+        x0 : (n, 3) float64, optional
+            The current map: start of the conjugate-gradient solve when the
+            factorization is of an older matrix (see :meth:`solve`).
+
         Returns
         -------
         P : (n, 3) float64, unprojected positions.
         """
+        if kernels.HAVE_NUMBA and self.use_kernels:
+            return self.solve(kernels.rhs(J, R, self.G, self.F, self.n, self.volume,
+                                          self.weights, mu, similarity), x0)
         if similarity:
             scale = np.einsum("mij,mij->m", R, J) / 3.0
             target = R * (1.0 - similarity + similarity * scale)[:, None, None]
@@ -401,7 +514,7 @@ class ArapSphereSolver:
             wv = self.volume * self.weights
         M = (self.G @ T.transpose(0, 2, 1)) * wv[:, None, None]
         B = self._scatter @ M.reshape(-1, 3)
-        return self._solver.solve(B)
+        return self.solve(B, x0)
 
     def barrier_weights(self, J, mu, cap=1e30):
         """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.
@@ -411,6 +524,8 @@ class ArapSphereSolver:
         matrix stays the same for x, y and z): the proxy step cannot
         overshoot on compressed faces, and the line search rarely backtracks.
         """
+        if kernels.HAVE_NUMBA and self.use_kernels:
+            return kernels.barrier_weights(J, mu, cap)
         C = _cofactor3(J)
         d = _det3(J)
         inv2 = np.einsum("mij,mij->m", C, C) / (d * d)
@@ -420,7 +535,7 @@ class ArapSphereSolver:
         return self.radius * P / np.linalg.norm(P, axis=1)[:, None]
 
     # -- radius step (Sec. 6.2) -----------------------------------------------
-    def optimal_radius(self, U, bounds=(0.67, 1.5), limits=(0.5, 2.0)):
+    def optimal_radius(self, U, R=None, bounds=(0.67, 1.5), limits=(0.5, 2.0)):
         """Radius that lowers the paper energy with the directions of U fixed.
 
         With the rotations R_t of the current map held fixed, the energy
@@ -429,16 +544,28 @@ class ArapSphereSolver:
         from above and touches it at the current radius, so minimising E_R
         over r can only lower E: a majorize-minimize radius step, instead of
         the paper's S_{k+1}/S_k rule (Eq. 11), which can drift and fold.
+
+        Parameters
+        ----------
+        U : (n, 3) float64
+        R : (m, 3, 3) float64, optional
+            Rotations of U at the current radius (computed when omitted).
         """
         D = U / np.linalg.norm(U, axis=1)[:, None]
-        D_t = D[self.F].transpose(0, 2, 1)
-        R = polar_rotations(self.jacobians(U))
+        if R is None:
+            R = self.energies(U)[3]
+        if kernels.HAVE_NUMBA and self.use_kernels:
+            def energy_at(log_r):
+                return kernels.radius_energy(D, self.F, self.layout, R,
+                                             self.radius * np.exp(log_r))
+        else:
+            D_t = D[self.F].transpose(0, 2, 1)
 
-        def energy_at(log_r):
-            r = self.radius * np.exp(log_r)
-            X, vol = reference_tetrahedra(self.V, self.F, r)
-            E = r * (D_t @ _inverse3(X)) - R
-            return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
+            def energy_at(log_r):
+                r = self.radius * np.exp(log_r)
+                X, vol = reference_tetrahedra(self.V, self.F, r, self.layout)
+                E = r * (D_t @ _inverse3(X)) - R
+                return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
 
         # one step searches bounds x the current radius, and the radius never
         # leaves limits x r0: on meshes whose triangles are as large as the
@@ -523,8 +650,8 @@ class ArapSphereSolver:
             stage_converged = False
             while it < max_iterations:
                 if certified and reweight:
-                    self._update_weights(self.barrier_weights(J, mu), force=alpha < 1.0)
-                P = self.global_step(J, R, mu, similarity)
+                    self._update_weights(self.barrier_weights(J, self.weight_scale * mu))
+                P = self.global_step(J, R, mu, similarity, x0=U)
                 alpha = 1.0
                 if certified:
                     step, accepted = P - U, False
@@ -555,7 +682,7 @@ class ArapSphereSolver:
             # ---- radius step (Sec. 6.2), then lower the barrier ----
             changed = False
             if optimize_radius:
-                r_new = self.optimal_radius(U)
+                r_new = self.optimal_radius(U, R)
                 if abs(r_new - self.radius) > 1e-4 * self.radius:
                     U = U * (r_new / self.radius)
                     self.set_radius(r_new)
