@@ -13,6 +13,8 @@ import numpy as np
 
 from .arap import ArapSphereSolver
 from .errors import CertificationError
+from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_VERTICES, HierarchyError,
+                        crushed_share, hierarchical_start)
 from .initial import initial_map
 from .metrics import certify, map_report
 from .repair import repair_flips
@@ -78,9 +80,32 @@ def _noop(_message):
     pass
 
 
+def hierarchy_levels(hierarchy, n_vertices):
+    """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 1).
+
+    'auto' gives the levels used *if* the start crushes part of the surface
+    (see :func:`parametrize`): 2 above
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices, 3
+    above 10x that, else 1 (no hierarchy).
+    """
+    if hierarchy is None or hierarchy is False or hierarchy == "off":
+        return 1
+    if hierarchy == "auto":
+        if n_vertices > 10 * DEFAULT_AUTO_VERTICES:
+            return 3
+        return 2 if n_vertices > DEFAULT_AUTO_VERTICES else 1
+    try:
+        levels = int(hierarchy)
+    except (TypeError, ValueError):
+        levels = 0
+    if levels < 1 or str(levels) != str(hierarchy).strip():
+        raise ValueError(f"hierarchy must be 'auto', 'off' or a number of levels >= 1, got {hierarchy!r}")
+    return levels
+
+
 def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_MAX_ITERATIONS,
                 tolerance=DEFAULT_TOLERANCE, unit_sphere=False, similarity=0.0, log=None,
-                assume_valid=False):
+                assume_valid=False, hierarchy="auto"):
     """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
 
     Parameters
@@ -111,6 +136,14 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         Skip validation (only the outward re-orientation is done): for callers
         that just validated the mesh, such as the file pipeline after
         :func:`~meshlab_arap_sphere.cleaning.clean_mesh`.
+    hierarchy : {'auto', 'off'} or int
+        Coarse-to-fine start (:mod:`~meshlab_arap_sphere.hierarchy`): the
+        mesh is decimated, the coarse mesh mapped (``init``, certified loop)
+        and its map carried to the input, which the loop then finishes.  An
+        int is the number of levels including the input (1: off); 'auto'
+        (default) uses 2 levels above 20k vertices and 3 above 200k.  If the
+        carried map cannot be made bijective, the ordinary initial map is
+        used and ``SphereMap.init['hierarchy_fallback']`` says why.
 
     Returns
     -------
@@ -141,12 +174,61 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     if reoriented:
         log("input faces point inward: reversed their orientation")
 
-    t = time.perf_counter()
-    U0, init_info = initial_map(V, F, DEFAULT_INIT if init == "auto" else init)
-    init_info["requested"] = init
-    timings["init"] = time.perf_counter() - t
-    log(f"initial map: {init_info['used']} ({timings['init']:.2f} s)"
-        + (f"; {init_info['fallback_reason']}" if init_info.get("fallback_reason") else ""))
+    levels = hierarchy_levels(hierarchy, len(V))
+    init_name = DEFAULT_INIT if init == "auto" else init
+    U0 = None
+    init_info = None
+    if hierarchy == "auto" and levels > 1:
+        # the hierarchy pays only where the start crushes part of the surface
+        t = time.perf_counter()
+        U0, init_info = initial_map(V, F, init_name)
+        init_info["requested"] = init
+        timings["init"] = time.perf_counter() - t
+        crushed = crushed_share(V, F, U0)
+        init_info["crushed_share"] = crushed
+        if crushed < DEFAULT_AUTO_CRUSHED:
+            init_info["hierarchy_skipped"] = (f"the start crushes {crushed:.4f} of the area "
+                                              f"(< {DEFAULT_AUTO_CRUSHED})")
+            levels = 1
+    if levels > 1:
+        t = time.perf_counter()
+        coarse_init = {}
+
+        def solve_level(Vl, Fl, start):
+            if start is None:
+                start, info = initial_map(Vl, Fl, init_name)
+                coarse_init.update(info)
+            level_result = ArapSphereSolver(Vl, Fl).run(
+                start, mode="certified", max_iterations=max_iterations, tolerance=tolerance,
+                similarity=similarity)
+            return level_result.U, {"iterations": int(level_result.iterations)}
+
+        try:
+            U_h, hierarchy_info = hierarchical_start(V, F, solve_level, levels=levels, log=log)
+        except HierarchyError as exc:
+            log(f"hierarchy not used: {exc}")
+            if init_info is not None:
+                init_info["hierarchy_fallback"] = str(exc)
+            else:
+                hierarchy_fallback = str(exc)
+        else:
+            U0 = U_h
+            init_info = dict(coarse_init, requested=init, hierarchy=hierarchy_info,
+                             **({"crushed_share": init_info["crushed_share"]} if init_info else {}))
+            timings["hierarchy"] = time.perf_counter() - t
+            log(f"hierarchy: {levels} levels "
+                f"({', '.join(str(level['vertices']) for level in hierarchy_info['levels'])} "
+                f"vertices; coarsest from {init_info['used']}), {timings['hierarchy']:.2f} s")
+    if U0 is None:
+        t = time.perf_counter()
+        U0, init_info = initial_map(V, F, init_name)
+        init_info["requested"] = init
+        if levels > 1:
+            init_info["hierarchy_fallback"] = hierarchy_fallback
+        timings["init"] = time.perf_counter() - t
+    if "hierarchy" not in init_info:
+        log(f"initial map: {init_info['used']} ({timings['init']:.2f} s)"
+            + (f"; {init_info['fallback_reason']}" if init_info.get("fallback_reason") else ""))
 
     t = time.perf_counter()
     solver = ArapSphereSolver(V, F)

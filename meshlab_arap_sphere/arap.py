@@ -585,7 +585,7 @@ class ArapSphereSolver:
     def iterate(self, U0, mode="certified", max_iterations=300, tolerance=1e-4,
                 mu_start=None, mu_end=1e-4, mu_decay=0.25, mu_floor=1e-3,
                 optimize_radius=True, reweight=True, max_backtracks=10,
-                similarity=0.0, max_stages=40):
+                similarity=0.0, max_stages=40, loose_factor=10.0):
         """Local/global iterations from the start map ``U0``, one state per step.
 
         Parameters
@@ -616,6 +616,9 @@ class ArapSphereSolver:
             ASAP weight beta (0: the paper's energy), see :meth:`energies`.
         max_stages : int
             Cap on stages (radius or barrier changes).
+        loose_factor : float
+            Stages before the final one stop at ``loose_factor * tolerance``
+            (1: every stage to ``tolerance``).
 
         Yields
         ------
@@ -646,6 +649,9 @@ class ArapSphereSolver:
                "radius": self.radius, "mu": mu, "step": 0.0}
         it = 0
         alpha = 1.0
+        # Stages before the last (the radius or the barrier still changing)
+        # stop at loose_factor x tolerance: converging them tightly is wasted.
+        tight = loose_factor <= 1.0
         for _stage in range(max_stages):
             stage_converged = False
             while it < max_iterations:
@@ -674,7 +680,7 @@ class ArapSphereSolver:
                 U, J, R, paper, total = Un, Jn, Rn, pn, tn
                 yield {"iteration": it, "U": U, "energy": paper, "total_energy": total,
                        "radius": self.radius, "mu": mu, "step": alpha}
-                if abs(rel) < tolerance:
+                if abs(rel) < (tolerance if tight else loose_factor * tolerance):
                     stage_converged = True
                     break
             if it >= max_iterations:
@@ -691,6 +697,9 @@ class ArapSphereSolver:
                 mu = max(mu * mu_decay, mu_end)
                 changed = True
             if not changed:
+                if not tight and loose_factor > 1.0 and stage_converged:
+                    tight = True             # same radius and barrier: finish to tolerance
+                    continue
                 self.converged = stage_converged
                 break
             paper, total, J, R = self.energies(U, mu, similarity=similarity)

@@ -6,7 +6,8 @@ Usage::
                       [--timeout SECONDS] [--max-memory MB] [--script PRESET.mlx]
                       [--dask ADDRESS | --dask-local N] [--strict]
                       [--init ...] [--unit-sphere] [--max-iterations N] [--tolerance T]
-                      [--similarity BETA] [--mode certified|paper] [--thumbnails] [-v]
+                      [--similarity BETA] [--mode certified|paper] [--hierarchy auto|off|LEVELS]
+                      [--thumbnails] [-v]
 
 Behaviour (see the README "Batch" section for the user-facing description)
 -------------------------------------------------------------
@@ -100,7 +101,8 @@ THUMB_MAX_FACES = 8000
 RESULT_MARKER = "@@ARAP_SPHERE_BATCH_RESULT@@"
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
 #: Mapping options of ``run`` forwarded to map_file when given.
-MAP_OPTIONS = ("init", "unit_sphere", "max_iterations", "tolerance", "similarity", "mode")
+MAP_OPTIONS = ("init", "unit_sphere", "max_iterations", "tolerance", "similarity", "mode",
+               "hierarchy")
 
 
 # --------------------------------------------------------------------------
@@ -978,7 +980,7 @@ def _mapping_options(args):
     given = {"init": args.init}
     if args.unit_sphere:
         given["unit_sphere"] = True
-    for name in ("max_iterations", "tolerance", "similarity", "mode"):
+    for name in ("max_iterations", "tolerance", "similarity", "mode", "hierarchy"):
         value = getattr(args, name)
         if value is not None:
             given[name] = value

@@ -168,6 +168,19 @@ def format_summary(name, report):
 # subcommand: run
 # --------------------------------------------------------------------------
 
+def _hierarchy_setting(text):
+    value = text.strip().lower()
+    if value in ("auto", "off"):
+        return value
+    try:
+        levels = int(value)
+    except ValueError:
+        levels = 0
+    if levels < 1:
+        raise argparse.ArgumentTypeError(f"expected auto, off or a number of levels >= 1, got {text!r}")
+    return levels
+
+
 def add_mapping_options(p):
     """The mapping options shared by ``run`` and ``batch`` (map_file's keywords)."""
     p.add_argument("--init", choices=INIT_METHODS, default="auto",
@@ -184,6 +197,10 @@ def add_mapping_options(p):
     p.add_argument("--mode", choices=("certified", "paper"),
                    help="certified (default): flip-free loop; paper: the paper's plain loop, "
                         "then flip repair")
+    p.add_argument("--hierarchy", type=_hierarchy_setting, metavar="auto|off|LEVELS",
+                   help="coarse-to-fine start: map a decimated copy first and carry the map up. "
+                        "auto (default): 2 levels above 20k vertices (3 above 200k) when the "
+                        "initial map crushes >= 2%% of the area; off; or a number of levels")
 
 
 def _add_run_parser(subparsers):
@@ -260,6 +277,8 @@ def _cmd_run(args, log):
         options["similarity"] = args.similarity
     if args.mode is not None:
         options["mode"] = args.mode
+    if args.hierarchy is not None:
+        options["hierarchy"] = args.hierarchy
     report = map_file(args.input, args.output, init=args.init, report_path=args.report,
                       cleaned_path=args.cleaned, unit_sphere=args.unit_sphere, log=log,
                       uv_path=args.uv, texture=args.texture, plots_prefix=args.plots,

@@ -40,7 +40,7 @@ def _jsonable(value):
 def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_path=None,
              unit_sphere=False, max_iterations=DEFAULT_MAX_ITERATIONS,
              tolerance=DEFAULT_TOLERANCE, mode="certified", similarity=0.0, uv_path=None,
-             texture=None, plots_prefix=None, log=None):
+             texture=None, plots_prefix=None, log=None, hierarchy="auto"):
     """Map the mesh in ``input_path`` onto a sphere and write ``output_path``.
 
     Parameters
@@ -51,7 +51,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         Sphere mesh: vertices on the sphere (centre origin, radius the optimal
         r in the input's units, or 1 with ``unit_sphere``), faces exactly those
         of the cleaned input, same vertex order.
-    init, unit_sphere, max_iterations, tolerance, mode, similarity
+    init, unit_sphere, max_iterations, tolerance, mode, similarity, hierarchy
         As in :func:`meshlab_arap_sphere.parametrize`.
     report_path : str, optional
         JSON report (input facts, cleaning steps, init, radius, iterations,
@@ -86,7 +86,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
               "cleaned_output": os.path.abspath(cleaned_path) if cleaned_path else None,
               "options": {"init": init, "mode": mode, "unit_sphere": bool(unit_sphere),
                           "max_iterations": int(max_iterations), "tolerance": float(tolerance),
-                          "similarity": float(similarity)},
+                          "similarity": float(similarity), "hierarchy": hierarchy},
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
@@ -105,7 +105,8 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
     try:
         sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
                              tolerance=tolerance, unit_sphere=unit_sphere,
-                             similarity=similarity, log=log, assume_valid=True)
+                             similarity=similarity, log=log, assume_valid=True,
+                             hierarchy=hierarchy)
     except CertificationError as exc:
         report["certificate"] = {"certified": False, "reasons": [str(exc)]}
         timings["total"] = time.perf_counter() - t_total

@@ -410,8 +410,12 @@ def _repair(ms):
             _MODE, _MAX_IT, _TOL, _SIM, _RADIUS,
             Param("texcoords", "bool", True,
                   "add per-wedge longitude/latitude texture coordinates to both layers"),
-            Param("layer_name", "str", "", "label of the new layer (default: '<source label>_sphere')")])
-def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, texcoords, layer_name):
+            Param("layer_name", "str", "", "label of the new layer (default: '<source label>_sphere')"),
+            Param("hierarchy_levels", "int", 0,
+                  "coarse-to-fine start: 0 = auto (on above 20k vertices when the initial map "
+                  "crushes part of the surface), 1 = off, N >= 2 = levels", minimum=0)])
+def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, texcoords, layer_name,
+              hierarchy_levels=0):
     from .api import parametrize
     from .metrics import certify, per_face_rigidity
 
@@ -420,7 +424,8 @@ def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, tex
     label = source.label()
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
-                         tolerance=tolerance, similarity=similarity)
+                         tolerance=tolerance, similarity=similarity,
+                         hierarchy="auto" if hierarchy_levels == 0 else int(hierarchy_levels))
     U, F_map = sphere.U, sphere.F
     target = _scale_for(diag, radius)
     if target is not None:

@@ -2,11 +2,12 @@
 """Benchmark the whole chain on the shared clean meshes; print a Markdown table.
 
 usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out DIR]
-       [--init conformal] [--max-iterations N] [--json results.json]
+       [--init conformal] [--max-iterations N] [--hierarchy auto|off|LEVELS]
+       [--json results.json]
        [--scaling 5000,20000,134345,500000] [--plot time.png]
 
-For every mesh: vertices, seconds per stage (load, clean, init, ARAP, repair,
-save, total), peak memory of the process, iterations, the three measures (area-matched, as
+For every mesh: vertices, seconds per stage (load, clean, hierarchy with the
+coarse level sizes, init, ARAP, repair, save, total), peak memory of the process, iterations, the three measures (area-matched, as
 ../shared/tools/sphere_eval.py prints them), collapse share, flips, and the
 limits from the core issue next to the paper's Table 2/3 values where it has
 the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
@@ -53,7 +54,7 @@ LIMITS = {
 }
 
 
-def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0):
+def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierarchy="auto"):
     from meshlab_arap_sphere.errors import ArapSphereError
     from meshlab_arap_sphere.pipeline import map_file
 
@@ -64,7 +65,8 @@ def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0):
     row = {"mesh": name}
     try:
         report = map_file(path, sphere, init=init, cleaned_path=cleaned,
-                          max_iterations=max_iterations, similarity=similarity)
+                          max_iterations=max_iterations, similarity=similarity,
+                          hierarchy=hierarchy)
     except ArapSphereError as exc:
         row["error"] = str(exc)
         return row
@@ -74,6 +76,8 @@ def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0):
     row.update(vertices=report["vertices"], iterations=report["iterations"], peak_mb=peak_mb,
                timings=report["timings"], metrics=report["metrics"],
                certificate=report["certificate"], init=report["init"]["used"],
+               levels=[level["vertices"] for level in
+                       report["init"].get("hierarchy", {}).get("levels", [])],
                radius=report["radius"])
     if checker:
         out = subprocess.run([sys.executable, checker, cleaned, sphere, "--json"],
@@ -134,8 +138,15 @@ def fmt(x, spec=".4f"):
     return "–" if x is None else format(x, spec)
 
 
+def _hierarchy_cell(row, timings):
+    """Seconds of the coarse levels and their sizes, or '–' when not used."""
+    if not row.get("levels"):
+        return "–"
+    return f"{timings.get('hierarchy', 0):.2f} ({'→'.join(map(str, row['levels'][:-1]))})"
+
+
 def table(rows):
-    head = ("| mesh | V | load | clean | init | ARAP | repair | save | total s | peak MB | it | "
+    head = ("| mesh | V | load | clean | hierarchy | init | ARAP | repair | save | total s | peak MB | it | "
             "D_area | D_angle (≤) | D_rigidity (≤) | checker D_rig | collapse | flips | degree | paper s |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
@@ -147,7 +158,7 @@ def table(rows):
         chk = r.get("checker", {}).get("area_matched", {}).get("D_rigidity")
         lines.append(
             f"| {r['mesh']} | {r['vertices']} | {t.get('load', 0):.2f} | {t.get('clean', 0):.2f} | "
-            f"{t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
+            f"{_hierarchy_cell(r, t)} | {t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
             f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r.get('peak_mb', 0):.0f} | "
             f"{r['iterations']} | "
             f"{m['D_area']:.4f} | {m['D_angle']:.4f} ({fmt(lim[1])}) | "
@@ -167,6 +178,7 @@ def main(argv=None):
     ap.add_argument("--max-iterations", type=int, default=300)
     ap.add_argument("--similarity", type=float, default=0.0,
                     help="ASAP blend weight (0: the paper's energy)")
+    ap.add_argument("--hierarchy", default="auto", help="auto (default), off or LEVELS")
     ap.add_argument("--json", help="also write the raw results here")
     ap.add_argument("--scaling", help="comma-separated vertex counts of resized igea meshes")
     ap.add_argument("--plot", help="with --scaling: log-log PNG of time against vertices")
@@ -189,8 +201,9 @@ def main(argv=None):
     with concurrent.futures.ProcessPoolExecutor(
             max_workers=args.jobs, max_tasks_per_child=1,
             mp_context=multiprocessing.get_context("spawn")) as pool:
+        hierarchy = args.hierarchy if args.hierarchy in ("auto", "off") else int(args.hierarchy)
         futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker,
-                               args.similarity) for p in paths]
+                               args.similarity, hierarchy) for p in paths]
         rows = []
         for fut in futures:
             rows.append(fut.result())
