@@ -108,6 +108,8 @@ def test_help_imports_no_heavy_modules():
     ["run", "in.obj", "-o", "out.ply", "--max-iterations", "ten"],
     ["run", "in.obj", "-o", "out.ply", "--tolerance", "-1"],
     ["run", "in.obj", "-o", "out.ply", "--no-such-option"],
+    ["run", "in.obj", "-o", "out.ply", "--hierarchy", "deep"],
+    ["run", "in.obj", "-o", "out.ply", "--hierarchy", "0"],
 ])
 def test_usage_error_exits_2(argv, tmp_path):
     proc = run_cli(*argv, cwd=tmp_path)
@@ -306,3 +308,21 @@ def test_torus_is_rejected(tmp_path):
     assert proc.returncode == 1, proc.stderr
     assert_one_error_line(proc)
     assert not out.exists()
+
+
+def test_hierarchy_option_reaches_the_report(tmp_path):
+    """--hierarchy 2 on the sample: the report lists both levels and the map is certified."""
+    sample = pathlib.Path(__file__).resolve().parents[1] / "samples" / "fish.obj"
+    out, report = tmp_path / "fish.ply", tmp_path / "fish.json"
+    proc = run_cli("run", sample, "-o", out, "--hierarchy", "2", "--report", report)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(report.read_text())
+    assert data["options"]["hierarchy"] == 2
+    assert data["certificate"]["certified"]
+    levels = data["init"].get("hierarchy", {}).get("levels")
+    assert levels is not None, data["init"]
+    assert levels[-1]["vertices"] == data["vertices"] and levels[0]["vertices"] < levels[-1]["vertices"]
+    off = tmp_path / "fish_off.json"
+    assert run_cli("run", sample, "-o", tmp_path / "o.ply", "--hierarchy", "off",
+                   "--report", off).returncode == 0
+    assert "hierarchy" not in json.loads(off.read_text())["init"]
