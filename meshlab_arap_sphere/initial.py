@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import InitialMapError
+from .kernels import flipped_count
 from .linsolve import SPDSolver as _SPDSolver
 from .metrics import degenerate_faces, face_orientation, flipped_faces
 
@@ -166,7 +167,7 @@ def mobius_balance(U, F, weights=None, max_iter=50, tol=1e-10):
     U = np.asarray(U, float)
     U = U / np.linalg.norm(U, axis=1)[:, None]
     w = np.full(len(U), 1.0 / len(U)) if weights is None else np.asarray(weights, float) / np.sum(weights)
-    flips = int(np.sum(flipped_faces(U, F)))
+    flips = flipped_count(U, F)
     centroid = w @ U
     for _ in range(max_iter):
         norm_c = np.linalg.norm(centroid)
@@ -184,7 +185,7 @@ def mobius_balance(U, F, weights=None, max_iter=50, tol=1e-10):
             candidate = _mobius_automorphism(U, step)
             candidate_centroid = w @ candidate
             if np.all(np.isfinite(candidate)) and np.linalg.norm(candidate_centroid) < norm_c:
-                candidate_flips = int(np.sum(flipped_faces(candidate, F)))
+                candidate_flips = flipped_count(candidate, F)
                 if candidate_flips <= flips:
                     accepted = True
                     break

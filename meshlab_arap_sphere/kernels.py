@@ -311,6 +311,21 @@ if HAVE_NUMBA:
             total += (h * area2 / 6.0) * e
         return total
 
+    @_jit
+    def _negative_det_count_numba(U, F):
+        count = 0
+        for t in prange(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            # (u_j - u_i) x (u_k - u_i) . (u_i + u_j + u_k), as metrics.face_orientation
+            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            d = (nx * (U[i, 0] + U[j, 0] + U[k, 0]) + ny * (U[i, 1] + U[j, 1] + U[k, 1])
+                 + nz * (U[i, 2] + U[j, 2] + U[k, 2]))
+            if d < 0.0:
+                count += 1
+        return count
+
 def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
     """Jacobians, rotations and energies of the map ``U``.
 
@@ -392,3 +407,12 @@ def radius_energy(D, F, shape, R, radius):
     :func:`meshlab_arap_sphere.arap.triangle_layouts`.
     """
     return float(_radius_energy_numba(D, F, shape, R, float(radius)))
+
+
+def flipped_count(U, F):
+    """Number of faces with det[u0, u1, u2] < 0 (as :func:`metrics.flipped_faces`), int."""
+    if HAVE_NUMBA:
+        return int(_negative_det_count_numba(np.ascontiguousarray(U, dtype=np.float64),
+                                             np.ascontiguousarray(F, dtype=np.int64)))
+    from .metrics import flipped_faces
+    return int(np.sum(flipped_faces(U, F)))

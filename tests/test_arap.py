@@ -185,3 +185,10 @@ def test_compiled_kernels_match_numpy(load_shared):
     ps, ts, _, Rs = slow.energies(Uf, 1e-3)
     assert tf == ts == np.inf and pf == pytest.approx(ps, rel=1e-12)
     assert np.allclose(np.linalg.det(Rf), 1.0) and np.allclose(Rf, Rs, atol=1e-11)
+    # the flip count used by the Moebius balancing
+    from meshlab_arap_sphere.metrics import flipped_faces
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(500, 3))
+    T = rng.integers(0, 500, size=(2000, 3))
+    assert kernels.flipped_count(P, T) == int(flipped_faces(P, T).sum()) > 0
+    assert kernels.flipped_count(Uf, F) == int(flipped_faces(Uf, F).sum()) > 0
