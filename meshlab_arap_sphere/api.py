@@ -12,10 +12,11 @@ import warnings
 import numpy as np
 
 from .arap import ArapSphereSolver
-from .errors import CertificationError
-from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_VERTICES, HierarchyError,
-                        crushed_share, hierarchical_start)
-from .initial import initial_map
+from .errors import CertificationError, InitialMapError
+from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_LEVEL_RATIO, DEFAULT_AUTO_VERTICES,
+                        DEFAULT_COARSE_VERTICES, HierarchyError,
+                        crushed_share, hierarchical_start, tutte_reembed)
+from .initial import initial_map, tutte_map
 from .metrics import certify, map_report
 from .repair import repair_flips
 from .validation import orient_outward, validate_mesh
@@ -84,16 +85,19 @@ def hierarchy_levels(hierarchy, n_vertices):
     """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 1).
 
     'auto' gives the levels used *if* the start crushes part of the surface
-    (see :func:`parametrize`): 2 above
-    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices, 3
-    above 10x that, else 1 (no hierarchy).
+    (see :func:`parametrize`): none (1) up to
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices, else
+    enough levels that each has at most
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_LEVEL_RATIO` times the
+    vertices of the next coarser one (30k: 2 levels, 120k: 3, 480k: 4).
     """
     if hierarchy is None or hierarchy is False or hierarchy == "off":
         return 1
     if hierarchy == "auto":
-        if n_vertices > 10 * DEFAULT_AUTO_VERTICES:
-            return 3
-        return 2 if n_vertices > DEFAULT_AUTO_VERTICES else 1
+        if n_vertices <= DEFAULT_AUTO_VERTICES:
+            return 1
+        ratio = n_vertices / DEFAULT_COARSE_VERTICES
+        return 1 + max(1, int(np.ceil(np.log(ratio) / np.log(DEFAULT_AUTO_LEVEL_RATIO) - 1e-9)))
     try:
         levels = int(hierarchy)
     except (TypeError, ValueError):
@@ -140,10 +144,16 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         Coarse-to-fine start (:mod:`~meshlab_arap_sphere.hierarchy`): the
         mesh is decimated, the coarse mesh mapped (``init``, certified loop)
         and its map carried to the input, which the loop then finishes.  An
-        int is the number of levels including the input (1: off); 'auto'
-        (default) uses 2 levels above 20k vertices and 3 above 200k.  If the
-        carried map cannot be made bijective, the ordinary initial map is
-        used and ``SphereMap.init['hierarchy_fallback']`` says why.
+        int is the number of levels including the input (1: off).  'auto'
+        (default): the initial map is computed first, and the hierarchy
+        (above 5k vertices; levels at most 10x apart, see
+        :func:`hierarchy_levels`) is used only if that map
+        crushes at least 2 % of the area under 1/100 of its fair share (ears,
+        fingers: there the loop would spend most iterations; where the start
+        does not crush, the hierarchy only costs time).  If the carried map
+        cannot be made bijective, the initial map is used and
+        ``SphereMap.init['hierarchy_fallback']`` says why
+        (``'hierarchy_skipped'``: why auto did not use it).
 
     Returns
     -------
@@ -196,7 +206,15 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
 
         def solve_level(Vl, Fl, start):
             if start is None:
-                start, info = initial_map(Vl, Fl, init_name)
+                try:
+                    start, info = initial_map(Vl, Fl, init_name)
+                except InitialMapError as exc:
+                    # Decimated meshes have slivers whose stereographic images
+                    # turn over; the Tutte map's few folds are then removed
+                    # like those of a prolongated map.
+                    start, fix = tutte_reembed(tutte_map(Vl, Fl), Fl)
+                    info = {"used": "tutte", "fallback_reason": f"{exc}; {fix['folded_before']} "
+                            "folded faces of the Tutte map re-embedded"}
                 coarse_init.update(info)
             level_result = ArapSphereSolver(Vl, Fl).run(
                 start, mode="certified", max_iterations=max_iterations, tolerance=tolerance,

@@ -37,7 +37,8 @@ import scipy.sparse as sp
 from .errors import ArapSphereError
 from .initial import _inverse_stereographic, _rotation_to_north
 
-DEFAULT_AUTO_VERTICES = 20000     # hierarchy='auto': only above this many vertices ...
+DEFAULT_AUTO_VERTICES = 5000      # hierarchy='auto': only above this many vertices ...
+DEFAULT_AUTO_LEVEL_RATIO = 10.0   # ... with levels at most this many times the next coarser ...
 DEFAULT_AUTO_CRUSHED = 0.02       # ... and when this share of the area is crushed by the start
 DEFAULT_COARSE_VERTICES = 3000    # size of the coarsest level
 
@@ -111,7 +112,7 @@ def level_sizes(n_vertices, levels, coarse_vertices=DEFAULT_COARSE_VERTICES):
     return sizes + [int(n_vertices)]
 
 
-def coarse_mesh(V, F, target_vertices):
+def coarse_mesh(V, F, target_vertices, retries=2):
     """Decimate (V, F) to about ``target_vertices`` vertices with fast-simplification.
 
     Parameters
@@ -119,6 +120,10 @@ def coarse_mesh(V, F, target_vertices):
     V : (n, 3) float64
     F : (m, 3) int64
     target_vertices : int
+    retries : int
+        Decimations of a jittered copy (1e-3 x the mean edge length, fixed
+        seeds) to a 25 % larger target each, tried when the result is not a
+        valid mesh.
 
     Returns
     -------
@@ -136,17 +141,34 @@ def coarse_mesh(V, F, target_vertices):
 
     from .validation import check_mesh
 
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
     target_faces = max(2 * int(target_vertices) - 4, 8)
-    Vc, Fc = fast_simplification.simplify(np.ascontiguousarray(V, dtype=np.float64),
-                                          np.ascontiguousarray(F, dtype=np.int64),
-                                          target_count=target_faces)
-    Vc = np.asarray(Vc, dtype=np.float64)
-    Fc = np.asarray(Fc, dtype=np.int64)
-    try:
-        check_mesh(Vc, Fc)
-    except ArapSphereError as exc:
-        raise HierarchyError(f"the decimated mesh ({len(Vc)} vertices) is not valid: {exc}") from exc
-    return Vc, Fc
+    edge = float(np.mean(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1)))
+    problems = []
+    for attempt in range(retries + 1):
+        source = V
+        if attempt:
+            # Flat regions (a subdivided mesh) make quadric decimation put
+            # vertices exactly on lines (zero-area faces), and some collapse
+            # orders pinch edges; a tiny deterministic jitter of the input
+            # (and a 25 % larger target) gives another decimation.  Only the
+            # coarse map's start is affected, never the output mesh.
+            rng = np.random.default_rng(attempt)
+            source = V + (1e-3 * attempt * edge) * rng.standard_normal(V.shape)
+        count = min(int(target_faces * (1.0 + 0.25 * attempt)), len(F) - 2)
+        Vc, Fc = fast_simplification.simplify(source, F, target_count=count)
+        Vc = np.asarray(Vc, dtype=np.float64)
+        Fc = np.asarray(Fc, dtype=np.int64)
+        try:
+            check_mesh(Vc, Fc)
+        except ArapSphereError as exc:
+            problems.append(str(exc))
+            continue
+        return Vc, Fc
+    raise HierarchyError(f"the decimated mesh ({len(Vc)} vertices) is not valid: {problems[0]}"
+                         + (f" (and after {retries} jittered retries: {problems[-1]})"
+                            if retries else ""))
 
 
 # ---------------------------------------------------------------------------
@@ -359,7 +381,7 @@ def _embed_from_pole(U, F, folded, pole, uniform):
     L_ii = L[interior][:, interior].tocsc()
     L_ib = L[interior][:, ring]
     solution = xy.copy()
-    solution[interior] = splu(L_ii).solve(-(L_ib @ xy[ring]))
+    solution[interior] = splu(L_ii, permc_spec="MMD_AT_PLUS_A").solve(-(L_ib @ xy[ring]))
     S_new = np.empty_like(U)
     S_new[others] = _inverse_stereographic(solution[others])
     S_new[pole] = (0.0, 0.0, 1.0)
@@ -430,7 +452,7 @@ def _gnomonic_patch_repair(U, F, folded, adjacency, max_rings=4):
     return U, moved
 
 
-def tutte_reembed(U, F, *, passes=4, candidates=3, max_tries=200):
+def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200):
     """A bijective sphere map close to ``U``, by local then global Tutte embeddings.
 
     First every fold gets a local fix (:func:`_gnomonic_patch_repair`: a
@@ -452,7 +474,7 @@ def tutte_reembed(U, F, *, passes=4, candidates=3, max_tries=200):
         vertices; a wider patch moves the map more, measured on bunny_hr:
         29 fine-level iterations with 0 rings, 62 with 2).
     candidates : int
-        Poles tried per pass.
+        Poles tried per pass (a pass costs one sparse LU of the whole mesh).
     max_tries : int
         Poles examined (vertices far from folds, roundest link first); a pole
         is solved only if its link projects to a convex polygon.

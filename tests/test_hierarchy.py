@@ -28,9 +28,11 @@ def test_level_sizes_are_geometric_and_refuse_tiny_meshes():
 
 def test_hierarchy_setting_parsing():
     assert hierarchy_levels("off", 10 ** 6) == 1
-    assert hierarchy_levels("auto", 10000) == 1
+    assert hierarchy_levels("auto", 4000) == 1
+    assert hierarchy_levels("auto", 8000) == 2
     assert hierarchy_levels("auto", 30000) == 2
-    assert hierarchy_levels("auto", 300000) == 3
+    assert hierarchy_levels("auto", 120000) == 3
+    assert hierarchy_levels("auto", 480000) == 4
     assert hierarchy_levels(3, 10) == 3
     for bad in ("two", 0, -1, "2.5"):
         with pytest.raises(ValueError):
@@ -161,3 +163,36 @@ def test_bunny_hierarchy_within_two_percent_and_faster(load_shared):
     assert auto.certificate["certified"]
     assert auto.metrics["D_rigidity"] <= 1.02 * single.metrics["D_rigidity"]
     assert auto.iterations < single.iterations / 2
+
+
+def _flat_subdivided_cube(levels):
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    for _ in range(levels):                       # midpoint subdivision, no smoothing
+        edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        m = inv.reshape(3, -1).T + len(V)
+        V = np.vstack([V, V[uniq].mean(axis=1)])
+        a, b, c = F.T
+        ab, bc, ca = m.T
+        F = np.vstack([np.c_[a, ab, ca], np.c_[b, bc, ab], np.c_[c, ca, bc], np.c_[ab, bc, ca]])
+    return V, F
+
+
+def test_coarse_mesh_is_always_a_valid_mesh(load_shared):
+    """Flat regions and pinches in the decimation are retried, never returned."""
+    from meshlab_arap_sphere.validation import check_mesh
+
+    V, F = _flat_subdivided_cube(4)
+    from meshlab_arap_sphere.validation import orient_outward
+    F, _ = orient_outward(V, F)
+    with pytest.raises(H.HierarchyError, match="zero area"):
+        H.coarse_mesh(V, F, 100, retries=0)     # collinear vertices on a flat side
+    Vc, Fc = H.coarse_mesh(V, F, 100)
+    check_mesh(Vc, Fc)
+    V, F = load_shared("bimba.obj")        # the first decimation pinches two edges
+    Vc, Fc = H.coarse_mesh(V, F, 3000)
+    check_mesh(Vc, Fc)
+    with pytest.raises(H.HierarchyError, match="not valid"):
+        H.coarse_mesh(V, F, 3000, retries=0)
