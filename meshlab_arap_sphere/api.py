@@ -13,8 +13,7 @@ import numpy as np
 
 from .arap import ArapSphereSolver
 from .errors import CertificationError, InitialMapError
-from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_LEVEL_RATIO, DEFAULT_AUTO_VERTICES,
-                        DEFAULT_COARSE_VERTICES, HierarchyError,
+from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_VERTICES, HierarchyError,
                         crushed_share, hierarchical_start, tutte_reembed)
 from .initial import initial_map, tutte_map
 from .metrics import certify, map_report
@@ -86,18 +85,15 @@ def hierarchy_levels(hierarchy, n_vertices):
 
     'auto' gives the levels used *if* the start crushes part of the surface
     (see :func:`parametrize`): none (1) up to
-    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices, else
-    enough levels that each has at most
-    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_LEVEL_RATIO` times the
-    vertices of the next coarser one (30k: 2 levels, 120k: 3, 480k: 4).
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices,
+    else 2.  (Measured on bunny_hr subdivided to 119k vertices: 2 levels 55 s,
+    3 levels 90 s, single level 72 s; the middle level of a 3-level run
+    starts from a prolongated map with hundreds of folds.)
     """
     if hierarchy is None or hierarchy is False or hierarchy == "off":
         return 1
     if hierarchy == "auto":
-        if n_vertices <= DEFAULT_AUTO_VERTICES:
-            return 1
-        ratio = n_vertices / DEFAULT_COARSE_VERTICES
-        return 1 + max(1, int(np.ceil(np.log(ratio) / np.log(DEFAULT_AUTO_LEVEL_RATIO) - 1e-9)))
+        return 1 if n_vertices <= DEFAULT_AUTO_VERTICES else 2
     try:
         levels = int(hierarchy)
     except (TypeError, ValueError):
@@ -146,8 +142,8 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         and its map carried to the input, which the loop then finishes.  An
         int is the number of levels including the input (1: off).  'auto'
         (default): the initial map is computed first, and the hierarchy
-        (above 5k vertices; levels at most 10x apart, see
-        :func:`hierarchy_levels`) is used only if that map
+        (2 levels above 5k vertices, see :func:`hierarchy_levels`) is used
+        only if that map
         crushes at least 2 % of the area under 1/100 of its fair share (ears,
         fingers: there the loop would spend most iterations; where the start
         does not crush, the hierarchy only costs time).  If the carried map

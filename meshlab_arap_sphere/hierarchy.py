@@ -38,7 +38,6 @@ from .errors import ArapSphereError
 from .initial import _inverse_stereographic, _rotation_to_north
 
 DEFAULT_AUTO_VERTICES = 5000      # hierarchy='auto': only above this many vertices ...
-DEFAULT_AUTO_LEVEL_RATIO = 10.0   # ... with levels at most this many times the next coarser ...
 DEFAULT_AUTO_CRUSHED = 0.02       # ... and when this share of the area is crushed by the start
 DEFAULT_COARSE_VERTICES = 3000    # size of the coarsest level
 
