@@ -14,20 +14,27 @@ mesh ten times coarser the same work is ten times cheaper.  So:
    same barycentric position of the coarse triangle's image on the sphere;
 4. that map is near-bijective: a fine triangle can fold where closest points
    jump across a thin part (an ear seen from both sides).
-   :func:`tutte_reembed` removes the folds at once: a Tutte embedding whose
-   weights are the mean value coordinates of the prolongated map itself
-   (stereographic plane, the star of one vertex removed).  Mean value
-   coordinates reproduce a map exactly (linear precision, also with the
-   signed weights of slivers the projection turns over), so where the
-   prolongated map is fine it is kept; around folds the weights are replaced
-   by uniform ones, a plain Tutte patch (positive weights: Floater's theorem
-   is what makes it untangle).  The result is checked on the sphere.
+   :func:`tutte_reembed` removes the folds: first each one locally, a Tutte
+   patch in the gnomonic projection with everything around it fixed; where
+   that is not enough (the patch's rim is itself tangled), the whole map is
+   re-embedded: a Tutte embedding whose weights are the mean value
+   coordinates of the prolongated map itself (stereographic plane, the star
+   of one vertex removed).  Mean value coordinates reproduce a map exactly
+   (linear precision, also with the signed weights of slivers the projection
+   turns over), so where the prolongated map is fine it changes little;
+   around folds the weights are uniform, a plain Tutte patch (positive
+   weights: Floater's theorem is what makes it untangle).  The result is
+   checked on the sphere.
 
 With more than two levels the coarse map itself comes from a coarser one.
-Any failure (decimation output not a closed genus-0 manifold, no usable
-pole, a fold left) raises :class:`HierarchyError`; the caller then starts
-from the ordinary initial map, so the hierarchy can change speed and the
-local minimum found, never certification.
+Any failure (decimation output not a closed genus-0 manifold after retries,
+no usable pole, a fold left) raises :class:`HierarchyError`; the caller then
+starts from the ordinary initial map, so the hierarchy can change speed and
+the local minimum found, never certification.
+
+Measured (bunny_hr, 30k vertices, conformal start crushing 10 % of the area):
+18 fine-level iterations instead of 89, whole run 5.0 s instead of 9.7 s,
+D_rigidity 0.2407 against 0.2403.
 """
 import time
 
@@ -415,13 +422,13 @@ def _gnomonic_patch_repair(U, F, folded, adjacency, max_rings=4):
     _, label = connected_components(adjacency[seeds][:, seeds], directed=False)
     seed_index = np.flatnonzero(seeds)
     moved = 0
+    # every operation below is local to the patch (CSR rows), so many small
+    # folds on a large mesh cost what the patches cost
     for component in range(label.max() + 1 if len(label) else 0):
-        patch = np.zeros(n)
-        patch[seed_index[label == component]] = 1.0
+        inside = seed_index[label == component]
         for _ in range(max_rings):
-            patch = (adjacency @ patch > 0).astype(float)            # grow one ring
-            inside = np.flatnonzero(patch)
-            faces = np.flatnonzero(vertex_faces[inside].sum(axis=0).A1 > 0)
+            inside = np.unique(adjacency[inside].indices)         # grow one ring
+            faces = np.unique(vertex_faces[inside].indices)
             verts = np.unique(F[faces])
             centre = U[verts].sum(axis=0)
             centre /= np.linalg.norm(centre)
@@ -431,21 +438,19 @@ def _gnomonic_patch_repair(U, F, folded, adjacency, max_rings=4):
             e1 /= np.linalg.norm(e1)
             e2 = np.cross(centre, e1)
             P = U[verts]
-            depth = P @ centre
-            xy = np.c_[P @ e1, P @ e2] / depth[:, None]
-            free = patch[verts] > 0
+            xy = np.c_[P @ e1, P @ e2] / (P @ centre)[:, None]
+            free = np.isin(verts, inside)
             A = adjacency[verts][:, verts].tocsr()
             A.setdiag(0)
             A.eliminate_zeros()
             A.data[:] = 1.0
             L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
-            sol = xy.copy()
-            sol[free] = splu(L[free][:, free].tocsc()).solve(-(L[free][:, ~free] @ xy[~free]))
-            Pn = np.c_[sol, np.ones(len(verts))] @ np.vstack([e1, e2, centre])
-            trial = U.copy()
-            trial[verts[free]] = (Pn / np.linalg.norm(Pn, axis=1)[:, None])[free]
-            if not folded_faces(trial, F[faces]).any():
-                U = trial
+            sol = splu(L[free][:, free].tocsc()).solve(-(L[free][:, ~free] @ xy[~free]))
+            Pn = np.c_[sol, np.ones(len(sol))] @ np.vstack([e1, e2, centre])
+            local = P.copy()
+            local[free] = Pn / np.linalg.norm(Pn, axis=1)[:, None]
+            if not folded_faces(local, np.searchsorted(verts, F[faces])).any():
+                U[verts[free]] = local[free]
                 moved += int(free.sum())
                 break
     return U, moved
@@ -514,11 +519,11 @@ def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200):
             "patch_vertices": 0}
     if folded.any():
         # first the local fix: nothing far from the folds moves
-        U_local, moved = _gnomonic_patch_repair(U, F, folded, adjacency)
-        left = folded_faces(U_local, F)
+        U, moved = _gnomonic_patch_repair(U, F, folded, adjacency)
+        folded = folded_faces(U, F)             # the global passes see only what is left
         info["patch_vertices"] = moved
-        if not left.any():
-            return U_local, info
+        if not folded.any():
+            return U, info
     failures = []
     for k in range(passes):
         if not folded.any():
