@@ -13,7 +13,8 @@ import numpy as np
 
 from .arap import ArapSphereSolver
 from .errors import CertificationError, InitialMapError
-from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_VERTICES, HierarchyError,
+from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_MAX_VERTICES, DEFAULT_AUTO_VERTICES,
+                        HierarchyError,
                         crushed_share, hierarchical_start, tutte_reembed)
 from .initial import initial_map, tutte_map
 from .metrics import certify, map_report
@@ -84,16 +85,19 @@ def hierarchy_levels(hierarchy, n_vertices):
     """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 1).
 
     'auto' gives the levels used *if* the start crushes part of the surface
-    (see :func:`parametrize`): none (1) up to
-    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` vertices,
-    else 2.  (Measured on bunny_hr subdivided to 119k vertices: 2 levels 55 s,
-    3 levels 90 s, single level 72 s; the middle level of a 3-level run
-    starts from a prolongated map with hundreds of folds.)
+    (see :func:`parametrize`): 2 from
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_VERTICES` (5k) to
+    :data:`~meshlab_arap_sphere.hierarchy.DEFAULT_AUTO_MAX_VERTICES` (200k)
+    vertices, else 1.  (Measured on bunny_hr subdivided to 119k vertices:
+    2 levels 55 s, 3 levels 90 s, single level 72 s; the middle level of a
+    3-level run starts from a prolongated map with hundreds of folds.  At
+    477k vertices carrying a 3.7k-vertex map up took minutes: not on by
+    default there.)
     """
     if hierarchy is None or hierarchy is False or hierarchy == "off":
         return 1
     if hierarchy == "auto":
-        return 1 if n_vertices <= DEFAULT_AUTO_VERTICES else 2
+        return 2 if DEFAULT_AUTO_VERTICES < n_vertices <= DEFAULT_AUTO_MAX_VERTICES else 1
     try:
         levels = int(hierarchy)
     except (TypeError, ValueError):
@@ -142,8 +146,8 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         and its map carried to the input, which the loop then finishes.  An
         int is the number of levels including the input (1: off).  'auto'
         (default): the initial map is computed first, and the hierarchy
-        (2 levels above 5k vertices, see :func:`hierarchy_levels`) is used
-        only if that map
+        (2 levels, from 5k to 200k vertices, see :func:`hierarchy_levels`) is
+        used only if that map
         crushes at least 2 % of the area under 1/100 of its fair share (ears,
         fingers: there the loop would spend most iterations; where the start
         does not crush, the hierarchy only costs time).  If the carried map

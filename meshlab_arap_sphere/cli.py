@@ -199,7 +199,7 @@ def add_mapping_options(p):
                         "then flip repair")
     p.add_argument("--hierarchy", type=_hierarchy_setting, metavar="auto|off|LEVELS",
                    help="coarse-to-fine start: map a decimated copy first and carry the map up. "
-                        "auto (default): 2 levels above 5k vertices when the initial map crushes "
+                        "auto (default): 2 levels for 5k to 200k vertices when the initial map crushes "
                         ">= 2%% of the area; off; or a number of levels")
 
 

@@ -45,6 +45,7 @@ from .errors import ArapSphereError
 from .initial import _inverse_stereographic, _rotation_to_north
 
 DEFAULT_AUTO_VERTICES = 5000      # hierarchy='auto': only above this many vertices ...
+DEFAULT_AUTO_MAX_VERTICES = 200000  # ... and up to this many ...
 DEFAULT_AUTO_CRUSHED = 0.02       # ... and when this share of the area is crushed by the start
 DEFAULT_COARSE_VERTICES = 3000    # size of the coarsest level
 
@@ -456,7 +457,8 @@ def _gnomonic_patch_repair(U, F, folded, adjacency, max_rings=4):
     return U, moved
 
 
-def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200):
+def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200,
+                  max_global_vertices=DEFAULT_AUTO_MAX_VERTICES):
     """A bijective sphere map close to ``U``, by local then global Tutte embeddings.
 
     First every fold gets a local fix (:func:`_gnomonic_patch_repair`: a
@@ -482,6 +484,9 @@ def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200):
     max_tries : int
         Poles examined (vertices far from folds, roundest link first); a pole
         is solved only if its link projects to a convex polygon.
+    max_global_vertices : int
+        Above this size only the local repair is tried (the global pass's
+        sparse LU would need gigabytes).
 
     Returns
     -------
@@ -524,6 +529,12 @@ def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200):
         info["patch_vertices"] = moved
         if not folded.any():
             return U, info
+        if n > max_global_vertices:
+            # the global pass is a sparse LU of the whole mesh: ~1 s and
+            # 0.8 GB at 119k vertices, over 7 GB at 477k
+            raise HierarchyError(f"{int(folded.sum())} of {info['folded_before']} folded faces "
+                                 "left after the local repair, and the global re-embedding is "
+                                 f"not tried above {max_global_vertices} vertices ({n})")
     failures = []
     for k in range(passes):
         if not folded.any():

@@ -412,7 +412,7 @@ def _repair(ms):
                   "add per-wedge longitude/latitude texture coordinates to both layers"),
             Param("layer_name", "str", "", "label of the new layer (default: '<source label>_sphere')"),
             Param("hierarchy_levels", "int", 0,
-                  "coarse-to-fine start: 0 = auto (on above 5k vertices when the initial map "
+                  "coarse-to-fine start: 0 = auto (on for 5k to 200k vertices when the initial map "
                   "crushes part of the surface), 1 = off, N >= 2 = levels", minimum=0)])
 def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, texcoords, layer_name,
               hierarchy_levels=0):

@@ -31,7 +31,8 @@ def test_hierarchy_setting_parsing():
     assert hierarchy_levels("auto", 4000) == 1
     assert hierarchy_levels("auto", 8000) == 2
     assert hierarchy_levels("auto", 30000) == 2
-    assert hierarchy_levels("auto", 480000) == 2
+    assert hierarchy_levels("auto", 120000) == 2
+    assert hierarchy_levels("auto", 480000) == 1
     assert hierarchy_levels(3, 10) == 3
     for bad in ("two", 0, -1, "2.5"):
         with pytest.raises(ValueError):
