@@ -110,6 +110,8 @@ def test_reembedding_gives_up_with_a_typed_error_when_everything_is_folded():
     V, F = icosphere(2)
     with pytest.raises(H.HierarchyError, match="could not all be removed"):
         H.tutte_reembed(_unit(V), F[:, ::-1])          # every face folded: no pole
+    with pytest.raises(H.HierarchyError, match="not tried above 100 vertices"):
+        H.tutte_reembed(_unit(V), F[:, ::-1], max_global_vertices=100)
 
 
 def test_crushed_share_tells_crushed_starts(load_shared):
