@@ -250,6 +250,13 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
 
     t = time.perf_counter()
     solver = ArapSphereSolver(V, F)
+    if "hierarchy" in init_info and not solver.is_bijective_start(U0):
+        # never expected (the hierarchy checks its result the same way);
+        # kept so that a start the solver refuses can only cost time
+        init_info = dict(init_info, hierarchy_fallback="the carried map has a face the solver "
+                         "counts as flipped; started from the initial map")
+        U0, fine_info = initial_map(V, F, init_name)
+        init_info.update(used=fine_info["used"], fallback_reason=fine_info.get("fallback_reason"))
     found = _large_triangle_warning(V, F, solver.r0)
     for message in found:
         warnings.warn(message, stacklevel=2)

@@ -300,9 +300,23 @@ def prolongate(U_coarse, F_coarse, face, bary):
 
 
 def folded_faces(U, F):
-    """(m,) bool: faces not positively oriented on the sphere (det[u0, u1, u2] <= 0)."""
+    """(m,) bool: faces a certified map may not have.
+
+    Not positively oriented on the sphere (det[u0, u1, u2] <= 0, computed
+    both as the certificate and as the solver's Jacobian determinant do),
+    degenerate (doubled area <= 1e-12 x the largest, the certificate's test),
+    or with its corners on one great circle (det <= 1e-6 x the product of the
+    edge lengths: a flat chord triangle whose spherical triangle has no area;
+    the solver's rounding can see it flipped).
+    """
+    from .metrics import degenerate_faces, face_orientation
+
     a, b, c = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), a) <= 0
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    edges = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
+             * np.linalg.norm(a - c, axis=1))
+    return ((det <= 1e-6 * edges) | (face_orientation(U, F) <= 0)
+            | degenerate_faces(U, F))
 
 
 def _link_polygon(F, star_faces, pole):
