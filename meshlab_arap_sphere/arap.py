@@ -589,7 +589,7 @@ class ArapSphereSolver:
     def iterate(self, U0, mode="certified", max_iterations=300, tolerance=1e-4,
                 mu_start=None, mu_end=1e-4, mu_decay=0.25, mu_floor=1e-3,
                 optimize_radius=True, reweight=True, max_backtracks=10,
-                similarity=0.0, max_stages=40, loose_factor=10.0):
+                similarity=0.0, max_stages=40, loose_factor=1.0):
         """Local/global iterations from the start map ``U0``, one state per step.
 
         Parameters
@@ -622,7 +622,9 @@ class ArapSphereSolver:
             Cap on stages (radius or barrier changes).
         loose_factor : float
             Stages before the final one stop at ``loose_factor * tolerance``
-            (1: every stage to ``tolerance``).
+            (default 1: every stage to ``tolerance``).  10 saves a third of
+            the iterations on bunny_hr and igea but stops slowly converging
+            meshes early (the dirty Y.off: D_rigidity 18.2 instead of 3.7).
 
         Yields
         ------
@@ -654,7 +656,7 @@ class ArapSphereSolver:
         it = 0
         alpha = 1.0
         # Stages before the last (the radius or the barrier still changing)
-        # stop at loose_factor x tolerance: converging them tightly is wasted.
+        # may stop at loose_factor x tolerance.
         tight = loose_factor <= 1.0
         for _stage in range(max_stages):
             stage_converged = False

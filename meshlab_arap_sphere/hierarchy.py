@@ -364,7 +364,11 @@ def _mean_value_weights(xy, F, n):
 
 
 def _embed_from_pole(U, F, folded, pole, uniform):
-    """One mean-value Tutte embedding of U from ``pole``; None if its link is not convex."""
+    """One mean-value Tutte embedding of U from ``pole``.
+
+    Returns None if the pole's link is not convex (nothing solved), False if
+    the solve failed (singular or non-finite), else the new map.
+    """
     from scipy.sparse.linalg import splu
 
     n = len(U)
@@ -402,7 +406,12 @@ def _embed_from_pole(U, F, folded, pole, uniform):
     L_ii = L[interior][:, interior].tocsc()
     L_ib = L[interior][:, ring]
     solution = xy.copy()
-    solution[interior] = splu(L_ii, permc_spec="MMD_AT_PLUS_A").solve(-(L_ib @ xy[ring]))
+    try:
+        solution[interior] = splu(L_ii, permc_spec="MMD_AT_PLUS_A").solve(-(L_ib @ xy[ring]))
+    except RuntimeError:                 # singular (weights of degenerate triangles)
+        return False
+    if not np.all(np.isfinite(solution)):
+        return False
     S_new = np.empty_like(U)
     S_new[others] = _inverse_stereographic(solution[others])
     S_new[pole] = (0.0, 0.0, 1.0)
@@ -460,7 +469,12 @@ def _gnomonic_patch_repair(U, F, folded, adjacency, max_rings=4):
             A.eliminate_zeros()
             A.data[:] = 1.0
             L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
-            sol = splu(L[free][:, free].tocsc()).solve(-(L[free][:, ~free] @ xy[~free]))
+            try:
+                sol = splu(L[free][:, free].tocsc()).solve(-(L[free][:, ~free] @ xy[~free]))
+            except RuntimeError:             # singular patch: leave it to the global pass
+                break
+            if not np.all(np.isfinite(sol)):
+                break
             Pn = np.c_[sol, np.ones(len(sol))] @ np.vstack([e1, e2, centre])
             local = P.copy()
             local[free] = Pn / np.linalg.norm(Pn, axis=1)[:, None]
@@ -578,6 +592,9 @@ def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200,
             if U_new is None:
                 continue
             solves += 1
+            if U_new is False:
+                failures.append(f"pass {k + 1}: pole {int(pole)}: singular embedding")
+                continue
             left = folded_faces(U_new, F)
             if best is None or left.sum() < best[1].sum():
                 best = (U_new, left, int(pole))
@@ -629,6 +646,13 @@ def hierarchical_start(V, F, solve, *, levels=2, coarse_vertices=DEFAULT_COARSE_
     ------
     HierarchyError
     """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # degenerate coarse triangles give inf/nan weights; every result is
+        # checked, so they only make an attempt fail
+        return _hierarchical_start(V, F, solve, levels, coarse_vertices, log)
+
+
+def _hierarchical_start(V, F, solve, levels, coarse_vertices, log):
     log = log or (lambda _message: None)
     sizes = level_sizes(len(V), levels, coarse_vertices)
     meshes = [(V, F)]
@@ -654,7 +678,7 @@ def hierarchical_start(V, F, solve, *, levels=2, coarse_vertices=DEFAULT_COARSE_
             break
         try:
             U, solved = solve(Vl, Fl, U)
-        except ArapSphereError as exc:
+        except (ArapSphereError, ValueError, RuntimeError, FloatingPointError) as exc:
             raise HierarchyError(f"level {index} ({len(Vl)} vertices): {exc}") from exc
         entry.update(solved)
         entry["seconds"] = time.perf_counter() - t
