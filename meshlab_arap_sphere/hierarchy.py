@@ -407,7 +407,7 @@ def _embed_from_pole(U, F, folded, pole, uniform):
     L_ib = L[interior][:, ring]
     solution = xy.copy()
     try:
-        solution[interior] = splu(L_ii, permc_spec="MMD_AT_PLUS_A").solve(-(L_ib @ xy[ring]))
+        solution[interior] = splu(L_ii).solve(-(L_ib @ xy[ring]))
     except RuntimeError:                 # singular (weights of degenerate triangles)
         return False
     if not np.all(np.isfinite(solution)):

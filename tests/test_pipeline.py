@@ -197,14 +197,18 @@ def test_cow_obj_pinched_vertex_split(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, n_vertices", [("Y.off", 16166), ("stanford-bunny.obj", 34834)])
-def test_large_dirty_meshes(name, n_vertices, tmp_path):
+@pytest.mark.parametrize("name, n_vertices, rigidity_limit", [
+    ("Y.off", 16166, 4.0),                 # 67 % of its area in huge triangles: measured 3.68
+    ("stanford-bunny.obj", 34834, 0.26)])               # measured 0.2413
+def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
     if not SPHERE_EVAL.exists():
         pytest.skip(f"{SPHERE_EVAL} not available")
     result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)
     report = assert_certified(result, paths)
     assert report["vertices"] == n_vertices
     assert report["cleaning"]["changed"] is True
+    # a stopping rule that gives up early on slowly converging meshes shows here
+    assert report["metrics"]["D_rigidity"] <= rigidity_limit
     ev = assert_bijective(paths)
     assert ev["vertices"] == n_vertices
 
