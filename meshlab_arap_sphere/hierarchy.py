@@ -33,8 +33,8 @@ starts from the ordinary initial map, so the hierarchy can change speed and
 the local minimum found, never certification.
 
 Measured (bunny_hr, 30k vertices, conformal start crushing 10 % of the area):
-18 fine-level iterations instead of 89, whole run 5.0 s instead of 9.7 s,
-D_rigidity 0.2407 against 0.2403.
+29 fine-level iterations instead of 98, in-process 5.7 s instead of 14.1 s
+(same run, a slow moment of the machine), D_rigidity 0.2400 against 0.2399.
 """
 import time
 
