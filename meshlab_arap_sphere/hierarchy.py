@@ -528,7 +528,8 @@ def tutte_reembed(U, F, *, passes=4, candidates=1, max_tries=200,
     Raises
     ------
     HierarchyError
-        Folds remain after ``passes`` passes.
+        Folds remain after ``passes`` passes, or after the local fix on a
+        mesh above ``max_global_vertices``.
 
     Notes
     -----
