@@ -654,7 +654,9 @@ def run_job(spec):
     spec = dict(spec, parent_pid=os.getpid())
     env = os.environ.copy()
     threads = str(spec.get("threads") or 1)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    # the compiled kernels (numba) use a thread per core: with N workers on
+    # the machine each gets cores / N, or -j 2 only oversubscribes 2 cores
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         env.setdefault(var, threads)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, json.dumps(spec)],
