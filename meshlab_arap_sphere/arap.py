@@ -314,10 +314,8 @@ class ArapSphereSolver:
         self._slot = np.searchsorted(csr_keys, key)
         self._indptr, self._indices = pattern.indptr, pattern.indices
         self.factorizations = 0
-        self.cg_rtol = 1e-2
+        self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
         self.refactor_budget = 40       # measured: factorization / back-solve = 38 (30k), 66 (134k)
-        self.weight_floor = 1.0
-        self.weight_scale = 1.0
         self.cg_iterations = 0
         self.solves = 0
         self.trials = 0
@@ -354,11 +352,12 @@ class ArapSphereSolver:
         self._precond_exact = False
 
     def _update_weights(self, w):
-        """Proxy weights from :meth:`barrier_weights`, with weights under
-        ``weight_floor`` rounded to 1: on the faces that are not compressed
-        the paper's matrix is kept, so K (and its factorization) often does
-        not change at all."""
-        w = np.where(w < self.weight_floor, 1.0, w)
+        """Put the proxy weights of :meth:`barrier_weights` into K (None when all are 1).
+
+        Measured and not kept: rounding weights under 2 to 1, or to powers
+        of two, so that K changes less often (bunny_hr: 108 and 130
+        iterations instead of 98, no faster).
+        """
         if not np.any(w > 1.0):
             if self.weights is not None:
                 self.set_weights(None)
@@ -662,7 +661,7 @@ class ArapSphereSolver:
             stage_converged = False
             while it < max_iterations:
                 if certified and reweight:
-                    self._update_weights(self.barrier_weights(J, self.weight_scale * mu))
+                    self._update_weights(self.barrier_weights(J, mu))
                 P = self.global_step(J, R, mu, similarity, x0=U)
                 alpha = 1.0
                 if certified:
