@@ -42,6 +42,23 @@ if HAVE_NUMBA:
     _jit = njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 
     @njit(cache=True, inline="always")
+    def _cofactors3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
+        """Cofactors (row-major) and determinant of a 3x3 matrix given row-major.
+
+        The cofactor matrix C satisfies A^{-T} = C / det A.
+        """
+        c0 = a4 * a8 - a5 * a7
+        c1 = a5 * a6 - a3 * a8
+        c2 = a3 * a7 - a4 * a6
+        c3 = a2 * a7 - a1 * a8
+        c4 = a0 * a8 - a2 * a6
+        c5 = a1 * a6 - a0 * a7
+        c6 = a1 * a5 - a2 * a4
+        c7 = a2 * a3 - a0 * a5
+        c8 = a0 * a4 - a1 * a3
+        return c0, c1, c2, c3, c4, c5, c6, c7, c8, a0 * c0 + a1 * c1 + a2 * c2
+
+    @njit(cache=True, inline="always")
     def _polar3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
         """Rotation factor of a 3x3 matrix with positive determinant (row-major entries).
 
@@ -53,16 +70,8 @@ if HAVE_NUMBA:
         x0, x1, x2, x3, x4, x5, x6, x7, x8 = (a0 / s, a1 / s, a2 / s, a3 / s, a4 / s,
                                               a5 / s, a6 / s, a7 / s, a8 / s)
         for _ in range(_POLAR_ITERATIONS):
-            c0 = x4 * x8 - x5 * x7
-            c1 = x5 * x6 - x3 * x8
-            c2 = x3 * x7 - x4 * x6
-            c3 = x2 * x7 - x1 * x8
-            c4 = x0 * x8 - x2 * x6
-            c5 = x1 * x6 - x0 * x7
-            c6 = x1 * x5 - x2 * x4
-            c7 = x2 * x3 - x0 * x5
-            c8 = x0 * x4 - x1 * x3
-            d = x0 * c0 + x1 * c1 + x2 * c2
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, d = _cofactors3(
+                x0, x1, x2, x3, x4, x5, x6, x7, x8)
             c0 /= d
             c1 /= d
             c2 /= d
@@ -122,16 +131,8 @@ if HAVE_NUMBA:
             J[t, 2, 0] = j6
             J[t, 2, 1] = j7
             J[t, 2, 2] = j8
-            c0 = j4 * j8 - j5 * j7
-            c1 = j5 * j6 - j3 * j8
-            c2 = j3 * j7 - j4 * j6
-            c3 = j2 * j7 - j1 * j8
-            c4 = j0 * j8 - j2 * j6
-            c5 = j1 * j6 - j0 * j7
-            c6 = j1 * j5 - j2 * j4
-            c7 = j2 * j3 - j0 * j5
-            c8 = j0 * j4 - j1 * j3
-            det = j0 * c0 + j1 * c1 + j2 * c2
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                j0, j1, j2, j3, j4, j5, j6, j7, j8)
             n2 = j0 * j0 + j1 * j1 + j2 * j2 + j3 * j3 + j4 * j4 + j5 * j5 + j6 * j6 + j7 * j7 + j8 * j8
             scale3 = (n2 / 3.0) ** 1.5
             if not (det > 1e-14 * max(scale3, 1e-300)):
@@ -189,16 +190,8 @@ if HAVE_NUMBA:
             h7 = j7 - s * R[t, 2, 1]
             h8 = j8 - s * R[t, 2, 2]
             if mu > 0.0:
-                c0 = j4 * j8 - j5 * j7
-                c1 = j5 * j6 - j3 * j8
-                c2 = j3 * j7 - j4 * j6
-                c3 = j2 * j7 - j1 * j8
-                c4 = j0 * j8 - j2 * j6
-                c5 = j1 * j6 - j0 * j7
-                c6 = j1 * j5 - j2 * j4
-                c7 = j2 * j3 - j0 * j5
-                c8 = j0 * j4 - j1 * j3
-                det = j0 * c0 + j1 * c1 + j2 * c2
+                c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                    j0, j1, j2, j3, j4, j5, j6, j7, j8)
                 # A = J^{-T} = C / det; P = A A^T (symmetric); H -= mu P A
                 c0 /= det
                 c1 /= det
@@ -254,16 +247,8 @@ if HAVE_NUMBA:
             j0, j1, j2 = J[t, 0, 0], J[t, 0, 1], J[t, 0, 2]
             j3, j4, j5 = J[t, 1, 0], J[t, 1, 1], J[t, 1, 2]
             j6, j7, j8 = J[t, 2, 0], J[t, 2, 1], J[t, 2, 2]
-            c0 = j4 * j8 - j5 * j7
-            c1 = j5 * j6 - j3 * j8
-            c2 = j3 * j7 - j4 * j6
-            c3 = j2 * j7 - j1 * j8
-            c4 = j0 * j8 - j2 * j6
-            c5 = j1 * j6 - j0 * j7
-            c6 = j1 * j5 - j2 * j4
-            c7 = j2 * j3 - j0 * j5
-            c8 = j0 * j4 - j1 * j3
-            det = j0 * c0 + j1 * c1 + j2 * c2
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                j0, j1, j2, j3, j4, j5, j6, j7, j8)
             inv2 = (c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5
                     + c6 * c6 + c7 * c7 + c8 * c8) / (det * det)
             out[t] = min(1.0 + 3.0 * mu * inv2 * inv2, cap)
@@ -286,16 +271,8 @@ if HAVE_NUMBA:
             a0, a1, a2 = -ox, l1 - ox, x2 - ox
             a3, a4, a5 = -oy, -oy, y2 - oy
             a6, a7, a8 = h, h, h
-            c0 = a4 * a8 - a5 * a7
-            c1 = a5 * a6 - a3 * a8
-            c2 = a3 * a7 - a4 * a6
-            c3 = a2 * a7 - a1 * a8
-            c4 = a0 * a8 - a2 * a6
-            c5 = a1 * a6 - a0 * a7
-            c6 = a1 * a5 - a2 * a4
-            c7 = a2 * a3 - a0 * a5
-            c8 = a0 * a4 - a1 * a3
-            det = a0 * c0 + a1 * c1 + a2 * c2
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                a0, a1, a2, a3, a4, a5, a6, a7, a8)
             # G = X^{-1} = C^T / det  ->  G[a, b] = C[b, a] / det
             g00, g01, g02 = c0 / det, c3 / det, c6 / det
             g10, g11, g12 = c1 / det, c4 / det, c7 / det
