@@ -188,12 +188,14 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     init_name = DEFAULT_INIT if init == "auto" else init
     U0 = None
     init_info = None
+    first_map = None
     if hierarchy == "auto" and levels > 1:
         # the hierarchy pays only where the start crushes part of the surface
         t = time.perf_counter()
         U0, init_info = initial_map(V, F, init_name)
         init_info["requested"] = init
         timings["init"] = time.perf_counter() - t
+        first_map = (U0, dict(init_info))           # reused if the hierarchy's start is refused
         crushed = crushed_share(V, F, U0)
         init_info["crushed_share"] = crushed
         if crushed < DEFAULT_AUTO_CRUSHED:
@@ -255,7 +257,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         # kept so that a start the solver refuses can only cost time
         init_info = dict(init_info, hierarchy_fallback="the carried map has a face the solver "
                          "counts as flipped; started from the initial map")
-        U0, fine_info = initial_map(V, F, init_name)
+        U0, fine_info = first_map if first_map is not None else initial_map(V, F, init_name)
         init_info.update(used=fine_info["used"], fallback_reason=fine_info.get("fallback_reason"))
     found = _large_triangle_warning(V, F, solver.r0)
     for message in found:
