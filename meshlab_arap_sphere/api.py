@@ -1,7 +1,7 @@
 """The arrays-first entry point: ``parametrize(V, F) -> SphereMap``.
 
 Chain: validation -> initial map -> ARAP sphere solver -> flip repair ->
-certification.  Cleaning (pymeshlab) is not done here: it belongs to the file
+polish on the paper's measures -> certification.  Cleaning (pymeshlab) is not done here: it belongs to the file
 pipeline (:mod:`meshlab_arap_sphere.pipeline`), which hands clean arrays to
 this function.
 """
@@ -18,6 +18,7 @@ from .hierarchy import (DEFAULT_AUTO_CRUSHED, DEFAULT_AUTO_MAX_VERTICES, DEFAULT
                         crushed_share, hierarchical_start, tutte_reembed)
 from .initial import initial_map, tutte_map
 from .metrics import certify, map_report
+from .polish import DEFAULT_ANGLE_WEIGHT, DEFAULT_AREA_WEIGHT, polish_map
 from .repair import repair_flips
 from .validation import orient_outward, validate_mesh
 
@@ -40,17 +41,21 @@ class SphereMap:
     radius : float
         Sphere radius in the input's units (1.0 with ``unit_sphere``).
     optimal_radius : float
-        The radius minimising the ARAP energy (paper Sec. 6.2), input units.
+        The radius minimising the ARAP energy (paper Sec. 6.2) of the final
+        map, input units.
     metrics : dict
         Distortion measures (paper Sec. 8.1, mesh scaled to a unit bounding
         box, sphere area matched to the mesh) and the certificate fields.
     certificate : dict
     history : dict
-        ``energy`` (paper energy per iteration), ``total_energy``, ``radius``.
+        ``energy`` (paper energy per iteration), ``total_energy``, ``radius``,
+        ``polish`` (the polish objective per polish iteration).
     iterations : int
     init : dict
         Which initial map was requested and used, and why it fell back.
     repair : dict
+    polish : dict
+        Iterations, objective before/after, why it stopped; ``None`` when off.
     reoriented : bool
         Whether the input faces were reversed (inward-facing input).
     timings : dict
@@ -75,6 +80,7 @@ class SphereMap:
     timings: dict
     warnings: list = dataclasses.field(default_factory=list)
     mesh_facts: dict = dataclasses.field(default_factory=dict)
+    polish: dict = None
 
 
 def _noop(_message):
@@ -109,7 +115,8 @@ def hierarchy_levels(hierarchy, n_vertices):
 
 def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_MAX_ITERATIONS,
                 tolerance=DEFAULT_TOLERANCE, unit_sphere=False, similarity=0.0, log=None,
-                assume_valid=False, hierarchy="auto"):
+                assume_valid=False, hierarchy="auto", polish=True,
+                polish_angle_weight=DEFAULT_ANGLE_WEIGHT, polish_area_weight=DEFAULT_AREA_WEIGHT):
     """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
 
     Parameters
@@ -154,6 +161,13 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         cannot be made bijective, the initial map is used and
         ``SphereMap.init['hierarchy_fallback']`` says why
         (``'hierarchy_skipped'``: why auto did not use it).
+    polish : bool
+        Finish with :func:`~meshlab_arap_sphere.polish.polish_map` (default):
+        from the loop's certified map, lower D_rigidity + w_angle D_angle +
+        w_area D_area (the paper's Sec. 8.1 measures, area matched) through
+        certified maps only.  False: the map is the loop's own result.
+    polish_angle_weight, polish_area_weight : float
+        w_angle (default 0.3) and w_area (default 0.02) of the polish.
 
     Returns
     -------
@@ -169,6 +183,11 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     """
     if not 0.0 <= similarity < 1.0:
         raise ValueError(f"similarity must be in [0, 1), got {similarity!r}")
+    if not 0.0 <= polish_angle_weight < np.inf:
+        raise ValueError(f"polish_angle_weight must be finite and >= 0, got {polish_angle_weight!r}")
+    if not 0.0 < polish_area_weight < np.inf:
+        raise ValueError("polish_area_weight must be finite and > 0 (it is the polish's barrier "
+                         f"against squeezed faces), got {polish_area_weight!r}")
     if init not in INIT_METHODS:
         raise ValueError(f"init must be one of {', '.join(INIT_METHODS)}, got {init!r}")
     log = log or _noop
@@ -302,8 +321,31 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         result.iterations += history.iterations
     timings["repair"] = time.perf_counter() - t
 
-    t = time.perf_counter()
+    polish_info = None
+    history_polish = []
     optimal_radius = float(result.radius)
+    if polish:
+        t = time.perf_counter()
+        U_loop = U * (solver.radius / np.linalg.norm(U, axis=1)[:, None])
+        polished = polish_map(V, F, U_loop, solve=solver.unit_weight_solve(),
+                              angle_weight=polish_angle_weight, area_weight=polish_area_weight,
+                              log=log)
+        polish_info = {"iterations": polished.iterations, "converged": polished.converged,
+                       "stop_reason": polished.stop_reason,
+                       "angle_weight": float(polish_angle_weight),
+                       "area_weight": float(polish_area_weight),
+                       "objective_before": polished.objective[0] if polished.objective else None,
+                       "objective_after": polished.objective[-1] if polished.objective else None,
+                       "used": False}
+        if polished.iterations and certify(polished.U, F).certified:
+            U = polished.U
+            history_polish = polished.objective
+            polish_info["used"] = True
+            # the paper's optimal radius (Sec. 6.2) of the polished shape
+            optimal_radius = float(solver.optimal_radius(U))
+        timings["polish"] = time.perf_counter() - t
+
+    t = time.perf_counter()
     radius = 1.0 if unit_sphere else optimal_radius
     U = U * (radius / np.linalg.norm(U, axis=1)[:, None])
     certificate = certify(U, F)
@@ -316,10 +358,11 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         certificate=certificate.as_dict(),
         history={"energy": list(map(float, result.energy)),
                  "total_energy": list(map(float, result.total_energy)),
-                 "radius": list(map(float, result.radius_history))},
+                 "radius": list(map(float, result.radius_history)),
+                 "polish": list(map(float, history_polish))},
         iterations=int(result.iterations), init=init_info, repair=repair_info,
         reoriented=bool(reoriented), timings=timings, warnings=found,
-        mesh_facts=facts.as_dict() if facts is not None else {})
+        mesh_facts=facts.as_dict() if facts is not None else {}, polish=polish_info)
 
 
 def _large_triangle_warning(V, F, r0, share_limit=0.05):

@@ -364,6 +364,21 @@ class ArapSphereSolver:
             return
         self.set_weights(w)
 
+    def unit_weight_solve(self):
+        """A callable applying K^{-1} for the paper's K (unit weights, current radius).
+
+        Factors only when the last factorization is of another K (the
+        certified loop usually ends with unit weights, so this is free).
+
+        Returns
+        -------
+        callable((n, k) float64) -> (n, k) float64
+        """
+        self.set_weights(None)
+        if self._precond is None or not self._precond_exact:
+            self._refactor()
+        return self._precond.solve
+
     def _refactor(self):
         self._precond = SPDSolver(self.K, backend=self.backend)
         self._precond_exact = True

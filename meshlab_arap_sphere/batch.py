@@ -7,6 +7,7 @@ Usage::
                       [--dask ADDRESS | --dask-local N] [--strict]
                       [--init ...] [--unit-sphere] [--max-iterations N] [--tolerance T]
                       [--similarity BETA] [--mode certified|paper] [--hierarchy auto|off|LEVELS]
+                      [--polish on|off] [--polish-angle-weight W] [--polish-area-weight W]
                       [--thumbnails] [-v]
 
 Behaviour (see the README "Batch" section for the user-facing description)
@@ -102,7 +103,7 @@ RESULT_MARKER = "@@ARAP_SPHERE_BATCH_RESULT@@"
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
 #: Mapping options of ``run`` forwarded to map_file when given.
 MAP_OPTIONS = ("init", "unit_sphere", "max_iterations", "tolerance", "similarity", "mode",
-               "hierarchy")
+               "hierarchy", "polish", "polish_angle_weight", "polish_area_weight")
 
 
 # --------------------------------------------------------------------------
@@ -986,6 +987,8 @@ def _mapping_options(args):
         value = getattr(args, name)
         if value is not None:
             given[name] = value
+    from meshlab_arap_sphere.cli import polish_options
+    given.update(polish_options(args))
     from meshlab_arap_sphere.pipeline import map_file
     params = inspect.signature(map_file).parameters
     resolved = {name: given.get(name, params[name].default) for name in MAP_OPTIONS}
@@ -993,6 +996,9 @@ def _mapping_options(args):
     resolved["max_iterations"] = int(resolved["max_iterations"])
     resolved["tolerance"] = float(resolved["tolerance"])
     resolved["similarity"] = float(resolved["similarity"])
+    resolved["polish"] = bool(resolved["polish"])
+    resolved["polish_angle_weight"] = float(resolved["polish_angle_weight"])
+    resolved["polish_area_weight"] = float(resolved["polish_area_weight"])
     return given, resolved
 
 

@@ -93,6 +93,16 @@ def _positive_float(text):
     return value
 
 
+def _nonnegative_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _unit_interval(text):
     try:
         value = float(text)
@@ -197,10 +207,31 @@ def add_mapping_options(p):
     p.add_argument("--mode", choices=("certified", "paper"),
                    help="certified (default): flip-free loop; paper: the paper's plain loop, "
                         "then flip repair")
+    p.add_argument("--polish", choices=("on", "off"),
+                   help="on (default): finish by lowering D_rigidity + W_ANGLE D_angle + "
+                        "W_AREA D_area, the paper's measures, through certified maps only; "
+                        "off: write the ARAP loop's own map")
+    p.add_argument("--polish-angle-weight", type=_nonnegative_float, metavar="W_ANGLE",
+                   help="weight of D_angle in the polish (default 0.3)")
+    p.add_argument("--polish-area-weight", type=_positive_float, metavar="W_AREA",
+                   help="weight of D_area in the polish, its barrier against squeezed faces "
+                        "(default 0.02)")
     p.add_argument("--hierarchy", type=_hierarchy_setting, metavar="auto|off|LEVELS",
                    help="coarse-to-fine start: map a decimated copy first and carry the map up. "
                         "auto (default): 2 levels for 5k to 200k vertices when the initial map crushes "
                         ">= 2%% of the area; off; or a number of levels")
+
+
+def polish_options(args):
+    """map_file keywords for the --polish* options that were given."""
+    options = {}
+    if args.polish is not None:
+        options["polish"] = args.polish == "on"
+    if args.polish_angle_weight is not None:
+        options["polish_angle_weight"] = args.polish_angle_weight
+    if args.polish_area_weight is not None:
+        options["polish_area_weight"] = args.polish_area_weight
+    return options
 
 
 def _add_run_parser(subparsers):
@@ -279,6 +310,7 @@ def _cmd_run(args, log):
         options["mode"] = args.mode
     if args.hierarchy is not None:
         options["hierarchy"] = args.hierarchy
+    options.update(polish_options(args))
     report = map_file(args.input, args.output, init=args.init, report_path=args.report,
                       cleaned_path=args.cleaned, unit_sphere=args.unit_sphere, log=log,
                       uv_path=args.uv, texture=args.texture, plots_prefix=args.plots,

@@ -17,6 +17,7 @@ from .api import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, parametrize
 from .cleaning import clean_mesh
 from .errors import ArapSphereError, CertificationError
 from .meshio import atomic_write_text, load_mesh, save_mesh
+from .polish import DEFAULT_ANGLE_WEIGHT, DEFAULT_AREA_WEIGHT
 
 
 def _noop(_message):
@@ -40,7 +41,8 @@ def _jsonable(value):
 def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_path=None,
              unit_sphere=False, max_iterations=DEFAULT_MAX_ITERATIONS,
              tolerance=DEFAULT_TOLERANCE, mode="certified", similarity=0.0, uv_path=None,
-             texture=None, plots_prefix=None, log=None, hierarchy="auto"):
+             texture=None, plots_prefix=None, log=None, hierarchy="auto", polish=True,
+             polish_angle_weight=DEFAULT_ANGLE_WEIGHT, polish_area_weight=DEFAULT_AREA_WEIGHT):
     """Map the mesh in ``input_path`` onto a sphere and write ``output_path``.
 
     Parameters
@@ -51,7 +53,8 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         Sphere mesh: vertices on the sphere (centre origin, radius the optimal
         r in the input's units, or 1 with ``unit_sphere``), faces exactly those
         of the cleaned input, same vertex order.
-    init, unit_sphere, max_iterations, tolerance, mode, similarity, hierarchy
+    init, unit_sphere, max_iterations, tolerance, mode, similarity, hierarchy, polish,
+    polish_angle_weight, polish_area_weight
         As in :func:`meshlab_arap_sphere.parametrize`.
     report_path : str, optional
         JSON report (input facts, cleaning steps, init, radius, iterations,
@@ -86,7 +89,10 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
               "cleaned_output": os.path.abspath(cleaned_path) if cleaned_path else None,
               "options": {"init": init, "mode": mode, "unit_sphere": bool(unit_sphere),
                           "max_iterations": int(max_iterations), "tolerance": float(tolerance),
-                          "similarity": float(similarity), "hierarchy": hierarchy},
+                          "similarity": float(similarity), "hierarchy": hierarchy,
+                          "polish": bool(polish),
+                          "polish_angle_weight": float(polish_angle_weight),
+                          "polish_area_weight": float(polish_area_weight)},
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
@@ -106,7 +112,9 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
                              tolerance=tolerance, unit_sphere=unit_sphere,
                              similarity=similarity, log=log, assume_valid=True,
-                             hierarchy=hierarchy)
+                             hierarchy=hierarchy, polish=polish,
+                             polish_angle_weight=polish_angle_weight,
+                             polish_area_weight=polish_area_weight)
     except CertificationError as exc:
         report["certificate"] = {"certified": False, "reasons": [str(exc)]}
         timings["total"] = time.perf_counter() - t_total
@@ -125,6 +133,7 @@ def map_file(input_path, output_path, *, init="auto", report_path=None, cleaned_
         energy_history=sphere.history["energy"],
         total_energy_history=sphere.history["total_energy"],
         radius_history=sphere.history["radius"], repair=sphere.repair,
+        polish=sphere.polish, polish_history=sphere.history["polish"],
         warnings=sphere.warnings, mesh_facts=cleaning.facts,
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},

@@ -24,6 +24,9 @@ Filters (``verb_target_method`` like pymeshlab's)
     ARAP on the current layer's stored initial map.
 ``apply_spherical_flip_repair``
     Local repair of flipped faces of the current layer's sphere map.
+``apply_spherical_measure_polish``
+    Lower the paper's distortion measures of the current layer's certified
+    sphere map, through certified maps only (:mod:`meshlab_arap_sphere.polish`).
 ``generate_spherical_parametrization_arap``
     The whole chain; adds a new layer holding the certified sphere.
 ``generate_resampled_icosphere_through_sphere``
@@ -56,6 +59,7 @@ import numpy as np
 import pymeshlab
 
 from .errors import ArapSphereError, FilterScriptError, InvalidMeshError
+from .polish import DEFAULT_ANGLE_WEIGHT, DEFAULT_AREA_WEIGHT
 from .texture import sphere_wedge_uv
 
 __all__ = ["MeshSet", "filter_list", "print_filter_parameter_list", "read_ply_vertex_attributes",
@@ -317,6 +321,12 @@ _TOL = Param("tolerance", "float", 1e-4, "relative energy change at which ARAP s
 _SIM = Param("similarity", "float", 0.0,
              "weight of the as-similar-as-possible term, 0 <= w < 1 (0: the paper's energy)",
              minimum=0.0, maximum=1.0, open_max=True)
+_POLISH_ANGLE = Param("polish_angle_weight", "float", DEFAULT_ANGLE_WEIGHT,
+                      "weight of D_angle in the polish (D_rigidity + w D_angle + w' D_area)",
+                      minimum=0.0)
+_POLISH_AREA = Param("polish_area_weight", "float", DEFAULT_AREA_WEIGHT,
+                     "weight of D_area in the polish, its barrier against squeezed faces (> 0)",
+                     minimum=0.0)
 _RADIUS = Param("radius", "length", pymeshlab.PureValue(0.0),
                 "sphere radius; 0 = the ARAP-optimal radius; PercentageValue: 100% = bbox diagonal")
 
@@ -403,6 +413,42 @@ def _repair(ms):
             "certified": bool(certify(U, F).certified)}
 
 
+@_register("apply_spherical_measure_polish",
+           f"lower D_rigidity + w D_angle + w' D_area of the certified {SPHERE_ATTRIBUTE!r} map "
+           "in place, through certified maps only",
+           [_POLISH_ANGLE, _POLISH_AREA])
+def _polish(ms, polish_angle_weight, polish_area_weight):
+    from .arap import ArapSphereSolver
+    from .metrics import certify, distortion_metrics
+    from .polish import polish_map
+
+    V, F = _current_arrays(ms)
+    mesh = ms.current_mesh()
+    U = _vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
+    if U is None or len(U) != len(V):
+        raise FilterScriptError(
+            f"apply_spherical_measure_polish: layer {mesh.label()!r} has no {SPHERE_ATTRIBUTE!r} "
+            "attribute; run compute_spherical_parametrization_arap first")
+    before = certify(U, F)
+    if not before.certified:
+        raise FilterScriptError("apply_spherical_measure_polish: the stored map is not certified ("
+                                + "; ".join(before.reasons) + "); run apply_spherical_flip_repair first")
+    if not polish_area_weight > 0:
+        raise FilterScriptError(f"apply_spherical_measure_polish: polish_area_weight must be > 0, "
+                                f"got {polish_area_weight}")
+    radius = float(np.linalg.norm(U, axis=1).mean())
+    solver = ArapSphereSolver(V, F, radius=radius)
+    result = polish_map(V, F, U, solve=solver.unit_weight_solve(),
+                        angle_weight=polish_angle_weight, area_weight=polish_area_weight)
+    if result.iterations and certify(result.U, F).certified:
+        U = result.U
+    _set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
+    after = distortion_metrics(V, F, U)
+    return {"iterations": int(result.iterations), "stop_reason": result.stop_reason,
+            "D_rigidity": float(after["D_rigidity"]), "D_angle": float(after["D_angle"]),
+            "certified": bool(certify(U, F).certified)}
+
+
 @_register("generate_spherical_parametrization_arap",
            "certified ARAP sphere map of the current mesh as a NEW layer (same faces); "
            "the source layer gains the sphere positions, face quality = rigidity distortion",
@@ -413,19 +459,29 @@ def _repair(ms):
             Param("layer_name", "str", "", "label of the new layer (default: '<source label>_sphere')"),
             Param("hierarchy_levels", "int", 0,
                   "coarse-to-fine start: 0 = auto (on for 5k to 200k vertices when the initial map "
-                  "crushes part of the surface), 1 = off, N >= 2 = levels", minimum=0)])
+                  "crushes part of the surface), 1 = off, N >= 2 = levels", minimum=0),
+            Param("polish", "bool", True,
+                  "finish by lowering the paper's measures (D_rigidity + w D_angle + w' D_area) "
+                  "through certified maps; false: the ARAP loop's own map"),
+            _POLISH_ANGLE, _POLISH_AREA])
 def _generate(ms, init, mode, max_iterations, tolerance, similarity, radius, texcoords, layer_name,
-              hierarchy_levels=0):
+              hierarchy_levels=0, polish=True, polish_angle_weight=DEFAULT_ANGLE_WEIGHT,
+              polish_area_weight=DEFAULT_AREA_WEIGHT):
     from .api import parametrize
     from .metrics import certify, per_face_rigidity
 
+    if polish and not polish_area_weight > 0:
+        raise FilterScriptError("generate_spherical_parametrization_arap: polish_area_weight must "
+                                f"be > 0, got {polish_area_weight}")
     V, F = _current_arrays(ms)
     source = ms.current_mesh()
     label = source.label()
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     sphere = parametrize(V, F, init=init, mode=mode, max_iterations=max_iterations,
                          tolerance=tolerance, similarity=similarity,
-                         hierarchy="auto" if hierarchy_levels == 0 else int(hierarchy_levels))
+                         hierarchy="auto" if hierarchy_levels == 0 else int(hierarchy_levels),
+                         polish=bool(polish), polish_angle_weight=polish_angle_weight,
+                         polish_area_weight=polish_area_weight)
     U, F_map = sphere.U, sphere.F
     target = _scale_for(diag, radius)
     if target is not None:
@@ -501,7 +557,7 @@ def _remesh(ms, level, vertices, layer_name):
         from .api import parametrize
 
         V, F = _current_arrays(ms)
-        sphere = parametrize(V, F)
+        sphere = parametrize(V, F, polish=False)   # even sampling: see remesh.remesh_file
         V, F, U, where, label = V, sphere.F, sphere.U, "computed", ms.current_mesh().label()
     else:
         V, F, U, where, label = found

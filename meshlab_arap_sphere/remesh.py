@@ -443,7 +443,12 @@ def remesh_file(input_path, output_path, *, level=DEFAULT_LEVEL, sphere_path=Non
     else:
         from .api import parametrize
 
-        sphere = parametrize(V, F, log=log)
+        # The loop's own map, not the polished one: the polish trades area
+        # uniformity for angle and rigidity, and an icosphere pulled back
+        # through it samples squeezed fins and fingers sparsely (level 6,
+        # bbox-relative: hand_closed RMS 0.025 % -> 0.095 %, max 0.56 % ->
+        # 1.28 %; fish max 0.71 % -> 1.62 %).
+        sphere = parametrize(V, F, log=log, polish=False)
         U, F_map = sphere.U, sphere.F
         timings["parametrize"] = time.perf_counter() - t
         log(f"computed the sphere map ({timings['parametrize']:.2f} s)")

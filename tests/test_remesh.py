@@ -49,7 +49,9 @@ def fish_map():
     from meshlab_arap_sphere.meshio import load_mesh
 
     V, F = load_mesh(str(shared_mesh("fish_low_resolution.obj")))
-    sphere = parametrize(V, F)          # ~2-3 s; an early-stopped map is too area-distorted
+    # the map remesh computes itself (polish off: evener sampling); ~2-3 s,
+    # an early-stopped map is too area-distorted
+    sphere = parametrize(V, F, polish=False)
     return V, sphere.F, sphere.U
 
 

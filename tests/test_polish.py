@@ -1,0 +1,155 @@
+"""The polish stage: objective, gradient, monotone descent through certified maps."""
+import json
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO, icosphere
+from meshlab_arap_sphere import parametrize
+from meshlab_arap_sphere.arap import ArapSphereSolver
+from meshlab_arap_sphere.meshio import load_mesh
+from meshlab_arap_sphere.metrics import certify, distortion_metrics
+from meshlab_arap_sphere.polish import PolishObjective, polish_map
+
+SAMPLE = REPO / "samples" / "fish.obj"
+
+
+@pytest.fixture(scope="module")
+def fish_loop():
+    """(V, F, U) of the sample fish mapped by the ARAP loop alone (polish off)."""
+    V, F = load_mesh(str(SAMPLE))
+    sphere = parametrize(V, F, polish=False)
+    return V, sphere.F, sphere.U
+
+
+def _unit(U):
+    return U / np.linalg.norm(U, axis=1)[:, None]
+
+
+def test_objective_parts_are_the_measures(fish_loop):
+    V, F, U = fish_loop
+    objective = PolishObjective(V, F, angle_weight=0.3, area_weight=0.02)
+    parts = objective.measures(_unit(U))
+    reference = distortion_metrics(V, F, U)
+    assert parts["D_rigidity"] == pytest.approx(reference["D_rigidity"], rel=1e-9)
+    assert parts["D_angle"] == pytest.approx(reference["D_angle"], rel=1e-9)
+    # the barrier's area is measured along the centroid: a little under D_area's
+    assert parts["D_area_toward"] == pytest.approx(reference["D_area"], rel=2e-2)
+    value, _ = objective(_unit(U), gradient=False)
+    assert value == pytest.approx(parts["D_rigidity"] + 0.3 * parts["D_angle"]
+                                  + 0.02 * parts["D_area_toward"], rel=1e-12)
+
+
+@pytest.mark.parametrize("weights", [(0.0, 0.02), (0.3, 0.02), (1.0, 0.5)])
+def test_gradient_matches_central_differences(fish_loop, weights):
+    V, F, U = fish_loop
+    objective = PolishObjective(V, F, *weights)
+    U = _unit(U)
+    _, grad = objective(U)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        D = rng.normal(size=U.shape)
+        D -= U * np.einsum("ij,ij->i", D, U)[:, None]
+        D *= 1e-6 / np.abs(D).max()
+        plus, _ = objective(_unit(U + D), gradient=False)
+        minus, _ = objective(_unit(U - D), gradient=False)
+        assert (plus - minus) / 2 == pytest.approx(np.sum(grad * D), rel=1e-4)
+
+
+def test_flipped_face_is_infeasible(fish_loop):
+    V, F, U = fish_loop
+    objective = PolishObjective(V, F)
+    U = _unit(U).copy()
+    assert objective.feasible(U)
+    # move one vertex across its neighbourhood: its faces turn over
+    i = F[0, 0]
+    U[i] = _unit(-U[i][None])[0]
+    assert not objective.feasible(U)
+    value, grad = objective(U)
+    assert value == np.inf and grad is None
+
+
+def test_polish_descends_monotonically_and_stays_certified(fish_loop):
+    V, F, U = fish_loop
+    solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()))
+    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    assert result.iterations > 5
+    history = np.array(result.objective)
+    assert np.all(np.diff(history) <= 0)
+    assert history[-1] < history[0] - 0.01          # fish: 1.72 -> 1.21
+    assert certify(result.U, F).certified
+    assert np.allclose(np.linalg.norm(result.U, axis=1), np.linalg.norm(U, axis=1).mean())
+
+
+def test_icosphere_is_a_fixed_point():
+    V, F = icosphere(3)
+    U = 2.5 * V                      # the identity map up to scale: every measure is optimal
+    solver = ArapSphereSolver(V, F)
+    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    assert np.abs(_unit(result.U) - V).max() < 1e-3
+    m = distortion_metrics(V, F, result.U)
+    assert m["D_rigidity"] < 1e-5 and m["D_angle"] < 2 + 1e-5
+
+
+def test_infeasible_start_is_returned_unchanged(fish_loop):
+    V, F, U = fish_loop
+    U = U.copy()
+    U[F[0, 0]] *= -1
+    solver = ArapSphereSolver(V, F)
+    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    assert result.iterations == 0 and np.array_equal(result.U, U)
+    assert "flipped" in result.stop_reason
+
+
+def test_parametrize_polish_lowers_the_objective_and_reports_it(fish_loop):
+    V, F, U_loop = fish_loop
+    sphere = parametrize(V, F)
+    assert sphere.certificate["certified"]
+    assert sphere.polish["used"] and sphere.polish["iterations"] == len(sphere.history["polish"]) - 1
+    objective = PolishObjective(V, F)
+    before, _ = objective(_unit(U_loop), gradient=False)
+    after, _ = objective(_unit(sphere.U), gradient=False)
+    assert after < before
+    assert sphere.polish["objective_before"] == pytest.approx(before, rel=1e-9)
+    assert sphere.polish["objective_after"] == pytest.approx(after, rel=1e-9)
+    off = parametrize(V, F, polish=False)
+    assert off.polish is None and off.history["polish"] == []
+    assert np.allclose(off.U, U_loop)
+
+
+@pytest.mark.parametrize("kwargs", [{"polish_angle_weight": -0.1}, {"polish_area_weight": 0.0},
+                                    {"polish_area_weight": float("inf")}])
+def test_parametrize_rejects_bad_polish_weights(kwargs):
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="polish_"):
+        parametrize(V, F, **kwargs)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", *args],
+                          capture_output=True, text=True, cwd=REPO)
+
+
+def test_cli_polish_options(tmp_path):
+    out, report = tmp_path / "s.ply", tmp_path / "r.json"
+    done = _cli("run", str(SAMPLE), "-o", str(out), "--report", str(report), "--polish", "off")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(report.read_text())
+    assert data["polish"] is None and data["options"]["polish"] is False
+    done = _cli("run", str(SAMPLE), "-o", str(out), "--report", str(report),
+                "--polish-angle-weight", "0", "--polish-area-weight", "0.05")
+    assert done.returncode == 0, done.stderr
+    data = json.loads(report.read_text())
+    assert data["polish"]["used"] and data["polish"]["angle_weight"] == 0.0
+    assert data["polish_history"][-1] <= data["polish_history"][0]
+
+
+def test_cli_rejects_zero_area_weight(tmp_path):
+    out = tmp_path / "s.ply"
+    done = _cli("run", str(SAMPLE), "-o", str(out), "--polish-area-weight", "0")
+    assert done.returncode != 0
+    assert "--polish-area-weight" in done.stderr and "Traceback" not in done.stderr
+    assert not out.exists()
