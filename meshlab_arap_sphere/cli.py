@@ -325,12 +325,8 @@ def _cmd_run(args, log):
 
 
 # --------------------------------------------------------------------------
-# Room for later subcommands (NOT implemented yet):
-#   script  - run a MeshLab .mlx filter script, then map
-#   batch   - map every mesh in a folder, one report per file, continue on errors
-#   remesh  - decimate/remesh before mapping (e.g. to the paper's sizes)
-#   render  - render a mapped sphere / distortion plot (extra: plots)
-# Each gets an ``_add_<name>_parser(subparsers)`` that calls
+# The other subcommands (script, batch, remesh, render) live in their own
+# modules.  Each has an ``_add_<name>_parser(subparsers)`` that calls
 # ``set_defaults(func=_cmd_<name>)`` and an entry in _SUBCOMMANDS below; a
 # ``_cmd_<name>(args, log) -> int`` raises ArapSphereError (e.g. PathError) for bad
 # input and lets main() turn exceptions into exit codes.

@@ -3,11 +3,12 @@
 
 usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out DIR]
        [--init conformal] [--max-iterations N] [--hierarchy auto|off|LEVELS]
-       [--json results.json]
+       [--polish on|off] [--json results.json]
        [--scaling 5000,20000,134345,500000] [--plot time.png]
 
 For every mesh: vertices, seconds per stage (load, clean, hierarchy with the
-coarse level sizes, init, ARAP, repair, save, total), peak memory of the process, iterations, the three measures (area-matched, as
+coarse level sizes, init, ARAP, repair, polish, save, total), peak memory of
+the process, loop and polish iterations, the three measures (area-matched, as
 ../shared/tools/sphere_eval.py prints them), collapse share, flips, and the
 limits from the core issue next to the paper's Table 2/3 values where it has
 the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
@@ -54,7 +55,8 @@ LIMITS = {
 }
 
 
-def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierarchy="auto"):
+def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierarchy="auto",
+            polish=True):
     from meshlab_arap_sphere.errors import ArapSphereError
     from meshlab_arap_sphere.pipeline import map_file
 
@@ -66,7 +68,7 @@ def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierar
     try:
         report = map_file(path, sphere, init=init, cleaned_path=cleaned,
                           max_iterations=max_iterations, similarity=similarity,
-                          hierarchy=hierarchy)
+                          hierarchy=hierarchy, polish=polish)
     except ArapSphereError as exc:
         row["error"] = str(exc)
         return row
@@ -78,7 +80,8 @@ def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierar
                certificate=report["certificate"], init=report["init"]["used"],
                levels=[level["vertices"] for level in
                        report["init"].get("hierarchy", {}).get("levels", [])],
-               radius=report["radius"])
+               radius=report["radius"],
+               polish_iterations=(report.get("polish") or {}).get("iterations"))
     if checker:
         out = subprocess.run([sys.executable, checker, cleaned, sphere, "--json"],
                              capture_output=True, text=True)
@@ -146,7 +149,8 @@ def _hierarchy_cell(row, timings):
 
 
 def table(rows):
-    head = ("| mesh | V | load | clean | hierarchy | init | ARAP | repair | save | total s | peak MB | it | "
+    head = ("| mesh | V | load | clean | hierarchy | init | ARAP | repair | polish | save | total s | "
+            "peak MB | it | polish it | "
             "D_area | D_angle (≤) | D_rigidity (≤) | checker D_rig | collapse | flips | degree | paper s |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
@@ -159,8 +163,9 @@ def table(rows):
         lines.append(
             f"| {r['mesh']} | {r['vertices']} | {t.get('load', 0):.2f} | {t.get('clean', 0):.2f} | "
             f"{_hierarchy_cell(r, t)} | {t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
+            f"{fmt(t.get('polish'), '.2f')} | "
             f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r.get('peak_mb', 0):.0f} | "
-            f"{r['iterations']} | "
+            f"{r['iterations']} | {fmt(r.get('polish_iterations'), 'd')} | "
             f"{m['D_area']:.4f} | {m['D_angle']:.4f} ({fmt(lim[1])}) | "
             f"{m['D_rigidity']:.4f} ({fmt(lim[0])}) | {fmt(chk)} | {m['collapse_share']:.4f} | "
             f"{c['flipped']} | {c['degree']:.6f} | {fmt(lim[3], '.0f')} |")
@@ -179,6 +184,8 @@ def main(argv=None):
     ap.add_argument("--similarity", type=float, default=0.0,
                     help="ASAP blend weight (0: the paper's energy)")
     ap.add_argument("--hierarchy", default="auto", help="auto (default), off or LEVELS")
+    ap.add_argument("--polish", choices=("on", "off"), default="on",
+                    help="on (default): the chain's polish stage; off: the loop's own map")
     ap.add_argument("--json", help="also write the raw results here")
     ap.add_argument("--scaling", help="comma-separated vertex counts of resized igea meshes")
     ap.add_argument("--plot", help="with --scaling: log-log PNG of time against vertices")
@@ -203,7 +210,7 @@ def main(argv=None):
             mp_context=multiprocessing.get_context("spawn")) as pool:
         hierarchy = args.hierarchy if args.hierarchy in ("auto", "off") else int(args.hierarchy)
         futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker,
-                               args.similarity, hierarchy) for p in paths]
+                               args.similarity, hierarchy, args.polish == "on") for p in paths]
         rows = []
         for fut in futures:
             rows.append(fut.result())

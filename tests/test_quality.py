@@ -2,8 +2,8 @@
 
 Each map must be certified and nothing may collapse; D_rigidity must be at or
 under the bar and D_angle under the paper's Table 2 value where it has the
-model.  The bars this method's energy does not reach on our copies of bimba and
-moai are marked as expected failures with the reason (see README, Results).
+model.  The one bar no map we found reaches (bimba's D_angle together with its
+D_rigidity) is marked as an expected failure with the reason (README, Results).
 """
 import pytest
 
@@ -24,12 +24,12 @@ BARS = {
     "bumpy-cube.obj": (0.0709, None),
     "bunny_hr.obj": (0.472, None),
     "igea.ply": (0.0396, None),
+    "igea_faces.ply": (0.0396, None),
 }
 NOT_REACHED = {
-    ("bimba.obj", "D_rigidity"): "the paper energy's optimum on this 8.9k copy is 0.513 (bar: "
-                                 "the paper's 30k Bimba)",
-    ("bimba.obj", "D_angle"): "the ARAP optimum has D_angle 2.43 on this copy",
-    ("moai.obj", "D_angle"): "the ARAP optimum has D_angle 2.1545 on this copy",
+    ("bimba.obj", "D_angle"): "no map found on this 8.9k copy (the bar is the paper's 30k Bimba) "
+                              "meets both bars: the polish's front (scripts/polish_frontier.py) "
+                              "runs D_angle 2.24 at D_rigidity 0.500, 2.17 at 0.525, 2.10 at 0.585",
 }
 
 
