@@ -303,6 +303,81 @@ if HAVE_NUMBA:
                 count += 1
         return count
 
+    # Serial on purpose: between these calls the polish runs numpy reductions
+    # and back-substitutions, and parallel regions there made each call up to
+    # 10x slower on 2 cores (the OpenMP workers spin against BLAS threads).
+    _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
+
+    @_jit_serial
+    def _polish_faces_numba(U, F, g00, g01, g11, out):
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            cx = U[i, 0] + U[j, 0] + U[k, 0]
+            cy = U[i, 1] + U[j, 1] + U[k, 1]
+            cz = U[i, 2] + U[j, 2] + U[k, 2]
+            cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+            a, b, c = g00[t], g01[t], g11[t]
+            p0, p1, p2 = ax * a, ay * a, az * a
+            q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+            out[t, 0] = np.sqrt(nx * nx + ny * ny + nz * nz)
+            out[t, 1] = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
+            out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
+
+    @_jit_serial
+    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M):
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            hx, hy, hz = nx / nn, ny / nn, nz / nn
+            cx = U[i, 0] + U[j, 0] + U[k, 0]
+            cy = U[i, 1] + U[j, 1] + U[k, 1]
+            cz = U[i, 2] + U[j, 2] + U[k, 2]
+            cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+            sx, sy, sz = cx / cn, cy / cn, cz / cn
+            toward = nx * sx + ny * sy + nz * sz
+            a, b, c = g00[t], g01[t], g11[t]
+            p0, p1, p2 = ax * a, ay * a, az * a
+            q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+            f2 = 2.0 * d_frob[t]
+            ka, kt = k_area[t], k_tow[t]
+            # d/de1 and d/de2 of frob, image area and area along the centroid
+            x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
+            x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
+            x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
+            y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
+            y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
+            y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
+            w = kt / cn
+            z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
+            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2
+            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = z0 + x0, z1 + x1, z2 + x2
+            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = z0 + y0, z1 + y1, z2 + y2
+
+
+def polish_faces(U, F, g00, g01, g11):
+    """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
+
+    ``g00, g01, g11`` (m,) are the entries of the flattened reference
+    triangle's inverse, see :class:`meshlab_arap_sphere.polish.PolishObjective`.
+    """
+    out = np.empty((len(F), 3))
+    _polish_faces_numba(U, F, g00, g01, g11, out)
+    return out
+
+
+def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
+    """Vertex gradient (n, 3) of the polish objective from its per-face partials."""
+    M = np.empty((len(F), 3, 3))
+    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M)
+    return _scatter_numba(F, M, len(U))
+
+
 def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
     """Jacobians, rotations and energies of the map ``U``.
 

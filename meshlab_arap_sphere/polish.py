@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
 from .metrics import DEGENERATE_REL, SOURCE_DEGENERATE_REL, _normalised_mesh
 
 #: weight of D_angle in the polish objective (README "Polish")
@@ -68,7 +69,9 @@ class PolishObjective:
         w_angle and w_area of the module docstring.
     """
 
-    def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT):
+    def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
+                 use_kernels=True):
+        self.use_kernels = bool(use_kernels and kernels.HAVE_NUMBA)
         V_unit, _ = _normalised_mesh(np.asarray(V, dtype=np.float64))
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self.n, self.m = len(V_unit), len(self.F)
@@ -125,20 +128,24 @@ class PolishObjective:
 
     def _evaluate(self, U, gradient, parts=False):
         F = self.F
-        u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
-        e1, e2 = u1 - u0, u2 - u0
-        normal = np.cross(e1, e2)
-        doubled = np.linalg.norm(normal, axis=1)
-        centroid = u0 + u1 + u2
-        centroid_norm = np.linalg.norm(centroid, axis=1)
-        toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
+        if self.use_kernels:
+            U = np.ascontiguousarray(U, dtype=np.float64)
+            doubled, toward, frob = kernels.polish_faces(U, F, self._g00, self._g01, self._g11).T
+        else:
+            u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
+            e1, e2 = u1 - u0, u2 - u0
+            normal = np.cross(e1, e2)
+            doubled = np.linalg.norm(normal, axis=1)
+            centroid = u0 + u1 + u2
+            centroid_norm = np.linalg.norm(centroid, axis=1)
+            toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
+            # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
+            j0 = e1 * self._g00[:, None]
+            j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
+            frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
         largest = doubled.max() if len(doubled) else 0.0
         if not (np.all(toward > 0) and np.all(doubled > 10 * DEGENERATE_REL * largest)):
             return np.inf, None
-        # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
-        j0 = e1 * self._g00[:, None]
-        j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
-        frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
         image_area = 0.5 * doubled
         total_image = image_area.sum()
         scale = np.sqrt(self.total_area / total_image)          # area matching
@@ -165,17 +172,31 @@ class PolishObjective:
         d_scale = float(np.dot(w, 2.0 * scale * frob - 2.0 * sum_sv
                                + wr * (2.0 * scale * det_toward - 2.0 / (scale ** 3 * det_toward))))
         d_total_image = d_scale * (-0.5 * scale / total_image)
+        k_area = (d_det / self.reference_area + d_total_image) * 0.5
+        k_tow = d_toward_area * 0.5 / self.reference_area
+        if self.use_kernels:
+            grad = kernels.polish_gradient(U, F, self._g00, self._g01, self._g11,
+                                           d_frob, k_area, k_tow)
+        else:
+            grad = self._numpy_gradient(U, e1, e2, j0, j1, normal, doubled, centroid,
+                                        centroid_norm, toward, d_frob, k_area, k_tow)
+        # the objective is scale invariant in U: its gradient is tangent
+        # already; the projection removes rounding
+        grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
+        return value, grad
+
+    def _numpy_gradient(self, U, e1, e2, j0, j1, normal, doubled, centroid, centroid_norm,
+                        toward, d_frob, k_area, k_tow):
         # frob = |j0|^2 + |j1|^2 with j0 = e1 g00, j1 = e1 g01 + e2 g11
         g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
         g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
         # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2
         n_hat = normal / doubled[:, None]
-        k_area = (d_det / self.reference_area + d_total_image)[:, None] * 0.5
+        k_area, k_tow = k_area[:, None], k_tow[:, None]
         g_e1 += k_area * np.cross(e2, n_hat)
         g_e2 += k_area * np.cross(n_hat, e1)
         # toward = n . c^: d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|
         c_hat = centroid / centroid_norm[:, None]
-        k_tow = (d_toward_area * 0.5 / self.reference_area)[:, None]
         g_e1 += k_tow * np.cross(e2, c_hat)
         g_e2 += k_tow * np.cross(c_hat, e1)
         g_c = k_tow * (normal - c_hat * toward[:, None]) / centroid_norm[:, None]
@@ -183,11 +204,7 @@ class PolishObjective:
         corners[:, 0] = g_c - g_e1 - g_e2
         corners[:, 1] = g_c + g_e1
         corners[:, 2] = g_c + g_e2
-        grad = self._scatter @ corners.reshape(-1, 3)
-        # the objective is scale invariant in U: its gradient is tangent
-        # already; the projection removes rounding
-        grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
-        return value, grad
+        return self._scatter @ corners.reshape(-1, 3)
 
 
 @dataclass

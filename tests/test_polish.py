@@ -44,9 +44,10 @@ def test_objective_parts_are_the_measures(fish_loop):
 
 
 @pytest.mark.parametrize("weights", [(0.0, 0.02), (0.3, 0.02), (1.0, 0.5)])
-def test_gradient_matches_central_differences(fish_loop, weights):
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_gradient_matches_central_differences(fish_loop, weights, use_kernels):
     V, F, U = fish_loop
-    objective = PolishObjective(V, F, *weights)
+    objective = PolishObjective(V, F, *weights, use_kernels=use_kernels)
     U = _unit(U)
     _, grad = objective(U)
     rng = np.random.default_rng(1)
@@ -57,6 +58,20 @@ def test_gradient_matches_central_differences(fish_loop, weights):
         plus, _ = objective(_unit(U + D), gradient=False)
         minus, _ = objective(_unit(U - D), gradient=False)
         assert (plus - minus) / 2 == pytest.approx(np.sum(grad * D), rel=1e-4)
+
+
+def test_kernels_match_numpy(fish_loop):
+    from meshlab_arap_sphere import kernels
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    V, F, U = fish_loop
+    U = _unit(U)
+    fast, slow = PolishObjective(V, F), PolishObjective(V, F, use_kernels=False)
+    assert fast.use_kernels and not slow.use_kernels
+    value_fast, grad_fast = fast(U)
+    value_slow, grad_slow = slow(U)
+    assert value_fast == pytest.approx(value_slow, rel=1e-12)
+    assert np.allclose(grad_fast, grad_slow, rtol=1e-9, atol=1e-12 * np.abs(grad_slow).max())
 
 
 def test_flipped_face_is_infeasible(fish_loop):
