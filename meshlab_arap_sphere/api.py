@@ -327,7 +327,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     if polish:
         t = time.perf_counter()
         U_loop = U * (solver.radius / np.linalg.norm(U, axis=1)[:, None])
-        polished = polish_map(V, F, U_loop, solve=solver.unit_weight_solve(),
+        polished = polish_map(V, F, U_loop, solve=solver.preconditioner_solve(),
                               angle_weight=polish_angle_weight, area_weight=polish_area_weight,
                               log=log)
         polish_info = {"iterations": polished.iterations, "converged": polished.converged,

@@ -364,18 +364,20 @@ class ArapSphereSolver:
             return
         self.set_weights(w)
 
-    def unit_weight_solve(self):
-        """A callable applying K^{-1} for the paper's K (unit weights, current radius).
+    def preconditioner_solve(self):
+        """A callable applying the inverse of the last factored K (factors K if none is).
 
-        Factors only when the last factorization is of another K (the
-        certified loop usually ends with unit weights, so this is free).
+        That K has the paper's matrix's pattern and the current or a recent
+        radius and proxy weights: an SPD approximation of the rigidity
+        energy's Gauss-Newton Hessian, which is all a preconditioner needs
+        (the polish).  Reusing it costs nothing; refactoring the unit-weight
+        K after the certified loop cost 1.2 s on igea and ~6 s at 537k.
 
         Returns
         -------
         callable((n, k) float64) -> (n, k) float64
         """
-        self.set_weights(None)
-        if self._precond is None or not self._precond_exact:
+        if self._precond is None:
             self._refactor()
         return self._precond.solve
 

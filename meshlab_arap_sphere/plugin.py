@@ -438,7 +438,7 @@ def _polish(ms, polish_angle_weight, polish_area_weight):
                                 f"got {polish_area_weight}")
     radius = float(np.linalg.norm(U, axis=1).mean())
     solver = ArapSphereSolver(V, F, radius=radius)
-    result = polish_map(V, F, U, solve=solver.unit_weight_solve(),
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve(),
                         angle_weight=polish_angle_weight, area_weight=polish_area_weight)
     if result.iterations and certify(result.U, F).certified:
         U = result.U

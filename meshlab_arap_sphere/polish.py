@@ -27,9 +27,9 @@ w_area = 0.02 leaves D_rigidity nearly untouched and keeps collapse_share at
 zero where w_area = 0.001 let hand_closed squeeze 5 % of its area.
 
 The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
-then radial projection) whose initial inverse Hessian is the ARAP matrix K
-of Eq. 10 with unit weights: the Gauss-Newton Hessian of the same rigidity
-energy, factored once.  The line search rejects every trial with a flipped
+then radial projection) whose initial inverse Hessian is the inverse of the
+ARAP matrix K of Eq. 10, the Gauss-Newton Hessian of the same rigidity
+energy: the loop's last factorization, reused.  The line search rejects every trial with a flipped
 or degenerate face, so P decreases monotonically through certified maps.
 """
 from __future__ import annotations
@@ -146,6 +146,23 @@ class PolishObjective:
         largest = doubled.max() if len(doubled) else 0.0
         if not (np.all(toward > 0) and np.all(doubled > 10 * DEGENERATE_REL * largest)):
             return np.inf, None
+        if self.use_kernels:
+            total_image = 0.5 * doubled.sum()
+            scale = np.sqrt(self.total_area / total_image)
+            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = kernels.polish_terms(
+                np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
+                np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
+                self.angle_weight, self.area_weight)
+            if parts:
+                return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
+                        "objective": value}
+            if not gradient:
+                return value, None
+            k_area += 0.5 * d_scale * (-0.5 * scale / total_image)
+            grad = kernels.polish_gradient(U, F, self._g00, self._g01, self._g11,
+                                           d_frob, k_area, k_tow)
+            grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
+            return value, grad
         image_area = 0.5 * doubled
         total_image = image_area.sum()
         scale = np.sqrt(self.total_area / total_image)          # area matching
@@ -174,12 +191,8 @@ class PolishObjective:
         d_total_image = d_scale * (-0.5 * scale / total_image)
         k_area = (d_det / self.reference_area + d_total_image) * 0.5
         k_tow = d_toward_area * 0.5 / self.reference_area
-        if self.use_kernels:
-            grad = kernels.polish_gradient(U, F, self._g00, self._g01, self._g11,
-                                           d_frob, k_area, k_tow)
-        else:
-            grad = self._numpy_gradient(U, e1, e2, j0, j1, normal, doubled, centroid,
-                                        centroid_norm, toward, d_frob, k_area, k_tow)
+        grad = self._numpy_gradient(U, e1, e2, j0, j1, normal, doubled, centroid,
+                                    centroid_norm, toward, d_frob, k_area, k_tow)
         # the objective is scale invariant in U: its gradient is tangent
         # already; the projection removes rounding
         grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
@@ -239,8 +252,9 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     U0 : (n, 3) float64
         Certified start (vertices on a sphere centred at the origin).
     solve : callable((n, 3) float64) -> (n, 3) float64
-        Applies K^{-1} (the ARAP matrix, unit weights, any radius): the
-        preconditioner.  ``ArapSphereSolver.unit_weight_solve``.
+        Applies K^{-1} for an ARAP matrix K (Eq. 10; any radius, unit or
+        proxy weights): the preconditioner.
+        ``ArapSphereSolver.preconditioner_solve()``.
     angle_weight, area_weight : float
     max_iterations : int
     tolerance : float

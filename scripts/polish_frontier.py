@@ -44,7 +44,7 @@ def main(argv=None):
     for weight in args.weights:
         solver = ArapSphereSolver(V, F, radius=float(loop.optimal_radius))
         t = time.perf_counter()
-        result = polish_map(V, F, loop.U, solve=solver.unit_weight_solve(),
+        result = polish_map(V, F, loop.U, solve=solver.preconditioner_solve(),
                             angle_weight=weight, area_weight=args.area_weight)
         assert certify(result.U, F).certified
         rows.append((f"w_angle {weight:g}", result.U, result.iterations, time.perf_counter() - t))

@@ -90,7 +90,7 @@ def test_flipped_face_is_infeasible(fish_loop):
 def test_polish_descends_monotonically_and_stays_certified(fish_loop):
     V, F, U = fish_loop
     solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()))
-    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve())
     assert result.iterations > 5
     history = np.array(result.objective)
     assert np.all(np.diff(history) <= 0)
@@ -103,7 +103,7 @@ def test_icosphere_is_a_fixed_point():
     V, F = icosphere(3)
     U = 2.5 * V                      # the identity map up to scale: every measure is optimal
     solver = ArapSphereSolver(V, F)
-    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve())
     assert np.abs(_unit(result.U) - V).max() < 1e-3
     m = distortion_metrics(V, F, result.U)
     assert m["D_rigidity"] < 1e-5 and m["D_angle"] < 2 + 1e-5
@@ -114,7 +114,7 @@ def test_infeasible_start_is_returned_unchanged(fish_loop):
     U = U.copy()
     U[F[0, 0]] *= -1
     solver = ArapSphereSolver(V, F)
-    result = polish_map(V, F, U, solve=solver.unit_weight_solve())
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve())
     assert result.iterations == 0 and np.array_equal(result.U, U)
     assert "flipped" in result.stop_reason
 
