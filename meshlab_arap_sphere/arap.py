@@ -364,20 +364,26 @@ class ArapSphereSolver:
             return
         self.set_weights(w)
 
-    def preconditioner_solve(self):
-        """A callable applying the inverse of the last factored K (factors K if none is).
+    def preconditioner_solve(self, max_weight=2.0):
+        """A callable applying K^{-1} for a K close to the paper's matrix (the polish's preconditioner).
 
-        That K has the paper's matrix's pattern and the current or a recent
-        radius and proxy weights: an SPD approximation of the rigidity
-        energy's Gauss-Newton Hessian, which is all a preconditioner needs
-        (the polish).  Reusing it costs nothing; refactoring the unit-weight
-        K after the certified loop cost 1.2 s on igea and ~6 s at 537k.
+        The last factorization (of the current K or one from a few iterations
+        earlier, see :meth:`solve`) is reused when the current proxy weights
+        are all at most ``max_weight`` (within that factor of the paper's K,
+        Eq. 10: the map has no strongly compressed triangles):
+        refactoring the unit-weight K after the certified loop would cost
+        1.2 s on igea (weights <= 1.03) and save nothing.  Otherwise the
+        paper's K (unit weights) is factored: the loop leaves weights up to
+        80-570 on 10-30 % of the faces of bunny_hr, hand_closed and the fish,
+        and the polish then needed 50 % more iterations.
 
         Returns
         -------
         callable((n, k) float64) -> (n, k) float64
         """
-        if self._precond is None:
+        current = 1.0 if self.weights is None else float(np.max(self.weights))
+        if self._precond is None or current > max_weight:
+            self.set_weights(None)
             self._refactor()
         return self._precond.solve
 

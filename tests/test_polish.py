@@ -168,3 +168,21 @@ def test_cli_rejects_zero_area_weight(tmp_path):
     assert done.returncode != 0
     assert "--polish-area-weight" in done.stderr and "Traceback" not in done.stderr
     assert not out.exists()
+
+
+def test_preconditioner_reuses_a_near_unit_factorization(fish_loop):
+    V, F, U = fish_loop
+    solver = ArapSphereSolver(V, F)
+    near = np.full(len(F), 1.5)
+    solver.set_weights(near)
+    solver._refactor()
+    count = solver.factorizations
+    solver.preconditioner_solve()                  # weights <= 2: reused
+    assert solver.factorizations == count and solver.weights is near
+    far = np.ones(len(F))
+    far[0] = 50.0
+    solver.set_weights(far)
+    solve = solver.preconditioner_solve()          # a compressed face: the paper's K is factored
+    assert solver.factorizations == count + 1 and solver.weights is None
+    B = np.random.default_rng(0).normal(size=(len(V), 3))
+    assert np.allclose(solver.K @ solve(B), B, atol=1e-8 * np.abs(B).max())
