@@ -6,8 +6,7 @@ maps with different numbers (Sec. 8.1, :mod:`.metrics`): every triangle and
 its image are flattened, and the area-weighted terms of the 2x2 Jacobian's
 singular values are summed, with the sphere scaled to the mesh's area.  The
 loop's fixed point is not the minimiser of those measures: on bimba a
-direct descent of D_rigidity from it goes from 0.515 to 0.473, and the angle
-distortion falls with it at first.
+direct descent of D_rigidity from it goes from 0.515 to 0.475.
 
 This stage minimises, over maps on the sphere,
 
@@ -29,8 +28,10 @@ zero where w_area = 0.001 let hand_closed squeeze 5 % of its area.
 The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
 then radial projection) whose initial inverse Hessian is the inverse of the
 ARAP matrix K of Eq. 10, the Gauss-Newton Hessian of the same rigidity
-energy: the loop's last factorization, reused.  The line search rejects every trial with a flipped
-or degenerate face, so P decreases monotonically through certified maps.
+energy (the loop's factorization, see
+:meth:`~meshlab_arap_sphere.arap.ArapSphereSolver.preconditioner_solve`).
+The line search rejects every trial with a flipped or degenerate face, so P
+decreases monotonically through certified maps.
 """
 from __future__ import annotations
 
@@ -67,6 +68,9 @@ class PolishObjective:
         Triangles, outward oriented.
     angle_weight, area_weight : float
         w_angle and w_area of the module docstring.
+    use_kernels : bool
+        Use the compiled kernels when numba is installed (the numpy path
+        gives the same results to rounding; tested).
     """
 
     def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
@@ -94,7 +98,7 @@ class PolishObjective:
         self.reference_area = np.where(used, 0.5 * doubled, 1.0)
         self.total_area = float(0.5 * doubled.sum())
         self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
-        # corner gradients (m, 3 corners, 3) -> vertices: one sparse product
+        # numpy path: corner gradients (m, 3 corners, 3) -> vertices, one sparse product
         self._scatter = sp.csr_matrix(
             (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
             shape=(self.n, 3 * self.m))
@@ -122,8 +126,19 @@ class PolishObjective:
         return self._evaluate(U, gradient)
 
     def measures(self, U):
-        """The three area-matched measures as the objective sees them, a dict."""
+        """The terms of P at ``U`` (unit sphere): a dict.
+
+        ``D_rigidity``, ``D_angle`` (as :func:`~meshlab_arap_sphere.metrics.distortion_metrics`
+        computes them), ``D_area_toward`` (D_area*) and ``objective`` (P).
+
+        Raises
+        ------
+        ValueError
+            A face of ``U`` is flipped or degenerate (P is infinite there).
+        """
         parts = self._evaluate(U, gradient=False, parts=True)
+        if not isinstance(parts, dict):
+            raise ValueError("the map has a flipped or degenerate face: its polish terms are infinite")
         return parts
 
     def _evaluate(self, U, gradient, parts=False):

@@ -1,6 +1,5 @@
 """The polish stage: objective, gradient, monotone descent through certified maps."""
 import json
-import pathlib
 import subprocess
 import sys
 
@@ -85,6 +84,8 @@ def test_flipped_face_is_infeasible(fish_loop):
     assert not objective.feasible(U)
     value, grad = objective(U)
     assert value == np.inf and grad is None
+    with pytest.raises(ValueError, match="flipped or degenerate"):
+        objective.measures(U)
 
 
 def test_polish_descends_monotonically_and_stays_certified(fish_loop):
