@@ -187,3 +187,29 @@ def test_preconditioner_reuses_a_near_unit_factorization(fish_loop):
     assert solver.factorizations == count + 1 and solver.weights is None
     B = np.random.default_rng(0).normal(size=(len(V), 3))
     assert np.allclose(solver.K @ solve(B), B, atol=1e-8 * np.abs(B).max())
+
+
+def test_plugin_polish_filter_lowers_the_objective_and_refuses_folded_maps():
+    from meshlab_arap_sphere.errors import FilterScriptError
+    from meshlab_arap_sphere.plugin import SPHERE_ATTRIBUTE, MeshSet, _set_point_attribute
+
+    ms = MeshSet()
+    ms.load_new_mesh(str(SAMPLE))
+    ms.compute_spherical_initial_map()
+    ms.compute_spherical_parametrization_arap()
+    V = np.asarray(ms.current_mesh().vertex_matrix())
+    F = np.asarray(ms.current_mesh().face_matrix())
+    before = distortion_metrics(V, F, ms.current_mesh().vertex_custom_point_attribute_matrix(
+        SPHERE_ATTRIBUTE))
+    result = ms.apply_spherical_measure_polish()
+    assert result["certified"] and result["iterations"] > 0
+    objective = PolishObjective(V, F)
+    assert (result["D_rigidity"] + 0.3 * result["D_angle"]
+            < before["D_rigidity"] + 0.3 * before["D_angle"])
+    U = ms.current_mesh().vertex_custom_point_attribute_matrix(SPHERE_ATTRIBUTE)
+    assert objective.feasible(_unit(U))
+    U = U.copy()
+    U[F[0, 0]] *= -1
+    _set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
+    with pytest.raises(FilterScriptError, match="not certified"):
+        ms.apply_spherical_measure_polish()
