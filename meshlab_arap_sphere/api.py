@@ -1,13 +1,14 @@
 """The arrays-first entry point: ``parametrize(V, F) -> SphereMap``.
 
 Chain: validation -> initial map -> ARAP sphere solver -> flip repair ->
-polish on the paper's measures -> certification.  Cleaning (pymeshlab) is not done here: it belongs to the file
-pipeline (:mod:`meshlab_arap_sphere.pipeline`), which hands clean arrays to
-this function.
+polish on the paper's measures -> certification.  Cleaning (pymeshlab) is not
+done here: it belongs to the file pipeline (:mod:`meshlab_arap_sphere.pipeline`),
+which hands clean arrays to this function.
 """
 import dataclasses
 import time
 import warnings
+from typing import Optional
 
 import numpy as np
 
@@ -80,7 +81,7 @@ class SphereMap:
     timings: dict
     warnings: list = dataclasses.field(default_factory=list)
     mesh_facts: dict = dataclasses.field(default_factory=dict)
-    polish: dict = None
+    polish: Optional[dict] = None
 
 
 def _noop(_message):
