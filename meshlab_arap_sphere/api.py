@@ -88,6 +88,39 @@ def _noop(_message):
     pass
 
 
+def start_map(V, F, method):
+    """The initial map of ``method``, with one more fallback than :func:`initial_map`.
+
+    Where the map and its Tutte fallback both have flipped faces (slivers
+    whose straight stereographic images turn over: fandisk decimated to 606
+    vertices, and decimated coarse levels), the Tutte map's few folds are
+    removed by local and global Tutte re-embeddings
+    (:func:`~meshlab_arap_sphere.hierarchy.tutte_reembed`).
+
+    Returns
+    -------
+    U0 : (n, 3) float64
+        Unit vectors, no flipped or degenerate face.
+    info : dict
+        As :func:`initial_map`'s, ``fallback_reason`` naming the re-embedding.
+
+    Raises
+    ------
+    InitialMapError
+        The re-embedding failed too.
+    """
+    try:
+        return initial_map(V, F, method)
+    except InitialMapError as exc:
+        try:
+            U0, fix = tutte_reembed(tutte_map(V, F), F)
+        except HierarchyError as again:
+            raise InitialMapError(f"{exc}; re-embedding the Tutte map's folds failed too: "
+                                  f"{again}") from None
+        return U0, {"used": "tutte", "fallback_reason": f"{exc}; {fix['folded_before']} "
+                    "folded faces of the Tutte map re-embedded"}
+
+
 def hierarchy_levels(hierarchy, n_vertices):
     """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 1).
 
@@ -212,7 +245,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     if hierarchy == "auto" and levels > 1:
         # the hierarchy pays only where the start crushes part of the surface
         t = time.perf_counter()
-        U0, init_info = initial_map(V, F, init_name)
+        U0, init_info = start_map(V, F, init_name)
         init_info["requested"] = init
         timings["init"] = time.perf_counter() - t
         first_map = (U0, dict(init_info))           # reused if the hierarchy's start is refused
@@ -228,15 +261,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
 
         def solve_level(Vl, Fl, start):
             if start is None:
-                try:
-                    start, info = initial_map(Vl, Fl, init_name)
-                except InitialMapError as exc:
-                    # Decimated meshes have slivers whose stereographic images
-                    # turn over; the Tutte map's few folds are then removed
-                    # like those of a prolongated map.
-                    start, fix = tutte_reembed(tutte_map(Vl, Fl), Fl)
-                    info = {"used": "tutte", "fallback_reason": f"{exc}; {fix['folded_before']} "
-                            "folded faces of the Tutte map re-embedded"}
+                start, info = start_map(Vl, Fl, init_name)
                 coarse_init.update(info)
             level_result = ArapSphereSolver(Vl, Fl).run(
                 start, mode="certified", max_iterations=max_iterations, tolerance=tolerance,
@@ -261,7 +286,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
                 f"vertices; coarsest from {init_info['used']}), {timings['hierarchy']:.2f} s")
     if U0 is None:
         t = time.perf_counter()
-        U0, init_info = initial_map(V, F, init_name)
+        U0, init_info = start_map(V, F, init_name)
         init_info["requested"] = init
         if levels > 1:
             init_info["hierarchy_fallback"] = hierarchy_fallback
@@ -277,7 +302,7 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
         # kept so that a start the solver refuses can only cost time
         init_info = dict(init_info, hierarchy_fallback="the carried map has a face the solver "
                          "counts as flipped; started from the initial map")
-        U0, fine_info = first_map if first_map is not None else initial_map(V, F, init_name)
+        U0, fine_info = first_map if first_map is not None else start_map(V, F, init_name)
         init_info.update(used=fine_info["used"], fallback_reason=fine_info.get("fallback_reason"))
     found = _large_triangle_warning(V, F, solver.r0)
     for message in found:

@@ -136,3 +136,25 @@ def test_initial_maps_on_all_clean_meshes(name):
         assert_valid_sphere_map(V, F, U)
         if info["used"] != method:
             assert info["flipped_before_fallback"] > 0 and info["fallback_reason"]
+
+
+def test_folded_tutte_fallback_is_re_embedded(load_shared):
+    """fandisk at the paper's size (606 vertices): conformal and Tutte maps both flip slivers."""
+    import fast_simplification
+
+    from meshlab_arap_sphere import parametrize
+    from meshlab_arap_sphere.api import start_map
+    from meshlab_arap_sphere.metrics import certify
+
+    V, F = load_shared("fandisk.off")
+    Vd, Fd = fast_simplification.simplify(V.astype(np.float32), F.astype(np.int32),
+                                          target_reduction=1 - 606 / len(V))
+    Vd, Fd = np.asarray(Vd, np.float64), np.asarray(Fd, np.int64)
+    with pytest.raises(InitialMapError, match="Tutte fallback has"):
+        initial.initial_map(Vd, Fd, "conformal")
+    U0, info = start_map(Vd, Fd, "conformal")
+    assert info["used"] == "tutte" and "re-embedded" in info["fallback_reason"]
+    assert certify(U0, Fd).certified
+    sphere = parametrize(Vd, Fd)
+    assert sphere.certificate["certified"]
+    assert sphere.metrics["D_rigidity"] <= 0.1426          # the paper's Table 3 at this size
