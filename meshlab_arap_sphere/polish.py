@@ -48,7 +48,11 @@ from .metrics import DEGENERATE_REL, SOURCE_DEGENERATE_REL, _normalised_mesh
 DEFAULT_ANGLE_WEIGHT = 0.3
 #: weight of the area barrier D_area* in the polish objective
 DEFAULT_AREA_WEIGHT = 0.02
-DEFAULT_POLISH_ITERATIONS = 400
+#: cap on polish iterations; good starts converge in 10-250, but where the loop
+#: stalls far from the optimum the polish finishes its job (hand_closed
+#: decimated to 4000 vertices: the loop leaves D_rigidity 2.13, 400 polish
+#: iterations 0.84, convergence after 795 iterations 0.543)
+DEFAULT_POLISH_ITERATIONS = 2000
 #: the polish stops when P fell by less than this (relative) in 10 iterations
 DEFAULT_POLISH_TOLERANCE = 1e-6
 _WINDOW = 10

@@ -66,3 +66,32 @@ def test_distortion_bars(maps, name, measure, request):
     if (name, measure) in NOT_REACHED:
         request.applymarker(pytest.mark.xfail(reason=NOT_REACHED[(name, measure)], strict=True))
     assert maps(name).metrics[measure] <= bar
+
+
+# Meshes not seen while tuning: shared meshes decimated (fast-simplification),
+# the first two to the paper's sizes, with the paper's Table 2/3 values there;
+# the others with the bar of the full-size mesh.
+DECIMATED = {
+    ("moai.obj", 2000): (0.2148, 2.1446),
+    ("blob.off", 2000): (0.1845, 2.5806),
+    ("hand_closed.obj", 4000): (0.993, None),     # the loop stalls at 2.13: the polish finishes
+    ("bunny_hr.obj", 20000): (0.472, None),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,vertices", list(DECIMATED))
+def test_decimated_meshes_meet_the_bars(name, vertices):
+    import fast_simplification
+    import numpy as np
+
+    V, F = load_mesh(str(shared_mesh(name)))
+    Vd, Fd = fast_simplification.simplify(V.astype(np.float32), F.astype(np.int32),
+                                          target_reduction=1 - vertices / len(V))
+    sphere = parametrize(np.asarray(Vd, np.float64), np.asarray(Fd, np.int64))
+    assert sphere.certificate["certified"]
+    assert sphere.metrics["collapse_share"] <= 0.02
+    rigidity_bar, angle_bar = DECIMATED[(name, vertices)]
+    assert sphere.metrics["D_rigidity"] <= rigidity_bar
+    if angle_bar is not None:
+        assert sphere.metrics["D_angle"] <= angle_bar
