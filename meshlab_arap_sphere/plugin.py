@@ -312,6 +312,21 @@ def _summary(sphere, radius):
 # the filters
 # --------------------------------------------------------------------------
 
+def _stored_map(ms, attribute, filter_name, producer):
+    """(V, F, U) of the current layer and its per-vertex map ``attribute``.
+
+    Raises FilterScriptError naming ``producer`` (the filter that stores it)
+    when the layer has no such attribute for every vertex.
+    """
+    V, F = _current_arrays(ms)
+    mesh = ms.current_mesh()
+    U = _vertex_point_attribute(mesh, attribute)
+    if U is None or len(U) != len(V):
+        raise FilterScriptError(f"{filter_name}: layer {mesh.label()!r} has no {attribute!r} "
+                                f"attribute; run {producer} first")
+    return V, F, U
+
+
 _INIT_CHOICES = ("tutte", "conformal", "harmonic")
 _MODE = Param("mode", "enum", "certified",
               "certified: flip-free loop with barrier; paper: the paper's plain loop then repair",
@@ -378,13 +393,8 @@ def _arap(ms, mode, max_iterations, tolerance, similarity):
     from .arap import ArapSphereSolver
     from .metrics import certify
 
-    V, F = _current_arrays(ms)
-    mesh = ms.current_mesh()
-    U0 = _vertex_point_attribute(mesh, INITIAL_MAP_ATTRIBUTE)
-    if U0 is None or len(U0) != len(V):
-        raise FilterScriptError(
-            f"compute_spherical_parametrization_arap: layer {mesh.label()!r} has no "
-            f"{INITIAL_MAP_ATTRIBUTE!r} attribute; run compute_spherical_initial_map first")
+    V, F, U0 = _stored_map(ms, INITIAL_MAP_ATTRIBUTE, "compute_spherical_parametrization_arap",
+                           "compute_spherical_initial_map")
     result = ArapSphereSolver(V, F).run(U0, mode=mode, max_iterations=max_iterations,
                                         tolerance=tolerance, similarity=similarity)
     _set_point_attribute(ms, SPHERE_ATTRIBUTE, result.U)
@@ -400,13 +410,8 @@ def _repair(ms):
     from .metrics import certify
     from .repair import repair_flips
 
-    V, F = _current_arrays(ms)
-    mesh = ms.current_mesh()
-    U = _vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
-    if U is None or len(U) != len(V):
-        raise FilterScriptError(
-            f"apply_spherical_flip_repair: layer {mesh.label()!r} has no {SPHERE_ATTRIBUTE!r} "
-            "attribute; run compute_spherical_parametrization_arap first")
+    V, F, U = _stored_map(ms, SPHERE_ATTRIBUTE, "apply_spherical_flip_repair",
+                          "compute_spherical_parametrization_arap")
     U, info = repair_flips(F, U)
     _set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
     return {"flipped_before": int(info["flipped_before"]), "flipped_after": int(info["flipped_after"]),
@@ -422,13 +427,8 @@ def _polish(ms, polish_angle_weight, polish_area_weight):
     from .metrics import certify, distortion_metrics
     from .polish import polish_map
 
-    V, F = _current_arrays(ms)
-    mesh = ms.current_mesh()
-    U = _vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
-    if U is None or len(U) != len(V):
-        raise FilterScriptError(
-            f"apply_spherical_measure_polish: layer {mesh.label()!r} has no {SPHERE_ATTRIBUTE!r} "
-            "attribute; run compute_spherical_parametrization_arap first")
+    V, F, U = _stored_map(ms, SPHERE_ATTRIBUTE, "apply_spherical_measure_polish",
+                          "compute_spherical_parametrization_arap")
     before = certify(U, F)
     if not before.certified:
         raise FilterScriptError("apply_spherical_measure_polish: the stored map is not certified ("
