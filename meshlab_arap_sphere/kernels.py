@@ -308,20 +308,29 @@ if HAVE_NUMBA:
     # 10x slower on 2 cores (the OpenMP workers spin against BLAS threads).
     _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
 
+    @njit(cache=True, inline="always")
+    def _polish_face(U, F, t, a, b, c):
+        """Edges e1 = (ax, ay, az), e2 = (bx, by, bz), normal n = e1 x e2,
+        corner sum (cx, cy, cz) and its norm, and the Jacobian's columns
+        j0 = e1 a, j1 = e1 b + e2 c of face t."""
+        i, j, k = F[t, 0], F[t, 1], F[t, 2]
+        ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+        bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        cx = U[i, 0] + U[j, 0] + U[k, 0]
+        cy = U[i, 1] + U[j, 1] + U[k, 1]
+        cz = U[i, 2] + U[j, 2] + U[k, 2]
+        cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+        p0, p1, p2 = ax * a, ay * a, az * a
+        q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+        return (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+                p0, p1, p2, q0, q1, q2)
+
     @_jit_serial
     def _polish_faces_numba(U, F, g00, g01, g11, out):
         for t in range(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
-            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            cx = U[i, 0] + U[j, 0] + U[k, 0]
-            cy = U[i, 1] + U[j, 1] + U[k, 1]
-            cz = U[i, 2] + U[j, 2] + U[k, 2]
-            cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-            a, b, c = g00[t], g01[t], g11[t]
-            p0, p1, p2 = ax * a, ay * a, az * a
-            q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, g00[t], g01[t], g11[t])
             out[t, 0] = np.sqrt(nx * nx + ny * ny + nz * nz)
             out[t, 1] = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
             out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
@@ -358,21 +367,13 @@ if HAVE_NUMBA:
     @_jit_serial
     def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M):
         for t in range(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
-            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            a, b, c = g00[t], g01[t], g11[t]
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, a, b, c)
             nn = np.sqrt(nx * nx + ny * ny + nz * nz)
             hx, hy, hz = nx / nn, ny / nn, nz / nn
-            cx = U[i, 0] + U[j, 0] + U[k, 0]
-            cy = U[i, 1] + U[j, 1] + U[k, 1]
-            cz = U[i, 2] + U[j, 2] + U[k, 2]
-            cn = np.sqrt(cx * cx + cy * cy + cz * cz)
             sx, sy, sz = cx / cn, cy / cn, cz / cn
             toward = nx * sx + ny * sy + nz * sz
-            a, b, c = g00[t], g01[t], g11[t]
-            p0, p1, p2 = ax * a, ay * a, az * a
-            q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
             f2 = 2.0 * d_frob[t]
             ka, kt = k_area[t], k_tow[t]
             # d/de1 and d/de2 of frob, image area and area along the centroid
