@@ -350,10 +350,11 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     polish_info = None
     history_polish = []
     optimal_radius = float(result.radius)
+    U_loop = U
     if polish:
         t = time.perf_counter()
-        U_loop = U * (solver.radius / np.linalg.norm(U, axis=1)[:, None])
-        polished = polish_map(V, F, U_loop, solve=solver.preconditioner_solve(),
+        U_start = U * (solver.radius / np.linalg.norm(U, axis=1)[:, None])
+        polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(),
                               angle_weight=polish_angle_weight, area_weight=polish_area_weight,
                               log=log)
         polish_info = {"iterations": polished.iterations, "converged": polished.converged,
@@ -362,11 +363,10 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
                        "area_weight": float(polish_area_weight),
                        "objective_before": polished.objective[0] if polished.objective else None,
                        "objective_after": polished.objective[-1] if polished.objective else None,
-                       "used": False}
-        if polished.iterations and certify(polished.U, F).certified:
+                       "used": bool(polished.iterations)}
+        if polished.iterations:
             U = polished.U
             history_polish = polished.objective
-            polish_info["used"] = True
             # the paper's optimal radius (Sec. 6.2) of the polished shape
             optimal_radius = float(solver.optimal_radius(U))
         timings["polish"] = time.perf_counter() - t
@@ -375,6 +375,16 @@ def parametrize(V, F, *, init="auto", mode="certified", max_iterations=DEFAULT_M
     radius = 1.0 if unit_sphere else optimal_radius
     U = U * (radius / np.linalg.norm(U, axis=1)[:, None])
     certificate = certify(U, F)
+    if not certificate.certified and polish_info is not None and polish_info["used"]:
+        # Not expected (every polish step keeps each face oriented and
+        # non-degenerate): the loop's certified map is written instead.
+        polish_info.update(used=False, stop_reason="the polished map failed certification: "
+                           + "; ".join(certificate.reasons))
+        history_polish = []
+        optimal_radius = float(result.radius)
+        radius = 1.0 if unit_sphere else optimal_radius
+        U = U_loop * (radius / np.linalg.norm(U_loop, axis=1)[:, None])
+        certificate = certify(U, F)
     metrics = map_report(V, F, U, certificate)
     timings["certify"] = time.perf_counter() - t
     if not certificate.certified:

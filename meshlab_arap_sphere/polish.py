@@ -102,10 +102,7 @@ class PolishObjective:
         self.reference_area = np.where(used, 0.5 * doubled, 1.0)
         self.total_area = float(0.5 * doubled.sum())
         self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
-        # numpy path: corner gradients (m, 3 corners, 3) -> vertices, one sparse product
-        self._scatter = sp.csr_matrix(
-            (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
-            shape=(self.n, 3 * self.m))
+        self._scatter = None            # numpy path only, built on first use
 
     def feasible(self, U):
         """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
@@ -236,6 +233,10 @@ class PolishObjective:
         corners[:, 0] = g_c - g_e1 - g_e2
         corners[:, 1] = g_c + g_e1
         corners[:, 2] = g_c + g_e2
+        if self._scatter is None:       # corner gradients -> vertices, one sparse product
+            self._scatter = sp.csr_matrix(
+                (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
+                shape=(self.n, 3 * self.m))
         return self._scatter @ corners.reshape(-1, 3)
 
 
