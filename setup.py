@@ -26,8 +26,7 @@ setup(
     license_files=["LICENSE"],
     python_requires=">=3.11",
     packages=find_packages(include=["meshlab_arap_sphere", "meshlab_arap_sphere.*"]),
-    # MeshLab filter scripts shipped inside the package, once a
-    # meshlab_arap_sphere/filters/ directory exists (the glob matches nothing until then).
+    # the MeshLab filter-script presets (meshlab_arap_sphere.presets)
     package_data={"meshlab_arap_sphere": ["filters/*.mlx"]},
     install_requires=[
         "pymeshlab>=2023.12",

@@ -71,6 +71,10 @@ class CleaningError(InvalidMeshError):
     """Cleaning could not turn the input into a valid closed genus-0 mesh."""
 
 
+class HierarchyError(ArapSphereError):
+    """A coarse-to-fine start or a fold re-embedding could not be built (the caller falls back)."""
+
+
 class InitialMapError(ArapSphereError):
     """No initial map without flipped faces could be built."""
 
@@ -85,6 +89,10 @@ class FilterScriptError(ArapSphereError, ValueError):
     the script line), or a step that failed while the script ran."""
 
 
+class PathError(ArapSphereError):
+    """A path given on the command line is unusable (checked before any work; exit 1)."""
+
+
 class BatchError(ArapSphereError):
     """The batch as a whole cannot run (bad INDIR/OUTDIR, OUTDIR locked, missing extra)."""
 
@@ -95,3 +103,7 @@ class SphereMismatchError(MeshInputError):
 
 class MissingDependencyError(ArapSphereError):
     """An optional dependency (e.g. matplotlib for pictures) is not installed."""
+
+
+class ThumbnailError(ArapSphereError):
+    """A batch map succeeded but its ``--thumbnails`` render could not be written."""

@@ -58,7 +58,7 @@ LIMITS = {
 def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierarchy="auto",
             polish=True):
     from meshlab_arap_sphere.errors import ArapSphereError
-    from meshlab_arap_sphere.pipeline import map_file
+    from meshlab_arap_sphere.apps.pipeline import map_file
 
     name = os.path.basename(path)
     stem = os.path.splitext(name)[0]

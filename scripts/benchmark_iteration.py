@@ -39,10 +39,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import numpy as np
 
-    from meshlab_arap_sphere import kernels
-    from meshlab_arap_sphere.arap import ArapSphereSolver
-    from meshlab_arap_sphere.initial import initial_map
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core.arap import ArapSphereSolver
+    from meshlab_arap_sphere.core.initial import initial_map
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     meshes = args.meshes or ["bunny_hr.obj"]
     print("| mesh | V | faces | path | local step + energy ms | rhs ms | back-solve ms "

@@ -28,11 +28,11 @@ def main(argv=None):
     p.add_argument("--level", type=int, default=4, help="icosphere level of the remeshed panel")
     args = p.parse_args(argv)
 
-    from meshlab_arap_sphere.api import parametrize
-    from meshlab_arap_sphere.cleaning import clean_mesh
-    from meshlab_arap_sphere.meshio import load_mesh
-    from meshlab_arap_sphere.remesh import resample_through_sphere
-    from meshlab_arap_sphere.render import render_map
+    from meshlab_arap_sphere import parametrize
+    from meshlab_arap_sphere.mesh.cleaning import clean_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
+    from meshlab_arap_sphere.core.resample import resample_through_sphere
+    from meshlab_arap_sphere.apps.render import render_map
 
     size = tuple(int(x) for x in args.size.split("x"))
     os.makedirs(args.out, exist_ok=True)

@@ -29,7 +29,7 @@ def shared_mesh(name, kind="clean"):
 @pytest.fixture
 def load_shared():
     """Return a loader ``(name, kind='clean') -> (V, F)`` reading ../shared meshes."""
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     def _load(name, kind="clean"):
         return load_mesh(str(shared_mesh(name, kind)))

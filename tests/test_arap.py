@@ -4,9 +4,13 @@ import pytest
 
 from conftest import icosphere
 from meshlab_arap_sphere import parametrize
-from meshlab_arap_sphere.arap import ArapSphereSolver, polar_rotations, reference_tetrahedra
-from meshlab_arap_sphere.initial import initial_map
-from meshlab_arap_sphere.metrics import certify, distortion_metrics, flipped_faces
+from meshlab_arap_sphere.core.arap import ArapSphereSolver
+from meshlab_arap_sphere.core.linalg3 import polar_rotations
+from meshlab_arap_sphere.core.tetrahedra import reference_tetrahedra
+from meshlab_arap_sphere.core.initial import initial_map
+from meshlab_arap_sphere.core import faces
+from meshlab_arap_sphere.core.faces import flipped_faces
+from meshlab_arap_sphere.core.metrics import certify, distortion_metrics
 
 
 def random_rotation(seed):
@@ -156,7 +160,7 @@ def test_scipy_backend_gives_the_same_map(load_shared):
 
 def test_compiled_kernels_match_numpy(load_shared):
     """The numba kernels and the numpy code compute the same energies and steps."""
-    from meshlab_arap_sphere import kernels
+    from meshlab_arap_sphere.core import kernels
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     V, F = load_shared("bimba.obj")
@@ -186,9 +190,9 @@ def test_compiled_kernels_match_numpy(load_shared):
     assert tf == ts == np.inf and pf == pytest.approx(ps, rel=1e-12)
     assert np.allclose(np.linalg.det(Rf), 1.0) and np.allclose(Rf, Rs, atol=1e-11)
     # the flip count used by the Moebius balancing
-    from meshlab_arap_sphere.metrics import flipped_faces
+    from meshlab_arap_sphere.core.faces import flipped_faces
     rng = np.random.default_rng(0)
     P = rng.normal(size=(500, 3))
     T = rng.integers(0, 500, size=(2000, 3))
-    assert kernels.flipped_count(P, T) == int(flipped_faces(P, T).sum()) > 0
-    assert kernels.flipped_count(Uf, F) == int(flipped_faces(Uf, F).sum()) > 0
+    assert faces.flipped_count(P, T) == int(flipped_faces(P, T).sum()) > 0
+    assert faces.flipped_count(Uf, F) == int(flipped_faces(Uf, F).sum()) > 0

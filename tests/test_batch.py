@@ -22,7 +22,10 @@ import pytest
 
 from conftest import CLEAN, DIRTY, TOOLS
 
-from meshlab_arap_sphere import batch
+from meshlab_arap_sphere.apps.batch import files as batch_files
+from meshlab_arap_sphere.apps.batch import lock, scan, summary, worker
+from meshlab_arap_sphere.cli.common import EXIT_INPUTS_FAILED
+from meshlab_arap_sphere.errors import BatchError
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -48,7 +51,7 @@ METRICS = ("vertices", "radius", "D_area", "D_angle", "D_rigidity", "flips")
 
 def run_batch(*args, env=None, timeout=600):
     full_env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    full_env.pop(batch.CRASH_HOOK_ENV, None)
+    full_env.pop(worker.CRASH_HOOK_ENV, None)
     full_env.update(env or {})
     return subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", "batch", *map(str, args)],
                           capture_output=True, text=True, env=full_env, timeout=timeout)
@@ -86,10 +89,10 @@ def make_tree(root, bad_dir, names=None):
 
 def check_outputs_valid(outdir, summary):
     """Every ok row has a certified report whose recorded hashes match; nothing partial."""
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     for dirpath, _dirs, files in os.walk(outdir):
-        hidden = [f for f in files if f.startswith(".") and f != batch.LOCK_NAME]
+        hidden = [f for f in files if f.startswith(".") and f != batch_files.LOCK_NAME]
         assert hidden == [], f"temporary files left in {dirpath}: {hidden}"
     for rel, row in summary.items():
         stem = os.path.splitext(rel)[0]
@@ -155,7 +158,7 @@ def test_summary_rows_and_outputs(baseline):
     assert meta["complete"] is True
     assert meta["counts"] == {"ok": 5, "rejected": 3, "failed": 0}
     assert "5 ok" in proc.stdout and "3 rejected" in proc.stdout
-    assert not (outdir / batch.LOCK_NAME).exists()
+    assert not (outdir / batch_files.LOCK_NAME).exists()
     assert digest_tree(indir) == before, "an input was modified"
 
 
@@ -188,7 +191,7 @@ def test_kill9_mid_run_then_resume(tmp_path, bad_dir):
     indir = make_tree(tmp_path / "in", bad_dir)
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop(batch.CRASH_HOOK_ENV, None)
+    env.pop(worker.CRASH_HOOK_ENV, None)
     proc = subprocess.Popen([sys.executable, "-m", "meshlab_arap_sphere", "batch", str(indir),
                              "-o", str(out), "-j", "2"], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -218,7 +221,7 @@ def test_kill9_mid_run_then_resume(tmp_path, bad_dir):
         rel = next(r for r in TREE if os.path.splitext(r)[0] + ".report.json" == rel)
         assert meta[rel]["resumed"] is True, rel
         assert p.stat().st_mtime_ns == stamp, f"{rel} was redone"
-    assert not (out / batch.LOCK_NAME).exists()
+    assert not (out / batch_files.LOCK_NAME).exists()
 
 
 @pytest.mark.skipif(not HAS_DASK, reason="dask.distributed not installed (pip install '.[dask]')")
@@ -245,8 +248,8 @@ def test_crash_hook_fails_only_its_file(tmp_path, bad_dir):
     names = {"a/spot.obj", "bad/reject_empty.obj", "bad/clean_inverted_sphere.obj"}
     indir = make_tree(tmp_path / "in", bad_dir, names)
     out = tmp_path / "out"
-    res = run_batch(indir, "-o", out, "-j", 2, env={batch.CRASH_HOOK_ENV: "spot"})
-    assert res.returncode == batch.EXIT_INPUTS_FAILED
+    res = run_batch(indir, "-o", out, "-j", 2, env={worker.CRASH_HOOK_ENV: "spot"})
+    assert res.returncode == EXIT_INPUTS_FAILED
     assert res.stderr.strip().splitlines()[-1] == "error: 1 of 3 inputs failed"
     summary = read_summary(out)
     assert summary["a/spot.obj"]["status"] == "failed"
@@ -256,7 +259,7 @@ def test_crash_hook_fails_only_its_file(tmp_path, bad_dir):
     assert not (out / "a" / "spot.sphere.ply").exists()
     assert not (out / "a" / "spot.report.json").exists()
     # --strict also counts the rejected input
-    res = run_batch(indir, "-o", out, "--resume", "--strict", env={batch.CRASH_HOOK_ENV: "spot"})
+    res = run_batch(indir, "-o", out, "--resume", "--strict", env={worker.CRASH_HOOK_ENV: "spot"})
     assert res.stderr.strip().splitlines()[-1] == "error: 2 of 3 inputs failed or were rejected"
 
 
@@ -266,7 +269,7 @@ def test_timeout_kills_the_worker(tmp_path, bad_dir):
     t0 = time.monotonic()
     res = run_batch(indir, "-o", out, "--timeout", "1")
     assert time.monotonic() - t0 < 60
-    assert res.returncode == batch.EXIT_INPUTS_FAILED
+    assert res.returncode == EXIT_INPUTS_FAILED
     summary = read_summary(out)
     assert summary["a/b/cow.obj"]["status"] == "failed"
     assert summary["a/b/cow.obj"]["reason"].startswith("timeout")
@@ -278,24 +281,24 @@ def test_lock_refused_while_held_and_stale_lock_taken_over(tmp_path, bad_dir):
     indir = make_tree(tmp_path / "in", bad_dir, {"bad/reject_empty.obj"})
     out = tmp_path / "out"
     out.mkdir()
-    with batch.OutdirLock(str(out)):
+    with lock.OutdirLock(str(out)):
         res = run_batch(indir, "-o", out)
         assert res.returncode == 1
         assert "in use by another batch" in res.stderr and f"pid {os.getpid()}" in res.stderr
         assert not (out / "summary.csv").exists()
         # a second in-process attempt is refused too
-        with pytest.raises(batch.BatchError):
-            batch.OutdirLock(str(out)).acquire()
-    assert not (out / batch.LOCK_NAME).exists()
+        with pytest.raises(BatchError):
+            lock.OutdirLock(str(out)).acquire()
+    assert not (out / batch_files.LOCK_NAME).exists()
     # a lock left by a dead process (no flock held) is taken over
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    (out / batch.LOCK_NAME).write_text(f"{dead.pid} {socket.gethostname()}\n")
+    (out / batch_files.LOCK_NAME).write_text(f"{dead.pid} {socket.gethostname()}\n")
     res = run_batch(indir, "-o", out, "-v")
     assert res.returncode == 0, res.stderr
     assert "stale lock" in res.stderr
     assert read_summary(out)["bad/reject_empty.obj"]["status"] == "rejected"
-    assert not (out / batch.LOCK_NAME).exists()
+    assert not (out / batch_files.LOCK_NAME).exists()
 
 
 def test_symlinks_and_outdir_inside_indir(tmp_path, bad_dir):
@@ -334,7 +337,7 @@ def test_symlinked_folder_in_outdir_is_not_written_through(tmp_path, bad_dir):
     out.mkdir()
     (out / "a").symlink_to(elsewhere, target_is_directory=True)
     res = run_batch(indir, "-o", out)
-    assert res.returncode == batch.EXIT_INPUTS_FAILED
+    assert res.returncode == EXIT_INPUTS_FAILED
     row = read_summary(out)["a/spot.obj"]
     assert row["status"] == "failed" and "outside OUTDIR" in row["reason"]
     assert os.listdir(elsewhere) == []
@@ -352,36 +355,20 @@ def test_usage_errors(tmp_path):
     assert res.returncode == 2
 
 
-def test_script_option_needs_filterscript(tmp_path, bad_dir):
-    indir = make_tree(tmp_path / "in", bad_dir, {"bad/reject_empty.obj"})
-    preset = tmp_path / "p.mlx"
-    preset.write_text("<!DOCTYPE FilterScript>\n<FilterScript>\n</FilterScript>\n")
-    spec = importlib.util.find_spec("meshlab_arap_sphere.filterscript")
-    has = False
-    if spec is not None:
-        import meshlab_arap_sphere.filterscript as fs
-        has = hasattr(fs, "run_script_file")
-    res = run_batch(indir, "-o", tmp_path / "out", "--script", preset)
-    if has:
-        pytest.skip("filterscript.run_script_file exists: covered by the script tests")
-    assert res.returncode == 1
-    assert "--script needs meshlab_arap_sphere.filterscript" in res.stderr
-
-
 def test_scan_and_plan_units(tmp_path):
     root = tmp_path / "in"
     (root / "s").mkdir(parents=True)
     for name in ("x.obj", "x.PLY", "y.off", "notes.txt", "s/z.stl"):
         (root / name).write_text("")
-    inputs, skipped = batch.scan_inputs(str(root), str(tmp_path / "out"))
+    inputs, skipped = scan.scan_inputs(str(root), str(tmp_path / "out"))
     assert [r for r, _p, _s in inputs] == ["s/z.stl", "x.PLY", "x.obj", "y.off"]
     assert skipped == []
-    jobs = {j.rel: j for j in batch.plan_jobs(inputs, str(tmp_path / "out"))}
+    jobs = {j.rel: j for j in scan.plan_jobs(inputs, str(tmp_path / "out"))}
     assert os.path.basename(jobs["x.obj"].sphere) == "x.obj.sphere.ply"      # stem collision
     assert os.path.basename(jobs["x.PLY"].sphere) == "x.PLY.sphere.ply"
     assert os.path.basename(jobs["y.off"].sphere) == "y.sphere.ply"
     assert jobs["s/z.stl"].report == str(tmp_path / "out" / "s" / "z.report.json")
-    inputs, _ = batch.scan_inputs(str(root), str(tmp_path / "out"), ["s/*", "*.txt"])
+    inputs, _ = scan.scan_inputs(str(root), str(tmp_path / "out"), ["s/*", "*.txt"])
     assert [r for r, _p, _s in inputs] == ["notes.txt", "s/z.stl"]
 
 
@@ -397,11 +384,11 @@ def test_thumbnails_written_resumed_and_refused_without_matplotlib(tmp_path):
     assert proc.returncode == 0, proc.stderr
     thumb = out / "fish.thumb.png"
     image = matplotlib.image.imread(str(thumb))
-    assert image.shape[:2] == (batch.THUMB_SIZE[1], batch.THUMB_SIZE[0])
+    assert image.shape[:2] == (batch_files.THUMB_SIZE[1], batch_files.THUMB_SIZE[0])
     assert image[..., :3].std() > 0.05                        # not blank
-    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != batch.LOCK_NAME]
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != batch_files.LOCK_NAME]
     with open(out / "summary.csv", encoding="utf-8") as fh:
-        assert fh.readline().strip() == ",".join(batch.SUMMARY_FIELDS)   # summary unchanged
+        assert fh.readline().strip() == ",".join(summary.SUMMARY_FIELDS)   # summary unchanged
     report = json.loads((out / "fish.report.json").read_text())
     assert report["batch"]["thumbnail"]["sha256"] == hashlib.sha256(thumb.read_bytes()).hexdigest()
 

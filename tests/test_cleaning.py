@@ -9,9 +9,9 @@ import pytest
 
 from conftest import LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
 from meshlab_arap_sphere import errors
-from meshlab_arap_sphere.cleaning import clean_mesh
-from meshlab_arap_sphere.meshio import atomic_write_text, load_mesh, save_mesh
-from meshlab_arap_sphere.validation import check_mesh, mesh_facts
+from meshlab_arap_sphere.mesh.cleaning import clean_mesh
+from meshlab_arap_sphere.mesh.io import atomic_write_text, load_mesh, save_mesh
+from meshlab_arap_sphere.core.validation import check_mesh, mesh_facts
 
 PYTHON = sys.executable
 BAD_NAMES = [
@@ -281,14 +281,14 @@ def test_load_obj_with_wrapped_numbers_errors(tmp_path, body, message):
 
 def test_wrapped_number_detection_only_on_v_lines(tmp_path):
     """name(...) outside v lines (comments, material names) keeps the pymeshlab path."""
-    from meshlab_arap_sphere import meshio
+    from meshlab_arap_sphere.mesh.filetext import has_wrapped_numbers
 
     path = tmp_path / "plain.obj"
     path.write_text("# made by np.float64(1)\nmtllib a(1).mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    assert not meshio._has_wrapped_numbers(str(path))
+    assert not has_wrapped_numbers(str(path))
     path.write_text("v 0 0 0\nv 1 0 0\n  v 0 np.float64(1) 0\nf 1 2 3\n")
-    assert meshio._has_wrapped_numbers(str(path))
-    assert not meshio._has_wrapped_numbers(str(shared_mesh("spot.obj")))
+    assert has_wrapped_numbers(str(path))
+    assert not has_wrapped_numbers(str(shared_mesh("spot.obj")))
 
 
 def test_failed_load_keeps_working_directory(tmp_path, monkeypatch):
@@ -330,8 +330,8 @@ def test_load_good_after_bad_in_fresh_process(tmp_path):
     (tmp_path / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\n" + b"\x00" * 99)
     code = textwrap.dedent(f"""
         import numpy as np
-        from meshlab_arap_sphere.meshio import load_mesh
-        from meshlab_arap_sphere.cleaning import _pymeshlab_filter
+        from meshlab_arap_sphere.mesh.io import load_mesh
+        from meshlab_arap_sphere.mesh.cleaning import _pymeshlab_filter
         from meshlab_arap_sphere.errors import ArapSphereError
         for _ in range(3):
             try: load_mesh({str(tmp_path / 'bad.ply')!r})
@@ -380,7 +380,7 @@ def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
     target = tmp_path / "out.ply"
     save_mesh(target, V, F)
     before = target.read_bytes()
-    import meshlab_arap_sphere.meshio as meshio
+    import meshlab_arap_sphere.mesh.io as meshio
 
     def broken_writer(ms, tmp, flags):
         with open(tmp, "wb") as fh:

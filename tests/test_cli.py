@@ -5,11 +5,9 @@ so no console script has to be on PATH. Three groups:
 
 * contract tests that never reach the pipeline (path checks, usage errors);
 * in-process tests of the exception -> exit code mapping, with a stand-in
-  ``meshlab_arap_sphere.pipeline`` module, so they do not depend on the real one;
-* end-to-end tests through the real ``pipeline.map_file``, skipped while that
-  module does not exist yet.
+  ``meshlab_arap_sphere.apps.pipeline`` module, so they do not depend on the real one;
+* end-to-end tests through the real ``map_file``.
 """
-import importlib.util
 import json
 import os
 import pathlib
@@ -25,12 +23,6 @@ from meshlab_arap_sphere.errors import CertificationError, GenusError
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 FISH = REPO / "samples" / "fish.obj"
-
-needs_pipeline = pytest.mark.skipif(
-    importlib.util.find_spec("meshlab_arap_sphere.pipeline") is None,
-    reason="meshlab_arap_sphere.pipeline (map_file) does not exist yet",
-)
-
 
 def run_cli(*args, cwd=None):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -198,8 +190,8 @@ FAKE_REPORT = {
 
 @pytest.fixture
 def fake_pipeline(monkeypatch):
-    """Install a stand-in ``meshlab_arap_sphere.pipeline``; returns its call log."""
-    module = types.ModuleType("meshlab_arap_sphere.pipeline")
+    """Install a stand-in ``meshlab_arap_sphere.apps.pipeline``; returns its call log."""
+    module = types.ModuleType("meshlab_arap_sphere.apps.pipeline")
     module.calls = []
     module.behaviour = lambda: dict(FAKE_REPORT)
 
@@ -209,7 +201,7 @@ def fake_pipeline(monkeypatch):
         return module.behaviour()
 
     module.map_file = map_file
-    monkeypatch.setitem(sys.modules, "meshlab_arap_sphere.pipeline", module)
+    monkeypatch.setitem(sys.modules, "meshlab_arap_sphere.apps.pipeline", module)
     return module
 
 
@@ -237,10 +229,9 @@ def test_run_defaults(fake_pipeline, tmp_path, capsys):
     assert cli.main(["run", str(FISH), "-o", str(tmp_path / "o.obj"), "-v"]) == 0
     (_, _, kwargs), = fake_pipeline.calls
     kwargs.pop("log")
-    # iteration limits not given: map_file's own defaults apply
-    assert kwargs == {"init": "auto", "report_path": None, "cleaned_path": None,
-                      "unit_sphere": False, "uv_path": None, "texture": None,
-                      "plots_prefix": None}
+    # no mapping option given: map_file's own defaults (MappingOptions) apply
+    assert kwargs == {"report_path": None, "cleaned_path": None, "uv_path": None,
+                      "texture": None, "plots_prefix": None}
     captured = capsys.readouterr()
     assert "stand-in progress line" in captured.err  # -v: progress on stderr
     assert len(captured.out.splitlines()) == 1
@@ -287,7 +278,6 @@ def test_uncertified_report_is_not_success(fake_pipeline, tmp_path, capsys):
 
 # ------------------------------------------------ end to end, real pipeline
 
-@needs_pipeline
 def test_sample_fish_maps_and_is_certified(tmp_path):
     out = tmp_path / "fish.sphere.ply"
     report_path = tmp_path / "fish.report.json"
@@ -300,7 +290,6 @@ def test_sample_fish_maps_and_is_certified(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("fish.obj: ") and "certified" in lines[0]
 
 
-@needs_pipeline
 def test_torus_is_rejected(tmp_path):
     torus = write_torus_obj(tmp_path / "torus.obj")
     out = tmp_path / "torus.sphere.ply"

@@ -1,5 +1,4 @@
 """Filter scripts: safe parsing, validation before running, presets, the `script` subcommand."""
-import filecmp
 import json
 import os
 import subprocess
@@ -9,11 +8,11 @@ import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from conftest import REPO, TOOLS, shared_mesh  # noqa: E402
+from conftest import TOOLS, shared_mesh  # noqa: E402
 
 from meshlab_arap_sphere.errors import FilterScriptError  # noqa: E402
-from meshlab_arap_sphere.filterscript import (PRESETS, native_python_name,  # noqa: E402
-                                              parse_filter_script, preset_path)
+from meshlab_arap_sphere.meshlab.scriptfile import native_python_name, parse_filter_script  # noqa: E402
+from meshlab_arap_sphere.presets import PRESETS, preset_path  # noqa: E402
 
 HEAD = "<!DOCTYPE FilterScript>\n<FilterScript>\n"
 BAD_SCRIPTS = {
@@ -91,10 +90,9 @@ def test_display_names_resolve_like_pymeshlab_writes_them(tmp_path):
     assert native_python_name("Make It Pretty") is None
 
 
-def test_presets_shipped_and_mirrored():
+def test_presets_shipped_and_valid():
     for name in PRESETS:
         assert os.path.isfile(preset_path(name))
-        assert filecmp.cmp(preset_path(name), REPO / "filters" / name, shallow=False)
         parse_filter_script(preset_path(name))
         native = pymeshlab.MeshSet()          # MeshLab's own loader accepts them (skips <pyfilter>)
         native.load_filter_script(preset_path(name))

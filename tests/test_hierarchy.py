@@ -3,11 +3,14 @@ import numpy as np
 import pytest
 
 from conftest import icosphere
-from meshlab_arap_sphere import hierarchy as H
+from meshlab_arap_sphere.core import faces
+from meshlab_arap_sphere.errors import HierarchyError
+from meshlab_arap_sphere.core import hierarchy as H
+from meshlab_arap_sphere.core import reembed
 from meshlab_arap_sphere import parametrize
-from meshlab_arap_sphere.api import hierarchy_levels
-from meshlab_arap_sphere.arap import ArapSphereSolver
-from meshlab_arap_sphere.initial import initial_map
+from meshlab_arap_sphere.core.start import hierarchy_levels
+from meshlab_arap_sphere.core.arap import ArapSphereSolver
+from meshlab_arap_sphere.core.initial import initial_map
 
 
 def _unit(U):
@@ -20,7 +23,7 @@ def test_level_sizes_are_geometric_and_refuse_tiny_meshes():
     assert sizes[0] == 3000 and sizes[-1] == 300000
     assert sizes[1] == pytest.approx(30000, rel=1e-3)        # same ratio per level
     assert H.level_sizes(2000, 2) == [1000, 2000]             # each level at least halves
-    with pytest.raises(H.HierarchyError, match="too few"):
+    with pytest.raises(HierarchyError, match="too few"):
         H.level_sizes(150, 2)
     with pytest.raises(ValueError):
         H.level_sizes(10000, 1)
@@ -63,7 +66,7 @@ def test_reembedding_reproduces_a_fold_free_map_exactly(load_shared):
     V, F = load_shared("spot.obj")
     U0, _ = initial_map(V, F, "tutte")
     U = _unit(ArapSphereSolver(V, F).run(U0, max_iterations=30).U)
-    U_new, info = H.tutte_reembed(U, F)
+    U_new, info = reembed.tutte_reembed(U, F)
     assert info["folded_before"] == 0 and info["passes"] == 0
     assert np.allclose(U_new, U, atol=1e-12)
 
@@ -80,16 +83,16 @@ def test_reembedding_removes_folds_and_keeps_the_rest():
     U = _unit(V)
     rng = np.random.default_rng(0)
     U = _unit(U + 0.002 * rng.normal(size=U.shape))
-    assert not H.folded_faces(U, F).any()
+    assert not faces.folded_faces(U, F).any()
     folded_map = U
     for vertex in (10, 500, 1500):
         neighbour = F[np.flatnonzero((F == vertex).any(axis=1))[0]]
         neighbour = neighbour[neighbour != vertex][0]
         folded_map = _fold(folded_map, F, vertex, neighbour)
-    before = H.folded_faces(folded_map, F)
+    before = faces.folded_faces(folded_map, F)
     assert before.sum() >= 3
-    U_new, info = H.tutte_reembed(folded_map, F)
-    assert not H.folded_faces(U_new, F).any()
+    U_new, info = reembed.tutte_reembed(folded_map, F)
+    assert not faces.folded_faces(U_new, F).any()
     assert info["folded_before"] == before.sum()
     # isolated folds: the local fix suffices and nothing else moves
     assert info["passes"] == 0 and 0 < info["patch_vertices"] < 100
@@ -97,21 +100,21 @@ def test_reembedding_removes_folds_and_keeps_the_rest():
     assert moved.sum() == info["patch_vertices"]
     # the global re-embedding (what the local fix falls back to) also unfolds
     # it, moving the map more
-    monkey_free = H._gnomonic_patch_repair
+    monkey_free = reembed._gnomonic_patch_repair
     try:
-        H._gnomonic_patch_repair = lambda U, *args, **kwargs: (U, 0)
-        U_global, info = H.tutte_reembed(folded_map, F)
+        reembed._gnomonic_patch_repair = lambda U, *args, **kwargs: (U, 0)
+        U_global, info = reembed.tutte_reembed(folded_map, F)
     finally:
-        H._gnomonic_patch_repair = monkey_free
-    assert not H.folded_faces(U_global, F).any() and info["passes"] >= 1
+        reembed._gnomonic_patch_repair = monkey_free
+    assert not faces.folded_faces(U_global, F).any() and info["passes"] >= 1
 
 
 def test_reembedding_gives_up_with_a_typed_error_when_everything_is_folded():
     V, F = icosphere(2)
-    with pytest.raises(H.HierarchyError, match="could not all be removed"):
-        H.tutte_reembed(_unit(V), F[:, ::-1])          # every face folded: no pole
-    with pytest.raises(H.HierarchyError, match="not tried above 100 vertices"):
-        H.tutte_reembed(_unit(V), F[:, ::-1], max_global_vertices=100)
+    with pytest.raises(HierarchyError, match="could not all be removed"):
+        reembed.tutte_reembed(_unit(V), F[:, ::-1])          # every face folded: no pole
+    with pytest.raises(HierarchyError, match="not tried above 100 vertices"):
+        reembed.tutte_reembed(_unit(V), F[:, ::-1], max_global_vertices=100)
 
 
 def test_crushed_share_tells_crushed_starts(load_shared):
@@ -139,7 +142,7 @@ def test_hierarchy_failure_falls_back_and_says_why(load_shared, monkeypatch):
     V, F = load_shared("spot.obj")
 
     def broken(*_args, **_kwargs):
-        raise H.HierarchyError("the decimated mesh is not valid: test")
+        raise HierarchyError("the decimated mesh is not valid: test")
 
     monkeypatch.setattr(H, "coarse_mesh", broken)
     sphere = parametrize(V, F, hierarchy=2)
@@ -149,7 +152,7 @@ def test_hierarchy_failure_falls_back_and_says_why(load_shared, monkeypatch):
 
 
 def test_auto_skips_the_hierarchy_when_the_start_does_not_crush(monkeypatch):
-    monkeypatch.setattr("meshlab_arap_sphere.api.DEFAULT_AUTO_VERTICES", 100)
+    monkeypatch.setattr("meshlab_arap_sphere.core.start.DEFAULT_AUTO_VERTICES", 100)
     V, F = icosphere(4)
     V = V * np.array([1.3, 1.0, 0.8])
     sphere = parametrize(V, F, hierarchy="auto")
@@ -184,17 +187,17 @@ def _flat_subdivided_cube(levels):
 
 def test_coarse_mesh_is_always_a_valid_mesh(load_shared):
     """Flat regions and pinches in the decimation are retried, never returned."""
-    from meshlab_arap_sphere.validation import check_mesh
+    from meshlab_arap_sphere.core.validation import check_mesh
 
     V, F = _flat_subdivided_cube(4)
-    from meshlab_arap_sphere.validation import orient_outward
+    from meshlab_arap_sphere.core.validation import orient_outward
     F, _ = orient_outward(V, F)
-    with pytest.raises(H.HierarchyError, match="zero area"):
+    with pytest.raises(HierarchyError, match="zero area"):
         H.coarse_mesh(V, F, 100, retries=0)     # collinear vertices on a flat side
     Vc, Fc = H.coarse_mesh(V, F, 100)
     check_mesh(Vc, Fc)
     V, F = load_shared("bimba.obj")        # the first decimation pinches two edges
     Vc, Fc = H.coarse_mesh(V, F, 3000)
     check_mesh(Vc, Fc)
-    with pytest.raises(H.HierarchyError, match="not valid"):
+    with pytest.raises(HierarchyError, match="not valid"):
         H.coarse_mesh(V, F, 3000, retries=0)

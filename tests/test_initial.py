@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import LARGE_CLEAN, MEDIUM_CLEAN, SMALL_CLEAN, icosphere
-from meshlab_arap_sphere import initial, metrics
+from meshlab_arap_sphere.core import faces, initial, metrics
 from meshlab_arap_sphere.errors import InitialMapError
 from test_metrics import load_clean
 
@@ -65,7 +65,7 @@ def test_mobius_balance_centres_without_flipping():
     assert np.linalg.norm(weights @ skewed) > 0.5
     balanced = initial.mobius_balance(skewed, F, weights)
     assert np.linalg.norm(weights @ balanced) < 1e-9
-    assert not np.any(metrics.flipped_faces(balanced, F))
+    assert not np.any(faces.flipped_faces(balanced, F))
     assert np.abs(np.linalg.norm(balanced, axis=1) - 1).max() < 1e-12
     # undoing a Möbius skew of the round sphere gives back a rotation of it
     assert metrics.distortion_metrics(V, F, balanced)["D_rigidity"] < 1e-8
@@ -86,7 +86,7 @@ def _flipped_version(V, F):
     j = F[0, 1]
     moved = 2.0 * U[j] - U[i]
     U[i] = moved / np.linalg.norm(moved)
-    assert np.any(metrics.flipped_faces(U, F))
+    assert np.any(faces.flipped_faces(U, F))
     return U
 
 
@@ -143,8 +143,8 @@ def test_folded_tutte_fallback_is_re_embedded(load_shared):
     import fast_simplification
 
     from meshlab_arap_sphere import parametrize
-    from meshlab_arap_sphere.api import start_map
-    from meshlab_arap_sphere.metrics import certify
+    from meshlab_arap_sphere.core.start import start_map
+    from meshlab_arap_sphere.core.metrics import certify
 
     V, F = load_shared("fandisk.off")
     Vd, Fd = fast_simplification.simplify(V.astype(np.float32), F.astype(np.int32),

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from conftest import LARGE_CLEAN, MEDIUM_CLEAN, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
-from meshlab_arap_sphere import metrics
-from meshlab_arap_sphere.initial import conformal_map, tutte_map
+from meshlab_arap_sphere.core import faces, metrics
+from meshlab_arap_sphere.core.initial import conformal_map, tutte_map
 
 METRIC_KEYS = ["D_area", "D_angle", "D_rigidity", "D_rigidity_worst", "collapse_share",
                "area_ratio_min", "radius"]
@@ -27,7 +27,7 @@ def checker():
 def load_clean(name):
     path = shared_mesh(name)
     try:
-        from meshlab_arap_sphere.meshio import load_mesh
+        from meshlab_arap_sphere.mesh.io import load_mesh
         V, F = load_mesh(str(path))
     except ImportError:
         import pymeshlab
@@ -112,10 +112,10 @@ def test_vertex_moved_across_its_neighbour_is_not_certified():
     assert not cert.certified
     assert cert.flipped > 0
     assert any("flipped" in r for r in cert.reasons)
-    assert np.sum(metrics.flipped_faces(U, F)) == cert.flipped
+    assert np.sum(faces.flipped_faces(U, F)) == cert.flipped
     assert cert.degree == pytest.approx(1.0, abs=1e-9)  # still a degree-one covering
     s1, s2, _ = metrics.per_face_singular_values(V, F, U)
-    assert np.all(s2[metrics.flipped_faces(U, F)] < 0)
+    assert np.all(s2[faces.flipped_faces(U, F)] < 0)
 
 
 def _rotation_taking_to_north(d):
@@ -152,7 +152,7 @@ def test_degenerate_face_is_reported():
     U = V.copy()
     a, b, c = F[0]
     U[c] = U[a]  # collapse face 0 (and its neighbours across edge ca)
-    mask = metrics.degenerate_faces(U, F)
+    mask = faces.degenerate_faces(U, F)
     assert mask[0]
     cert = metrics.certify(U, F)
     assert not cert.certified and cert.degenerate == int(mask.sum())
@@ -192,6 +192,6 @@ def test_per_face_rigidity_averages_to_D_rigidity():
 def test_face_orientation_is_determinant():
     V, F = icosphere(1)
     det = np.linalg.det(np.stack([V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]], axis=1))
-    assert np.allclose(metrics.face_orientation(V, F), det, atol=1e-15)
+    assert np.allclose(faces.face_orientation(V, F), det, atol=1e-15)
     assert np.all(det > 0)
     assert metrics.certify(V, F).as_dict()["certified"] is True

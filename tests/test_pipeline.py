@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from conftest import REPO, TOOLS, icosphere, shared_mesh
-from meshlab_arap_sphere import errors, pipeline
+from meshlab_arap_sphere import errors
+from meshlab_arap_sphere.apps import pipeline
 
 PYTHON = sys.executable
 FISH = REPO / "samples" / "fish.obj"
@@ -219,7 +220,7 @@ def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
 @pytest.fixture
 def small_input(tmp_path):
     """An inward-oriented icosphere (cleaning re-orients it) in its own folder."""
-    from meshlab_arap_sphere.meshio import save_mesh
+    from meshlab_arap_sphere.mesh.io import save_mesh
 
     V, F = icosphere(2)
     path = tmp_path / "in" / "ico.ply"
@@ -254,10 +255,10 @@ def test_failed_report_write_removes_the_meshes(small_input, tmp_path, monkeypat
     out = tmp_path / "out"
     out.mkdir()
 
-    def failing_write(path, text, encoding="utf-8"):
+    def failing_write(path, value):
         raise errors.ArapSphereError(f"{path}: cannot write (injected)")
 
-    monkeypatch.setattr(pipeline, "atomic_write_text", failing_write)
+    monkeypatch.setattr(pipeline, "write_json", failing_write)
     with pytest.raises(errors.ArapSphereError, match="injected"):
         pipeline.map_file(str(small_input), str(out / "sphere.ply"), cleaned_path=str(out / "cleaned.ply"),
                           report_path=str(out / "report.json"))

@@ -12,7 +12,8 @@ from conftest import TOOLS, icosphere, shared_mesh  # noqa: E402
 
 from meshlab_arap_sphere import MeshSet, filter_list, print_filter_parameter_list  # noqa: E402
 from meshlab_arap_sphere.errors import FilterScriptError  # noqa: E402
-from meshlab_arap_sphere.plugin import SPHERE_ATTRIBUTE, read_ply_vertex_attributes  # noqa: E402
+from meshlab_arap_sphere.meshlab.layers import SPHERE_ATTRIBUTE
+from meshlab_arap_sphere.mesh.plyattr import read_ply_vertex_attributes  # noqa: E402
 
 FISH = "fish_low_resolution.obj"
 
@@ -155,7 +156,7 @@ def test_stepwise_filters_certified():
 
 
 def test_saved_script_replays_to_same_sphere(tmp_path):
-    from meshlab_arap_sphere.filterscript import run_filter_script
+    from meshlab_arap_sphere import run_filter_script
 
     path = str(shared_mesh(FISH))
     ms = MeshSet()
@@ -224,7 +225,7 @@ def test_remesh_filter_listed_with_parameters(capsys):
 
 
 def test_remesh_filter_new_closed_genus0_layer():
-    from meshlab_arap_sphere.validation import check_mesh
+    from meshlab_arap_sphere.core.validation import check_mesh
 
     ms = MeshSet()
     ms.load_new_mesh(str(shared_mesh(FISH)))
@@ -240,7 +241,7 @@ def test_remesh_filter_new_closed_genus0_layer():
 
 
 def test_remesh_filter_reuses_sphere_and_replays(tmp_path):
-    from meshlab_arap_sphere.filterscript import run_filter_script
+    from meshlab_arap_sphere import run_filter_script
 
     path = str(shared_mesh(FISH))
     ms = MeshSet()

@@ -8,10 +8,10 @@ import pytest
 
 from conftest import REPO, icosphere
 from meshlab_arap_sphere import parametrize
-from meshlab_arap_sphere.arap import ArapSphereSolver
-from meshlab_arap_sphere.meshio import load_mesh
-from meshlab_arap_sphere.metrics import certify, distortion_metrics
-from meshlab_arap_sphere.polish import PolishObjective, polish_map
+from meshlab_arap_sphere.core.arap import ArapSphereSolver
+from meshlab_arap_sphere.mesh.io import load_mesh
+from meshlab_arap_sphere.core.metrics import certify, distortion_metrics
+from meshlab_arap_sphere.core.polish import PolishObjective, polish_map
 
 SAMPLE = REPO / "samples" / "fish.obj"
 
@@ -60,7 +60,7 @@ def test_gradient_matches_central_differences(fish_loop, weights, use_kernels):
 
 
 def test_kernels_match_numpy(fish_loop):
-    from meshlab_arap_sphere import kernels
+    from meshlab_arap_sphere.core import kernels
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     V, F, U = fish_loop
@@ -191,7 +191,8 @@ def test_preconditioner_reuses_a_near_unit_factorization(fish_loop):
 
 def test_plugin_polish_filter_lowers_the_objective_and_refuses_folded_maps():
     from meshlab_arap_sphere.errors import FilterScriptError
-    from meshlab_arap_sphere.plugin import SPHERE_ATTRIBUTE, MeshSet, _set_point_attribute
+    from meshlab_arap_sphere import MeshSet
+    from meshlab_arap_sphere.meshlab.layers import SPHERE_ATTRIBUTE, set_point_attribute
 
     ms = MeshSet()
     ms.load_new_mesh(str(SAMPLE))
@@ -210,6 +211,6 @@ def test_plugin_polish_filter_lowers_the_objective_and_refuses_folded_maps():
     assert objective.feasible(_unit(U))
     U = U.copy()
     U[F[0, 0]] *= -1
-    _set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
+    set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
     with pytest.raises(FilterScriptError, match="not certified"):
         ms.apply_spherical_measure_polish()

@@ -12,11 +12,13 @@ import pytest
 
 from conftest import shared_mesh
 from meshlab_arap_sphere.cli import main
-from meshlab_arap_sphere.remesh import (SphereMismatchError, hausdorff_report, icosphere,
-                                        icosphere_level_for, locate_points_on_sphere_map,
-                                        resample_through_sphere)
-from meshlab_arap_sphere.texture import lonlat_uv, sphere_wedge_uv, write_uv_obj
-from meshlab_arap_sphere.validation import check_mesh
+from meshlab_arap_sphere.core.resample import (icosphere, icosphere_level_for,
+                                               locate_points_on_sphere_map, resample_through_sphere)
+from meshlab_arap_sphere.errors import SphereMismatchError
+from meshlab_arap_sphere.mesh.hausdorff import hausdorff_report
+from meshlab_arap_sphere.core.uv import lonlat_uv, sphere_wedge_uv
+from meshlab_arap_sphere.mesh.uvfile import write_uv_obj
+from meshlab_arap_sphere.core.validation import check_mesh
 
 
 def _unit(X):
@@ -36,7 +38,7 @@ def brute_force_scores(U, F, P):
 
 
 def _tutte(V, F):
-    from meshlab_arap_sphere.initial import initial_map
+    from meshlab_arap_sphere.core.initial import initial_map
 
     U, info = initial_map(V, F, "tutte")
     assert info["used"] == "tutte"
@@ -45,8 +47,8 @@ def _tutte(V, F):
 
 @pytest.fixture(scope="module")
 def fish_map():
-    from meshlab_arap_sphere.api import parametrize
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere import parametrize
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     V, F = load_mesh(str(shared_mesh("fish_low_resolution.obj")))
     # the map remesh computes itself (polish off: evener sampling); ~2-3 s,
@@ -57,7 +59,7 @@ def fish_map():
 
 @pytest.fixture(scope="module")
 def tutte_maps():
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     out = {}
     for name in ("bimba.obj", "blob.off", "spot.obj"):
@@ -187,7 +189,7 @@ def test_resample_fish_level5(fish_map):
     hd = hausdorff_report(V, F, V_new, F_new, samples=20000)
     assert hd["rms_rel"] < 0.005 and hd["max_rel"] < 0.03, hd
     # the icosphere's orientation is preserved: positive volume like the input
-    from meshlab_arap_sphere.validation import signed_volume
+    from meshlab_arap_sphere.core.validation import signed_volume
 
     assert signed_volume(V_new, F_new) > 0
 
@@ -205,7 +207,7 @@ def test_resample_identity_on_a_sphere():
 # --------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def fish_files(tmp_path_factory, fish_map):
-    from meshlab_arap_sphere.meshio import save_mesh
+    from meshlab_arap_sphere.mesh.io import save_mesh
 
     d = tmp_path_factory.mktemp("fish")
     V, F, U = fish_map
@@ -222,7 +224,7 @@ def test_cli_remesh_with_sphere(fish_files, capsys):
     assert code == 0
     line = capsys.readouterr().out.strip()
     assert "2562 vertices" in line and "genus 0" in line and "Hausdorff RMS" in line
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     V2, F2 = load_mesh(str(out))
     assert len(V2) == 2562
@@ -242,7 +244,7 @@ def test_cli_remesh_vertices_option(fish_files, capsys):
 
 
 def test_cli_remesh_rejects_a_foreign_sphere(fish_files, tmp_path, capsys):
-    from meshlab_arap_sphere.meshio import save_mesh
+    from meshlab_arap_sphere.mesh.io import save_mesh
 
     S, FS = icosphere(2)
     save_mesh(str(tmp_path / "other.ply"), S, FS)
@@ -330,7 +332,8 @@ def test_write_uv_obj_without_texture_and_errors(fish_map, tmp_path):
 
 
 def test_checker_png_is_valid(tmp_path):
-    from meshlab_arap_sphere.texture import checker_image, write_png
+    from meshlab_arap_sphere.core.uv import checker_image
+    from meshlab_arap_sphere.mesh.uvfile import write_png
 
     img = checker_image(64, 32, columns=4, rows=2)
     write_png(str(tmp_path / "c.png"), img)
@@ -348,7 +351,7 @@ def test_checker_png_is_valid(tmp_path):
 def test_remesh_igea_with_precomputed_sphere(tmp_path):
     """Done-when figures on the 134k igea (its speed is measured by
     scripts/benchmark_remesh.py, not asserted here)."""
-    from meshlab_arap_sphere.pipeline import map_file
+    from meshlab_arap_sphere.apps.pipeline import map_file
 
     src = shared_mesh("igea.ply")
     sphere = tmp_path / "igea.sphere.ply"

@@ -8,13 +8,13 @@ pytest.importorskip("matplotlib")
 mpl_image = pytest.importorskip("matplotlib.image")
 
 from meshlab_arap_sphere.cli import main  # noqa: E402
-from meshlab_arap_sphere.render import decimate_for_display, render_map, write_plots  # noqa: E402
+from meshlab_arap_sphere.apps.render import decimate_for_display, render_map, write_plots  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def spot_map(tmp_path_factory):
-    from meshlab_arap_sphere.api import parametrize
-    from meshlab_arap_sphere.meshio import load_mesh, save_mesh
+    from meshlab_arap_sphere import parametrize
+    from meshlab_arap_sphere.mesh.io import load_mesh, save_mesh
 
     V, F = load_mesh(str(shared_mesh("spot.obj")))
     sphere = parametrize(V, F)
@@ -87,8 +87,8 @@ def test_cli_render_errors(spot_map, tmp_path, capsys):
 def test_render_igea_from_a_decimated_copy(tmp_path):
     """The 134k igea renders (from a decimated copy) to a non-blank PNG of the
     requested size; its speed is measured by scripts/benchmark_remesh.py."""
-    from meshlab_arap_sphere.initial import initial_map
-    from meshlab_arap_sphere.meshio import load_mesh
+    from meshlab_arap_sphere.core.initial import initial_map
+    from meshlab_arap_sphere.mesh.io import load_mesh
 
     V, F = load_mesh(str(shared_mesh("igea.ply")))
     U, _ = initial_map(V, F, "tutte")        # any bijective map will do for drawing

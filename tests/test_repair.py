@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 
 from conftest import icosphere
-from meshlab_arap_sphere.arap import ArapSphereSolver
-from meshlab_arap_sphere.metrics import certify, flipped_faces
-from meshlab_arap_sphere.repair import repair_flips
+from meshlab_arap_sphere.core.arap import ArapSphereSolver
+from meshlab_arap_sphere.core.faces import flipped_faces
+from meshlab_arap_sphere.core.metrics import certify
+from meshlab_arap_sphere.core.repair import repair_flips
 
 
 def folded_icosphere():

@@ -4,7 +4,7 @@ import pytest
 
 from conftest import icosphere
 from meshlab_arap_sphere import errors
-from meshlab_arap_sphere.validation import (
+from meshlab_arap_sphere.core.validation import (
     MeshFacts, check_mesh, mesh_facts, orient_outward, signed_volume, validate_mesh, vertex_fan_counts,
 )
 

@@ -1,0 +1,121 @@
+"""Remeshing a mesh file through its sphere map (``arap-sphere remesh``).
+
+Load and clean the input, map it (or reuse a sphere written earlier), pull an
+icosphere back through the map (:mod:`meshlab_arap_sphere.core.resample`)
+and write the result with its two-sided Hausdorff distance to the input.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+
+from ..core.metrics import certify
+from ..core.parametrize import parametrize
+from ..core.resample import resample_through_sphere
+from ..core.validation import check_mesh
+from ..errors import CertificationError, SphereMismatchError
+from ..mesh.cleaning import clean_mesh
+from ..mesh.hausdorff import hausdorff_report
+from ..mesh.io import load_mesh, load_sphere_for, save_mesh, write_json
+from ..options import ICOSPHERE_DEFAULT_LEVEL
+
+__all__ = ["remesh_file"]
+
+
+def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, sphere_path=None,
+                report_path=None, log=None):
+    """Load, clean, map (or reuse ``sphere_path``), remesh and write ``output_path``.
+
+    Parameters
+    ----------
+    input_path, output_path : str
+    level : int
+        Icosphere level (``10 * 4**level + 2`` output vertices).
+    sphere_path : str, optional
+        A sphere mesh written earlier (``arap-sphere run``) for this input:
+        same vertex count and faces as the cleaned input, same vertex order.
+        It must certify (bijective); otherwise :func:`parametrize` is run.
+    report_path : str, optional
+        JSON report (Hausdorff distances, sizes, timings).
+    log : callable(str), optional
+
+    Returns
+    -------
+    dict
+        The report.
+
+    Raises
+    ------
+    MeshInputError, InvalidMeshError
+        Unreadable or invalid input; ``SphereMismatchError`` for a sphere
+        that does not belong to the input.
+    CertificationError
+        The given sphere is not a certified map.
+    """
+
+    log = log or (lambda _m: None)
+    timings = {}
+    t0 = time.perf_counter()
+    V, F = load_mesh(input_path)
+    U = None
+    if sphere_path is not None:
+        try:        # an input that already matches the sphere (e.g. run --cleaned) needs no cleaning
+            U, F_map = load_sphere_for(V, F, sphere_path)
+        except SphereMismatchError:
+            U = None
+    if U is None:
+        V, F, _cleaning = clean_mesh(V, F)
+    timings["load_clean"] = time.perf_counter() - t0
+    log(f"loaded{' and cleaned' if U is None else ''} {input_path}: {len(V)} vertices "
+        f"({timings['load_clean']:.2f} s)")
+
+    t = time.perf_counter()
+    if sphere_path is not None:
+        if U is None:
+            U, F_map = load_sphere_for(V, F, sphere_path)
+        cert = certify(U, F_map, radius_tol=1e-6)
+        if not cert.certified:
+            raise CertificationError(
+                f"{os.path.basename(sphere_path)} is not a certified sphere map: "
+                + "; ".join(cert.reasons))
+        timings["sphere_load"] = time.perf_counter() - t
+        log(f"reusing the sphere {sphere_path} ({timings['sphere_load']:.2f} s)")
+    else:
+        # The loop's own map, not the polished one: the polish trades area
+        # uniformity for angle and rigidity, and an icosphere pulled back
+        # through it samples squeezed fins and fingers sparsely (level 6,
+        # bbox-relative: hand_closed RMS 0.025 % -> 0.095 %, max 0.56 % ->
+        # 1.28 %; fish max 0.71 % -> 1.62 %).
+        sphere = parametrize(V, F, log=log, polish=False)
+        U, F_map = sphere.U, sphere.F
+        timings["parametrize"] = time.perf_counter() - t
+        log(f"computed the sphere map ({timings['parametrize']:.2f} s)")
+
+    t = time.perf_counter()
+    V_new, F_new, info = resample_through_sphere(V, F_map, U, level, return_info=True)
+    timings["resample"] = time.perf_counter() - t
+    log(f"icosphere level {level}: {len(V_new)} vertices located ({info['fallback']} by the "
+        f"exact fallback; {timings['resample']:.2f} s)")
+
+    t = time.perf_counter()
+    facts = check_mesh(V_new, F_new)
+    timings["validate"] = time.perf_counter() - t
+    t = time.perf_counter()
+    hd = hausdorff_report(V, F_map, V_new, F_new)
+    timings["hausdorff"] = time.perf_counter() - t
+    t = time.perf_counter()
+    save_mesh(output_path, V_new, F_new)
+    timings["save"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    report = {
+        "input": os.path.abspath(input_path), "output": os.path.abspath(output_path),
+        "sphere": os.path.abspath(sphere_path) if sphere_path else None,
+        "level": int(level), "input_vertices": int(len(V)), "input_faces": int(len(F)),
+        "vertices": int(len(V_new)), "faces": int(len(F_new)),
+        "genus": int(getattr(facts, "genus", 0)),
+        "location": info, "hausdorff": hd, "timings": timings,
+    }
+    if report_path:
+        write_json(report_path, report)
+    return report

@@ -1,0 +1,503 @@
+"""As-rigid-as-possible spherical parametrization (Wang, Liu, Liu), Sections 5-6.
+
+Every triangle t of the mesh is laid isometrically on the sphere of radius r
+(its vertices at distance r from the origin) and the origin is added as the
+fourth vertex of a tetrahedron (paper Fig. 4).  With X_t the 3x3 matrix whose
+columns are that reference tetrahedron's three surface vertices and U_t the
+matrix of the mapped vertices, the Jacobian is J_t = U_t X_t^{-1} and the
+energy is (Eq. 4)
+
+    E(U, R) = sum_t V_t || J_t - R_t ||_F^2 ,       |u_i| = r .
+
+The local step takes R_t = polar(J_t) with det R_t > 0 (Eq. 8); the global
+step solves the sparse SPD system K P = B(R) of Eq. 10 (same K for x, y, z)
+and projects onto the sphere.  The per-triangle work runs in the compiled
+kernels of :mod:`.kernels` when numba is installed.
+
+Certified mode (the default) adds a vanishing barrier
+mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
+collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
+the triangle is not flipped on the sphere).  Its gradient only changes the
+target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}); the
+matrix is the paper's K, except that strongly compressed triangles get a larger
+proxy weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or
+radius only rebuilds its values; the solve is conjugate gradients
+preconditioned with the last factorization, refreshed only when CG has cost
+about as much as a factorization.  Every step is followed by a line search that keeps all triangles positively oriented and the energy
+decreasing, and mu is lowered geometrically, an interior-point path whose
+limit is the paper's energy.  Starting from a bijective map the loop
+therefore never folds a triangle: the paper's loop (mode='paper') can fold
+ears, fingers and fins, which then need flip repair.
+
+The radius step replaces the paper's update rule r_{k+1} = sqrt(S_{k+1}/S_k)
+r_k (Eq. 11), which read literally drifts and can fold the map, by a
+one-dimensional minimisation over r of an upper bound of the same energy (the
+map's directions and the rotations fixed) that touches it at the current r:
+the energy cannot rise (majorize-minimize).
+"""
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import minimize_scalar
+
+from ..options import MappingOptions
+from . import kernels, kernels_numpy
+from .linalg3 import cofactor3, det3, inverse3
+from .linsolve import SPDSolver, preconditioned_cg
+from .tetrahedra import reference_tetrahedra, triangle_layouts
+
+#: the loop's defaults are the chain's (MappingOptions)
+_DEFAULTS = MappingOptions()
+#: barrier weight at the last stage, and the smallest first-stage weight
+MU_END = 1e-4
+MU_FLOOR = 1e-3
+#: halvings of a step in the line search before a stage ends
+MAX_BACKTRACKS = 10
+#: cap on stages (radius or barrier changes)
+MAX_STAGES = 40
+
+# ---------------------------------------------------------------------------
+# The solver
+
+
+@dataclasses.dataclass
+class ArapResult:
+    """Outcome of :meth:`ArapSphereSolver.run`.
+
+    Attributes
+    ----------
+    U : (n, 3) float64
+        Vertex positions on the sphere of radius ``radius`` about the origin.
+    radius : float
+    iterations : int
+        Local/global iterations performed.
+    energy : list of float
+        Paper energy E (Eq. 4) after every iteration (index 0: the start).
+    total_energy : list of float
+        Energy minimised (paper energy + barrier), same indexing.
+    radius_history : list of float
+        Radius in force at every iteration.
+    converged : bool
+    mode : str
+    seconds : float
+    """
+
+    U: np.ndarray
+    radius: float
+    iterations: int
+    energy: list
+    total_energy: list
+    radius_history: list
+    converged: bool
+    mode: str
+    seconds: float
+    factorizations: int = 0
+
+
+class ArapSphereSolver:
+    """Local/global ARAP sphere solver that factors its matrix once per radius.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Mesh positions (closed, genus 0, outward oriented).
+    F : (m, 3) int64
+    radius : float, optional
+        Start radius; default r0 = sqrt(sum A_t / 4 pi) (paper Sec. 6.2).
+    backend : {'auto', 'cholespy', 'scipy'}
+        Sparse Cholesky backend.
+    use_kernels : bool
+        Use the compiled per-triangle kernels of :mod:`.kernels` when numba
+        is installed (False: the vectorised numpy code, same results).
+
+    Examples
+    --------
+    >>> solver = ArapSphereSolver(V, F)
+    >>> result = solver.run(U0)            # U0 on any sphere, bijective
+    >>> U, r = result.U, result.radius
+    """
+
+    def __init__(self, V, F, radius=None, backend="auto", use_kernels=True):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.n = len(self.V)
+        self.m = len(self.F)
+        self.backend = backend
+        self.use_kernels = use_kernels
+        self._terms = kernels if (kernels.HAVE_NUMBA and use_kernels) else kernels_numpy
+        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
+        self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
+        self.layout = triangle_layouts(self.V, self.F)
+        # Pattern of K (Eq. 10): entry (F[t,a], F[t,b]) gets w_t V_t (G_t G_t^T)[a, b].
+        # The pattern is fixed, so rebuilding K for new weights or a new radius
+        # is one bincount, and the solve reuses an older factorization as a
+        # preconditioner (conjugate gradients) instead of refactoring.
+        ii = np.repeat(self.F, 3, axis=1).reshape(-1)
+        jj = np.tile(self.F, (1, 3)).reshape(-1)
+        pattern = sp.csr_matrix((np.arange(1, len(ii) + 1, dtype=np.float64), (ii, jj)),
+                                shape=(self.n, self.n))
+        pattern.sum_duplicates()
+        pattern.sort_indices()
+        key = ii * self.n + jj
+        csr_keys = (np.repeat(np.arange(self.n), np.diff(pattern.indptr)) * self.n
+                    + pattern.indices)
+        self._slot = np.searchsorted(csr_keys, key)
+        self._indptr, self._indices = pattern.indptr, pattern.indices
+        self.factorizations = 0
+        self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
+        self.refactor_budget = 40       # measured: factorization / back-solve = 38 (30k), 66 (134k)
+        self.converged = False
+        self.radius = None
+        self._precond = None
+        self.weights = None
+        self.set_radius(self.r0 if radius is None else float(radius))
+
+    def is_bijective_start(self, U0):
+        """Whether certified mode accepts ``U0`` (every det J_t > 0 once projected)."""
+        return bool(np.all(det3(self.jacobians(self.project(np.asarray(U0, float)))) > 0))
+
+    # -- geometry that depends on the radius ---------------------------------
+    def set_radius(self, radius):
+        """Rebuild reference tetrahedra and K (Eq. 10) for ``radius``."""
+        self.radius = float(radius)
+        X, self.volume = reference_tetrahedra(self.V, self.F, self.radius, self.layout)
+        self.G = inverse3(X)                          # J = U_t G
+        self._GG = (self.G @ self.G.transpose(0, 2, 1)).reshape(-1)
+        self.set_weights(None)
+
+    def set_weights(self, weights):
+        """Use proxy weights w_t (None: all 1, the paper's matrix) in K."""
+        if weights is None and self.weights is None and getattr(self, "K", None) is not None \
+                and self._K_radius == self.radius:
+            return
+        self._K_radius = self.radius
+        self.weights = weights
+        wv = self.volume if weights is None else self.volume * weights
+        data = np.bincount(self._slot, weights=self._GG * np.repeat(wv, 9),
+                           minlength=len(self._indices))
+        self.K = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
+        self._precond_exact = False
+
+    def _update_weights(self, w):
+        """Put the proxy weights of :meth:`barrier_weights` into K (None when all are 1).
+
+        Measured and not kept: rounding weights under 2 to 1, or to powers
+        of two, so that K changes less often (bunny_hr: 108 and 130
+        iterations instead of 98, no faster).
+        """
+        if not np.any(w > 1.0):
+            if self.weights is not None:
+                self.set_weights(None)
+            return
+        self.set_weights(w)
+
+    def preconditioner_solve(self, max_weight=2.0):
+        """A callable applying K^{-1} for a K close to the paper's matrix (the polish's preconditioner).
+
+        The last factorization (of the current K or one from a few iterations
+        earlier, see :meth:`solve`) is reused when the current proxy weights
+        are all at most ``max_weight`` (within that factor of the paper's K,
+        Eq. 10: the map has no strongly compressed triangles):
+        refactoring the unit-weight K after the certified loop would cost
+        1.2 s on igea (weights <= 1.03) and save nothing.  Otherwise the
+        paper's K (unit weights) is factored: the loop leaves weights up to
+        80-570 on 10-30 % of the faces of bunny_hr, hand_closed and the fish,
+        and the polish then needed 50 % more iterations.
+
+        Returns
+        -------
+        callable((n, k) float64) -> (n, k) float64
+        """
+        current = 1.0 if self.weights is None else float(np.max(self.weights))
+        if self._precond is None or current > max_weight:
+            self.set_weights(None)
+            self._refactor()
+        return self._precond.solve
+
+    def _refactor(self):
+        self._precond = SPDSolver(self.K, backend=self.backend)
+        self._precond_exact = True
+        self.factorizations += 1
+        self._cg_since_factor = 0
+
+    def solve(self, B, x0, rtol=None, max_cg=30):
+        """Solve K X = B, (n, 3), by conjugate gradients preconditioned with a factorization.
+
+        The factorization is of an earlier K (other proxy weights or radius)
+        and is used directly when it is of the current K.  It is refreshed
+        when the CG iterations since the last factorization exceed
+        ``refactor_budget`` (about the cost of one factorization in
+        back-substitutions: rent-or-buy, never more than twice the best choice
+        in hindsight; a count, not a clock, so that runs are reproducible), or
+        when CG does not reach ``rtol`` (the residual relative to the start's)
+        in ``max_cg`` iterations.  CG starts
+        at ``x0`` (the current map), so every iterate lowers the quadratic
+        proxy from there: an inexact solve is still a descent step.
+        """
+        if self._precond is None:
+            self._refactor()
+        if self._precond_exact:
+            return self._precond.solve(B)
+        rtol = self.cg_rtol if rtol is None else rtol
+        X, k, converged = preconditioned_cg(self.K, B, self._precond.solve, x0, rtol, max_cg)
+        self._cg_since_factor += k
+        if not converged:
+            self._refactor()
+            return self._precond.solve(B)
+        if self._cg_since_factor > self.refactor_budget:
+            self._refactor()
+        return X
+
+    # -- energies ------------------------------------------------------------
+    def jacobians(self, U, G=None):
+        """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
+        return kernels_numpy.jacobians(U, self.F, self.G if G is None else G)
+
+    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0):
+        """Paper energy and the energy minimised, for the map U.
+
+        Parameters
+        ----------
+        U : (n, 3) float64
+        mu : float
+            Barrier weight.
+        similarity : float in [0, 1)
+            Weight beta of the as-similar-as-possible term: the minimised
+            energy is (1 - beta) ARAP + beta ASAP + mu barrier, where
+            ASAP(J) = min_{s, R} ||J - s R||^2 (the ARAP/ASAP hybrid of Liu et
+            al. 2008, trading rigidity for angle preservation).  0: the paper.
+
+        Returns
+        -------
+        paper : float
+            The paper's energy (Eq. 4).
+        total : float
+            The minimised energy; ``inf`` when a triangle is flipped or
+            degenerate and mu > 0.
+        J, R : (m, 3, 3) float64
+        """
+        return self._terms.evaluate(U, self.F, self.G if G is None else G,
+                                    self.volume if volume is None else volume, mu, similarity)
+
+    def global_step(self, J, R, mu=0.0, similarity=0.0, x0=None):
+        """One global step (Eq. 10): the minimiser of the quadratic proxy.
+
+        With per-face weights w_t (current factorization) the proxy is
+        sum_t w_t V_t ||U_t G_t - T_t||^2 whose gradient at the current map
+        equals the gradient of the energy, i.e.
+        T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1, mu = 0 and
+        similarity = 0 this is exactly the paper's step with T_t = R_t.
+
+        Parameters
+        ----------
+        J, R : (m, 3, 3) float64
+            Jacobians and rotations of the current map.
+        x0 : (n, 3) float64, optional
+            The current map: start of the conjugate-gradient solve when the
+            factorization is of an older matrix (see :meth:`solve`).
+
+        Returns
+        -------
+        P : (n, 3) float64, unprojected positions.
+        """
+        B = self._terms.rhs(J, R, self.G, self.F, self.n, self.volume, self.weights, mu,
+                            similarity)
+        return self.solve(B, x0)
+
+    def barrier_weights(self, J, mu, cap=1e30):
+        """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.
+
+        This bounds the barrier's largest curvature 1 + 3 mu / sigma_min^4
+        from above (SLIM-style reweighting with one weight per face, so the
+        matrix stays the same for x, y and z): the proxy step cannot
+        overshoot on compressed faces, and the line search rarely backtracks.
+        """
+        return self._terms.barrier_weights(J, mu, cap)
+
+    def project(self, P):
+        return self.radius * P / np.linalg.norm(P, axis=1)[:, None]
+
+    # -- radius step (Sec. 6.2) -----------------------------------------------
+    def optimal_radius(self, U, R=None, bounds=(0.67, 1.5), limits=(0.5, 2.0)):
+        """Radius that lowers the paper energy with the directions of U fixed.
+
+        With the rotations R_t of the current map held fixed, the energy
+        E_R(r) = sum_t V_t(r) ||r D_t G_t(r) - R_t||^2 (D: unit directions;
+        reference tetrahedra and volumes depend on r) bounds the true energy
+        from above and touches it at the current radius, so minimising E_R
+        over r can only lower E: a majorize-minimize radius step, instead of
+        the paper's S_{k+1}/S_k rule (Eq. 11), which can drift and fold.
+
+        Parameters
+        ----------
+        U : (n, 3) float64
+        R : (m, 3, 3) float64, optional
+            Rotations of U at the current radius (computed when omitted).
+        """
+        D = U / np.linalg.norm(U, axis=1)[:, None]
+        if R is None:
+            R = self.energies(U)[3]
+        def energy_at(log_r):
+            return self._terms.radius_energy(D, self.F, self.layout, R, self.radius * np.exp(log_r))
+
+        # one step searches bounds x the current radius, and the radius never
+        # leaves limits x r0: on meshes whose triangles are as large as the
+        # sphere (no isometric placement exists) the energy can keep asking
+        # for a smaller sphere, which only crushes the map.
+        low = max(np.log(bounds[0]), np.log(limits[0] * self.r0 / self.radius))
+        high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
+        if high <= low:
+            return self.radius
+        res = minimize_scalar(energy_at, bounds=(low, high),
+                              method="bounded", options={"xatol": 2e-4})
+        if res.fun < energy_at(0.0):
+            return float(self.radius * np.exp(res.x))
+        return self.radius
+
+    # -- main loop -----------------------------------------------------------
+    def iterate(self, U0, mode=_DEFAULTS.mode, max_iterations=_DEFAULTS.max_iterations,
+                tolerance=_DEFAULTS.tolerance, mu_decay=0.25, optimize_radius=True,
+                similarity=_DEFAULTS.similarity):
+        """Local/global iterations from the start map ``U0``, one state per step.
+
+        Parameters
+        ----------
+        U0 : (n, 3) float64
+            Start map, any radius, centred at the origin; must be flip-free in
+            certified mode.
+        mode : {'certified', 'paper'}
+            'paper': the paper's loop exactly (local, global, project).
+            'certified': the same steps with the vanishing barrier and a line
+            search that never flips a triangle.
+        max_iterations : int
+            Cap on local/global iterations (all stages together).
+        tolerance : float
+            A stage (fixed radius, fixed barrier weight) ends when the relative
+            decrease of the minimised energy in one iteration is below this.
+        mu_decay : float
+            Factor of the barrier weight between stages (certified mode); the
+            weight starts where the barrier is a tenth of the start's paper
+            energy, clamped to [MU_FLOOR, 1], and ends at MU_END.
+        optimize_radius : bool
+            Run the radius step after each stage (else r stays r0).
+        similarity : float
+            ASAP weight beta (0: the paper's energy), see :meth:`energies`.
+
+        Yields
+        ------
+        dict
+            ``iteration``, ``U`` (n, 3), ``energy`` (paper), ``total_energy``,
+            ``radius``, ``mu``, ``step`` (line-search step length).
+        """
+        if mode not in ("certified", "paper"):
+            raise ValueError(f"mode must be 'certified' or 'paper', got {mode!r}")
+        U = self.project(np.asarray(U0, dtype=np.float64))
+        certified = mode == "certified"
+        mu = self._start_barrier(U) if certified else 0.0
+        paper, total, J, R = self.energies(U, mu, similarity=similarity)
+        self.converged = False
+        yield {"iteration": 0, "U": U, "energy": paper, "total_energy": total,
+               "radius": self.radius, "mu": mu, "step": 0.0}
+        it = 0
+        for _stage in range(MAX_STAGES):
+            stage_converged = False
+            while it < max_iterations:
+                if certified:
+                    self._update_weights(self.barrier_weights(J, mu))
+                P = self.global_step(J, R, mu, similarity, x0=U)
+                if certified:
+                    step = self._line_search(U, P - U, total, mu, similarity)
+                    if step is None:
+                        stage_converged = True
+                        break
+                    alpha, (Un, pn, tn, Jn, Rn) = step
+                else:
+                    alpha, Un = 1.0, self.project(P)
+                    pn, tn, Jn, Rn = self.energies(Un, 0.0, similarity=similarity)
+                it += 1
+                rel = (total - tn) / max(abs(total), 1e-300)
+                U, J, R, paper, total = Un, Jn, Rn, pn, tn
+                yield {"iteration": it, "U": U, "energy": paper, "total_energy": total,
+                       "radius": self.radius, "mu": mu, "step": alpha}
+                if abs(rel) < tolerance:
+                    stage_converged = True
+                    break
+            if it >= max_iterations:
+                break
+            U, mu, changed = self._next_stage(U, R, mu, certified, optimize_radius, mu_decay)
+            if not changed:
+                self.converged = stage_converged
+                break
+            paper, total, J, R = self.energies(U, mu, similarity=similarity)
+
+    def _start_barrier(self, U):
+        """Barrier weight mu of the first stage; ValueError if ``U`` is not bijective."""
+        det0 = det3(self.jacobians(U))
+        if np.any(det0 <= 0):
+            raise ValueError(f"start map has {int(np.sum(det0 <= 0))} flipped or "
+                             "degenerate triangles; certified mode needs a bijective start")
+        paper0, _, J0, _ = self.energies(U)
+        C0 = cofactor3(J0)
+        barrier0 = float(np.dot(self.volume, np.einsum("mij,mij->m", C0, C0)
+                                / det3(J0) ** 2 - 3.0))
+        return float(np.clip(0.1 * paper0 / max(barrier0, 1e-300), MU_FLOOR, 1.0))
+
+    def _line_search(self, U, step, total, mu, similarity):
+        """Halve ``step`` until the energy (with barrier) does not rise.
+
+        Returns ``(alpha, (U, paper, total, J, R))`` of the accepted trial, or
+        None after MAX_BACKTRACKS halvings (the stage ends).
+        """
+        alpha = 1.0
+        for _ in range(MAX_BACKTRACKS):
+            Un = self.project(U + alpha * step)
+            pn, tn, Jn, Rn = self.energies(Un, mu, similarity=similarity)
+            if np.isfinite(tn) and tn <= total:
+                return alpha, (Un, pn, tn, Jn, Rn)
+            alpha *= 0.5
+        return None
+
+    def _next_stage(self, U, R, mu, certified, optimize_radius, mu_decay):
+        """Radius step (Sec. 6.2), then a lower barrier; returns (U, mu, anything changed)."""
+        changed = False
+        if optimize_radius:
+            r_new = self.optimal_radius(U, R)
+            if abs(r_new - self.radius) > 1e-4 * self.radius:
+                U = U * (r_new / self.radius)
+                self.set_radius(r_new)
+                changed = True
+        if certified and mu > MU_END:
+            mu = max(mu * mu_decay, MU_END)
+            changed = True
+        return U, mu, changed
+
+    def run(self, U0, callback=None, **options):
+        """Iterate to convergence; see :meth:`iterate` for the options.
+
+        Parameters
+        ----------
+        U0 : (n, 3) float64
+        callback : callable(iteration, U, paper_energy, total_energy, radius), optional
+
+        Returns
+        -------
+        ArapResult
+        """
+        t_start = time.perf_counter()
+        energy, total_energy, radius_hist = [], [], []
+        state = None
+        for state in self.iterate(U0, **options):
+            energy.append(state["energy"])
+            total_energy.append(state["total_energy"])
+            radius_hist.append(state["radius"])
+            if callback is not None and state["iteration"] > 0:
+                callback(state["iteration"], state["U"], state["energy"],
+                         state["total_energy"], state["radius"])
+        return ArapResult(U=state["U"], radius=self.radius, iterations=state["iteration"],
+                          energy=energy, total_energy=total_energy, radius_history=radius_hist,
+                          converged=self.converged, mode=options.get("mode", "certified"),
+                          seconds=time.perf_counter() - t_start,
+                          factorizations=self.factorizations)

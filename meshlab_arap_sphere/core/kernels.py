@@ -1,0 +1,516 @@
+"""Per-triangle kernels of the local/global loop, compiled with numba when available.
+
+One local/global iteration touches every triangle three times: Jacobian
+J_t = U_t G_t (G_t = X_t^{-1}, paper Eq. 4), its rotation R_t = polar(J_t)
+(the local step, Eq. 8) with the energy terms, and the right-hand side of the
+global step (Eq. 10).  In numpy each of these is a chain of (m, 3, 3)
+temporaries; here each is one pass over the faces with the nine entries in
+registers, run on all cores (``prange``).  Without numba the same functions
+fall back to the vectorised numpy code in :mod:`.kernels_numpy` (same results to
+rounding).
+
+All functions take and return float64 arrays:
+
+- ``U`` : (n, 3) positions on the sphere,
+- ``F`` : (m, 3) int64 faces,
+- ``G`` : (m, 3, 3) inverses of the reference tetrahedra,
+- ``volume`` : (m,) tetrahedron volumes (the weights V_t of Eq. 4).
+"""
+import os
+
+import numpy as np
+
+from .linalg3 import polar_rotations
+
+try:  # pragma: no cover - exercised through both branches in the tests
+    if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):
+        raise ImportError("disabled by MESHLAB_ARAP_SPHERE_NO_NUMBA")
+    import numba
+    from numba import njit, prange
+    HAVE_NUMBA = True
+    if not os.environ.get("NUMBA_THREADING_LAYER"):
+        # Never probe TBB: an old system TBB makes numba print a warning on
+        # every run.  OpenMP where the runtime is present, else numba's own
+        # work queue (our kernels are launched from one thread at a time).
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+except ImportError:  # pragma: no cover
+    numba = None
+    HAVE_NUMBA = False
+
+_POLAR_ITERATIONS = 40
+_POLAR_TOL = 1e-13
+
+if HAVE_NUMBA:
+    _jit = njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+
+    @njit(cache=True, inline="always")
+    def _cofactors3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
+        """Cofactors (row-major) and determinant of a 3x3 matrix given row-major.
+
+        The cofactor matrix C satisfies A^{-T} = C / det A.
+        """
+        c0 = a4 * a8 - a5 * a7
+        c1 = a5 * a6 - a3 * a8
+        c2 = a3 * a7 - a4 * a6
+        c3 = a2 * a7 - a1 * a8
+        c4 = a0 * a8 - a2 * a6
+        c5 = a1 * a6 - a0 * a7
+        c6 = a1 * a5 - a2 * a4
+        c7 = a2 * a3 - a0 * a5
+        c8 = a0 * a4 - a1 * a3
+        return c0, c1, c2, c3, c4, c5, c6, c7, c8, a0 * c0 + a1 * c1 + a2 * c2
+
+    @njit(cache=True, inline="always")
+    def _polar3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
+        """Rotation factor of a 3x3 matrix with positive determinant (row-major entries).
+
+        Scaled Newton iteration X <- (g X + X^{-T} / g) / 2 (Higham 1986),
+        quadratically convergent for det > 0.
+        """
+        s = np.sqrt((a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3 + a4 * a4 + a5 * a5
+                     + a6 * a6 + a7 * a7 + a8 * a8) / 3.0)
+        x0, x1, x2, x3, x4, x5, x6, x7, x8 = (a0 / s, a1 / s, a2 / s, a3 / s, a4 / s,
+                                              a5 / s, a6 / s, a7 / s, a8 / s)
+        for _ in range(_POLAR_ITERATIONS):
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, d = _cofactors3(
+                x0, x1, x2, x3, x4, x5, x6, x7, x8)
+            c0 /= d
+            c1 /= d
+            c2 /= d
+            c3 /= d
+            c4 /= d
+            c5 /= d
+            c6 /= d
+            c7 /= d
+            c8 /= d
+            nc = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5 + c6 * c6 + c7 * c7 + c8 * c8
+            nx = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + x4 * x4 + x5 * x5 + x6 * x6 + x7 * x7 + x8 * x8
+            g = np.sqrt(np.sqrt(nc / nx))
+            h = 0.5 / g
+            g *= 0.5
+            y0 = g * x0 + h * c0
+            y1 = g * x1 + h * c1
+            y2 = g * x2 + h * c2
+            y3 = g * x3 + h * c3
+            y4 = g * x4 + h * c4
+            y5 = g * x5 + h * c5
+            y6 = g * x6 + h * c6
+            y7 = g * x7 + h * c7
+            y8 = g * x8 + h * c8
+            change = max(abs(y0 - x0), abs(y1 - x1), abs(y2 - x2), abs(y3 - x3), abs(y4 - x4),
+                         abs(y5 - x5), abs(y6 - x6), abs(y7 - x7), abs(y8 - x8))
+            x0, x1, x2, x3, x4, x5, x6, x7, x8 = y0, y1, y2, y3, y4, y5, y6, y7, y8
+            if change < _POLAR_TOL:
+                break
+        return x0, x1, x2, x3, x4, x5, x6, x7, x8
+
+    @_jit
+    def _evaluate_numba(U, F, G, volume, mu, similarity, J, R, bad):
+        m = F.shape[0]
+        paper = 0.0
+        asap_sum = 0.0
+        barrier = 0.0
+        nbad = 0
+        for t in prange(m):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            # J = U_t G_t, U_t = [u_i u_j u_k] (columns)
+            g = G[t]
+            j0 = U[i, 0] * g[0, 0] + U[j, 0] * g[1, 0] + U[k, 0] * g[2, 0]
+            j1 = U[i, 0] * g[0, 1] + U[j, 0] * g[1, 1] + U[k, 0] * g[2, 1]
+            j2 = U[i, 0] * g[0, 2] + U[j, 0] * g[1, 2] + U[k, 0] * g[2, 2]
+            j3 = U[i, 1] * g[0, 0] + U[j, 1] * g[1, 0] + U[k, 1] * g[2, 0]
+            j4 = U[i, 1] * g[0, 1] + U[j, 1] * g[1, 1] + U[k, 1] * g[2, 1]
+            j5 = U[i, 1] * g[0, 2] + U[j, 1] * g[1, 2] + U[k, 1] * g[2, 2]
+            j6 = U[i, 2] * g[0, 0] + U[j, 2] * g[1, 0] + U[k, 2] * g[2, 0]
+            j7 = U[i, 2] * g[0, 1] + U[j, 2] * g[1, 1] + U[k, 2] * g[2, 1]
+            j8 = U[i, 2] * g[0, 2] + U[j, 2] * g[1, 2] + U[k, 2] * g[2, 2]
+            J[t, 0, 0] = j0
+            J[t, 0, 1] = j1
+            J[t, 0, 2] = j2
+            J[t, 1, 0] = j3
+            J[t, 1, 1] = j4
+            J[t, 1, 2] = j5
+            J[t, 2, 0] = j6
+            J[t, 2, 1] = j7
+            J[t, 2, 2] = j8
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                j0, j1, j2, j3, j4, j5, j6, j7, j8)
+            n2 = j0 * j0 + j1 * j1 + j2 * j2 + j3 * j3 + j4 * j4 + j5 * j5 + j6 * j6 + j7 * j7 + j8 * j8
+            scale3 = (n2 / 3.0) ** 1.5
+            if not (det > 1e-14 * max(scale3, 1e-300)):
+                bad[t] = True
+                nbad += 1
+                continue
+            bad[t] = False
+            r0, r1, r2, r3, r4, r5, r6, r7, r8 = _polar3(j0, j1, j2, j3, j4, j5, j6, j7, j8)
+            R[t, 0, 0] = r0
+            R[t, 0, 1] = r1
+            R[t, 0, 2] = r2
+            R[t, 1, 0] = r3
+            R[t, 1, 1] = r4
+            R[t, 1, 2] = r5
+            R[t, 2, 0] = r6
+            R[t, 2, 1] = r7
+            R[t, 2, 2] = r8
+            d0, d1, d2, d3, d4 = j0 - r0, j1 - r1, j2 - r2, j3 - r3, j4 - r4
+            d5, d6, d7, d8 = j5 - r5, j6 - r6, j7 - r7, j8 - r8
+            e = (d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3 + d4 * d4 + d5 * d5
+                 + d6 * d6 + d7 * d7 + d8 * d8)
+            paper += volume[t] * e
+            if similarity != 0.0:
+                tr = (r0 * j0 + r1 * j1 + r2 * j2 + r3 * j3 + r4 * j4 + r5 * j5
+                      + r6 * j6 + r7 * j7 + r8 * j8)
+                asap_sum += volume[t] * ((1.0 - similarity) * e
+                                         + similarity * (n2 - tr * tr / 3.0))
+            if mu != 0.0:
+                nc = (c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5
+                      + c6 * c6 + c7 * c7 + c8 * c8)
+                barrier += volume[t] * (nc / (det * det) - 3.0)
+        return paper, asap_sum, barrier, nbad
+
+    @_jit
+    def _rhs_faces_numba(J, R, G, wv, weights, use_weights, mu, similarity, M):
+        m = J.shape[0]
+        for t in prange(m):
+            j0, j1, j2 = J[t, 0, 0], J[t, 0, 1], J[t, 0, 2]
+            j3, j4, j5 = J[t, 1, 0], J[t, 1, 1], J[t, 1, 2]
+            j6, j7, j8 = J[t, 2, 0], J[t, 2, 1], J[t, 2, 2]
+            s = 1.0
+            if similarity != 0.0:
+                tr = (R[t, 0, 0] * j0 + R[t, 0, 1] * j1 + R[t, 0, 2] * j2
+                      + R[t, 1, 0] * j3 + R[t, 1, 1] * j4 + R[t, 1, 2] * j5
+                      + R[t, 2, 0] * j6 + R[t, 2, 1] * j7 + R[t, 2, 2] * j8)
+                s = 1.0 - similarity + similarity * tr / 3.0
+            # half gradient H = J - s R - mu J^{-T} J^{-1} J^{-T}
+            h0 = j0 - s * R[t, 0, 0]
+            h1 = j1 - s * R[t, 0, 1]
+            h2 = j2 - s * R[t, 0, 2]
+            h3 = j3 - s * R[t, 1, 0]
+            h4 = j4 - s * R[t, 1, 1]
+            h5 = j5 - s * R[t, 1, 2]
+            h6 = j6 - s * R[t, 2, 0]
+            h7 = j7 - s * R[t, 2, 1]
+            h8 = j8 - s * R[t, 2, 2]
+            if mu > 0.0:
+                c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                    j0, j1, j2, j3, j4, j5, j6, j7, j8)
+                # A = J^{-T} = C / det; P = A A^T (symmetric); H -= mu P A
+                c0 /= det
+                c1 /= det
+                c2 /= det
+                c3 /= det
+                c4 /= det
+                c5 /= det
+                c6 /= det
+                c7 /= det
+                c8 /= det
+                p00 = c0 * c0 + c1 * c1 + c2 * c2
+                p01 = c0 * c3 + c1 * c4 + c2 * c5
+                p02 = c0 * c6 + c1 * c7 + c2 * c8
+                p11 = c3 * c3 + c4 * c4 + c5 * c5
+                p12 = c3 * c6 + c4 * c7 + c5 * c8
+                p22 = c6 * c6 + c7 * c7 + c8 * c8
+                h0 -= mu * (p00 * c0 + p01 * c3 + p02 * c6)
+                h1 -= mu * (p00 * c1 + p01 * c4 + p02 * c7)
+                h2 -= mu * (p00 * c2 + p01 * c5 + p02 * c8)
+                h3 -= mu * (p01 * c0 + p11 * c3 + p12 * c6)
+                h4 -= mu * (p01 * c1 + p11 * c4 + p12 * c7)
+                h5 -= mu * (p01 * c2 + p11 * c5 + p12 * c8)
+                h6 -= mu * (p02 * c0 + p12 * c3 + p22 * c6)
+                h7 -= mu * (p02 * c1 + p12 * c4 + p22 * c7)
+                h8 -= mu * (p02 * c2 + p12 * c5 + p22 * c8)
+            w = weights[t] if use_weights else 1.0
+            t0, t1, t2 = j0 - h0 / w, j1 - h1 / w, j2 - h2 / w
+            t3, t4, t5 = j3 - h3 / w, j4 - h4 / w, j5 - h5 / w
+            t6, t7, t8 = j6 - h6 / w, j7 - h7 / w, j8 - h8 / w
+            v = wv[t]
+            g = G[t]
+            for a in range(3):
+                ga0, ga1, ga2 = g[a, 0], g[a, 1], g[a, 2]
+                # M[a, c] = v * sum_b G[a, b] T[c, b]
+                M[t, a, 0] = v * (ga0 * t0 + ga1 * t1 + ga2 * t2)
+                M[t, a, 1] = v * (ga0 * t3 + ga1 * t4 + ga2 * t5)
+                M[t, a, 2] = v * (ga0 * t6 + ga1 * t7 + ga2 * t8)
+
+    @njit(cache=True, nogil=True)
+    def _scatter_numba(F, M, n):
+        B = np.zeros((n, 3))
+        for t in range(F.shape[0]):
+            for a in range(3):
+                v = F[t, a]
+                B[v, 0] += M[t, a, 0]
+                B[v, 1] += M[t, a, 1]
+                B[v, 2] += M[t, a, 2]
+        return B
+
+    @_jit
+    def _barrier_weights_numba(J, mu, cap, out):
+        for t in prange(J.shape[0]):
+            j0, j1, j2 = J[t, 0, 0], J[t, 0, 1], J[t, 0, 2]
+            j3, j4, j5 = J[t, 1, 0], J[t, 1, 1], J[t, 1, 2]
+            j6, j7, j8 = J[t, 2, 0], J[t, 2, 1], J[t, 2, 2]
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                j0, j1, j2, j3, j4, j5, j6, j7, j8)
+            inv2 = (c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5
+                    + c6 * c6 + c7 * c7 + c8 * c8) / (det * det)
+            out[t] = min(1.0 + 3.0 * mu * inv2 * inv2, cap)
+
+
+    @_jit
+    def _radius_energy_numba(D, F, shape, R, radius):
+        m = F.shape[0]
+        r2 = radius * radius
+        total = 0.0
+        for t in prange(m):
+            l1, x2, y2, cx, cy, rho2, gx, gy, rg2, area2 = (
+                shape[t, 0], shape[t, 1], shape[t, 2], shape[t, 3], shape[t, 4],
+                shape[t, 5], shape[t, 6], shape[t, 7], shape[t, 8], shape[t, 9])
+            if rho2 <= 0.25 * r2:           # circumcentre on the axis (see reference_tetrahedra)
+                ox, oy, h = cx, cy, np.sqrt(max(r2 - rho2, 0.0))
+            else:
+                ox, oy, h = gx, gy, np.sqrt(max(r2 - rg2, 0.25 * r2))
+            # X = [[-ox, l1-ox, x2-ox], [-oy, -oy, y2-oy], [h, h, h]]
+            a0, a1, a2 = -ox, l1 - ox, x2 - ox
+            a3, a4, a5 = -oy, -oy, y2 - oy
+            a6, a7, a8 = h, h, h
+            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
+                a0, a1, a2, a3, a4, a5, a6, a7, a8)
+            # G = X^{-1} = C^T / det  ->  G[a, b] = C[b, a] / det
+            g00, g01, g02 = c0 / det, c3 / det, c6 / det
+            g10, g11, g12 = c1 / det, c4 / det, c7 / det
+            g20, g21, g22 = c2 / det, c5 / det, c8 / det
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            e = 0.0
+            for c in range(3):
+                di, dj, dk = D[i, c], D[j, c], D[k, c]
+                e0 = radius * (di * g00 + dj * g10 + dk * g20) - R[t, c, 0]
+                e1 = radius * (di * g01 + dj * g11 + dk * g21) - R[t, c, 1]
+                e2 = radius * (di * g02 + dj * g12 + dk * g22) - R[t, c, 2]
+                e += e0 * e0 + e1 * e1 + e2 * e2
+            total += (h * area2 / 6.0) * e
+        return total
+
+    @_jit
+    def _negative_det_count_numba(U, F):
+        count = 0
+        for t in prange(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            # (u_j - u_i) x (u_k - u_i) . (u_i + u_j + u_k), as metrics.face_orientation
+            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            d = (nx * (U[i, 0] + U[j, 0] + U[k, 0]) + ny * (U[i, 1] + U[j, 1] + U[k, 1])
+                 + nz * (U[i, 2] + U[j, 2] + U[k, 2]))
+            if d < 0.0:
+                count += 1
+        return count
+
+    # Serial on purpose: between these calls the polish runs numpy reductions
+    # and back-substitutions, and parallel regions there made each call up to
+    # 10x slower on 2 cores (the OpenMP workers spin against BLAS threads).
+    _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
+
+    @njit(cache=True, inline="always")
+    def _polish_face(U, F, t, a, b, c):
+        """Edges e1 = (ax, ay, az), e2 = (bx, by, bz), normal n = e1 x e2,
+        corner sum (cx, cy, cz) and its norm, and the Jacobian's columns
+        j0 = e1 a, j1 = e1 b + e2 c of face t."""
+        i, j, k = F[t, 0], F[t, 1], F[t, 2]
+        ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
+        bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        cx = U[i, 0] + U[j, 0] + U[k, 0]
+        cy = U[i, 1] + U[j, 1] + U[k, 1]
+        cz = U[i, 2] + U[j, 2] + U[k, 2]
+        cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+        p0, p1, p2 = ax * a, ay * a, az * a
+        q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+        return (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+                p0, p1, p2, q0, q1, q2)
+
+    @_jit_serial
+    def _polish_faces_numba(U, F, g00, g01, g11, out):
+        for t in range(F.shape[0]):
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, g00[t], g01[t], g11[t])
+            out[t, 0] = np.sqrt(nx * nx + ny * ny + nz * nz)
+            out[t, 1] = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
+            out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
+
+    @_jit_serial
+    def _polish_terms_numba(doubled, toward, frob, reference_area, weights, scale, wa, wr,
+                            d_frob, k_area, k_tow):
+        """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow."""
+        s2 = scale * scale
+        value = rig_sum = ang_sum = area_sum = d_scale = 0.0
+        for t in range(doubled.shape[0]):
+            w = weights[t]
+            ref = reference_area[t]
+            det = 0.5 * doubled[t] / ref
+            det_toward = 0.5 * toward[t] / ref
+            fr = frob[t]
+            sum_sv = np.sqrt(fr + 2.0 * det)
+            rig = s2 * fr - 2.0 * scale * sum_sv + 2.0
+            ang = fr / det
+            area_c = s2 * det_toward
+            area = area_c + 1.0 / area_c
+            rig_sum += w * rig
+            ang_sum += w * ang
+            area_sum += w * area
+            d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
+            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det))
+            k_area[t] = 0.5 * d_det / ref
+            k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / ref
+            d_scale += w * (2.0 * scale * fr - 2.0 * sum_sv
+                            + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward)))
+        value = rig_sum + wa * ang_sum + wr * area_sum
+        return value, rig_sum, ang_sum, area_sum, d_scale
+
+    @_jit_serial
+    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M):
+        for t in range(F.shape[0]):
+            a, b, c = g00[t], g01[t], g11[t]
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, a, b, c)
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            hx, hy, hz = nx / nn, ny / nn, nz / nn
+            sx, sy, sz = cx / cn, cy / cn, cz / cn
+            toward = nx * sx + ny * sy + nz * sz
+            f2 = 2.0 * d_frob[t]
+            ka, kt = k_area[t], k_tow[t]
+            # d/de1 and d/de2 of frob, image area and area along the centroid
+            x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
+            x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
+            x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
+            y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
+            y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
+            y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
+            w = kt / cn
+            z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
+            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2
+            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = z0 + x0, z1 + x1, z2 + x2
+            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = z0 + y0, z1 + y1, z2 + y2
+
+
+def polish_faces(U, F, g00, g01, g11):
+    """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
+
+    ``g00, g01, g11`` (m,) are the entries of the flattened reference
+    triangle's inverse, see :class:`meshlab_arap_sphere.polish.PolishObjective`.
+    """
+    out = np.empty((len(F), 3))
+    _polish_faces_numba(U, F, g00, g01, g11, out)
+    return out
+
+
+def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
+                 area_weight):
+    """Polish objective from per-face geometry (see :class:`~meshlab_arap_sphere.polish.PolishObjective`).
+
+    Returns
+    -------
+    sums : tuple of float
+        (P, D_rigidity, D_angle, D_area*, dP/dscale).
+    d_frob, k_area, k_tow : (m,) float64
+        Per-face partial derivatives for :func:`polish_gradient` (``k_area``
+        without the area matching's global term).
+    """
+    m = len(doubled)
+    d_frob, k_area, k_tow = np.empty(m), np.empty(m), np.empty(m)
+    sums = _polish_terms_numba(doubled, toward, frob, reference_area, weights, float(scale),
+                               float(angle_weight), float(area_weight), d_frob, k_area, k_tow)
+    return sums, d_frob, k_area, k_tow
+
+
+def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
+    """Vertex gradient (n, 3) of the polish objective from its per-face partials."""
+    M = np.empty((len(F), 3, 3))
+    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M)
+    return _scatter_numba(F, M, len(U))
+
+
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
+    """Jacobians, rotations and energies of the map ``U``.
+
+    Parameters
+    ----------
+    U : (n, 3) float64
+    F : (m, 3) int64
+    G : (m, 3, 3) float64
+    volume : (m,) float64
+    mu : float
+        Barrier weight (0: no barrier).
+    similarity : float
+        ASAP weight beta.
+
+    Returns
+    -------
+    paper : float
+        sum_t V_t ||J_t - R_t||^2 (Eq. 4).
+    total : float
+        (1 - beta) ARAP + beta ASAP + mu barrier; ``inf`` when mu > 0 and a
+        triangle is flipped or degenerate.
+    J, R : (m, 3, 3) float64
+    """
+    m = len(F)
+    J = np.empty((m, 3, 3))
+    R = np.empty((m, 3, 3))
+    bad = np.empty(m, dtype=np.bool_)
+    paper, mixed, barrier, nbad = _evaluate_numba(U, F, G, volume, float(mu),
+                                                  float(similarity), J, R, bad)
+    if nbad:
+        # flipped or degenerate triangles: signed polar by SVD (numpy path)
+        Jb = J[bad]
+        Rb = polar_rotations(Jb)
+        R[bad] = Rb
+        D = Jb - Rb
+        e = np.einsum("mij,mij->m", D, D)
+        vb = volume[bad]
+        paper += float(np.dot(vb, e))
+        if similarity:
+            tr = np.einsum("mij,mij->m", Rb, Jb)
+            n2 = np.einsum("mij,mij->m", Jb, Jb)
+            mixed += float(np.dot(vb, (1.0 - similarity) * e + similarity * (n2 - tr * tr / 3.0)))
+    total = mixed if similarity else paper
+    if mu != 0.0:
+        total = np.inf if nbad else total + mu * barrier
+    return float(paper), float(total), J, R
+
+
+def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
+    """Right-hand side B of the global step K U = B (Eq. 10), (n, 3) float64.
+
+    ``weights`` (m,) are the proxy weights of the current factorization
+    (None: all 1, the paper's matrix); the proxy's target is
+    T_t = J_t - (dE_t / dJ_t) / (2 w_t V_t), so the proxy's gradient at the
+    current map equals the energy's.
+    """
+    m = len(F)
+    use_weights = weights is not None
+    wv = volume if not use_weights else volume * weights
+    w = weights if use_weights else np.empty(0)
+    M = np.empty((m, 3, 3))
+    _rhs_faces_numba(J, R, G, wv, w, use_weights, float(mu), float(similarity), M)
+    return _scatter_numba(F, M, n)
+
+
+def barrier_weights(J, mu, cap=1e30):
+    """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4, (m,) float64."""
+    out = np.empty(len(J))
+    _barrier_weights_numba(J, float(mu), float(cap), out)
+    return out
+
+
+def radius_energy(D, F, shape, R, radius):
+    """Paper energy of the directions ``D`` (n, 3) at radius ``radius``, rotations fixed.
+
+    ``shape`` (m, 10) holds each triangle's planar layout, see
+    :func:`meshlab_arap_sphere.core.tetrahedra.triangle_layouts`.
+    """
+    return float(_radius_energy_numba(D, F, shape, R, float(radius)))
+
+
+def negative_det_count(U, F):
+    """Number of faces with det[u0, u1, u2] < 0, int (numba only; see :func:`.faces.flipped_count`)."""
+    return int(_negative_det_count_numba(np.ascontiguousarray(U, dtype=np.float64),
+                                         np.ascontiguousarray(F, dtype=np.int64)))

@@ -1,0 +1,99 @@
+"""The per-triangle terms of the ARAP loop in vectorised numpy: the reference of :mod:`.kernels`.
+
+Same functions and signatures as the compiled kernels (:func:`evaluate`,
+:func:`rhs`, :func:`barrier_weights`, :func:`radius_energy`); the solver
+uses these when numba is missing or disabled, and the tests check that both
+give the same results to rounding.
+
+- ``U`` : (n, 3) positions on the sphere,
+- ``F`` : (m, 3) int64 faces,
+- ``G`` : (m, 3, 3) inverses of the reference tetrahedra (J_t = U_t G_t, Eq. 4),
+- ``volume`` : (m,) tetrahedron volumes (the weights V_t of Eq. 4).
+"""
+import numpy as np
+
+from .linalg3 import cofactor3, det3, inverse3, polar_rotations
+from .tetrahedra import reference_tetrahedra
+
+
+def jacobians(U, F, G):
+    """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
+    return np.matmul(U[F].transpose(0, 2, 1), G)
+
+
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
+    """Jacobians, rotations (Eq. 8) and energies of the map ``U``.
+
+    Returns
+    -------
+    paper : float
+        sum_t V_t ||J_t - R_t||^2 (Eq. 4).
+    total : float
+        (1 - beta) ARAP + beta ASAP + mu barrier; ``inf`` when mu > 0 and a
+        triangle is flipped or degenerate.
+    J, R : (m, 3, 3) float64
+    """
+    J = jacobians(U, F, G)
+    R = polar_rotations(J)
+    D = J - R
+    per_face = np.einsum("mij,mij->m", D, D)
+    paper = float(np.dot(volume, per_face))
+    total = paper
+    if similarity:
+        trace = np.einsum("mij,mij->m", R, J)
+        asap = np.einsum("mij,mij->m", J, J) - trace * trace / 3.0
+        total = float(np.dot(volume, (1.0 - similarity) * per_face + similarity * asap))
+    if mu == 0.0:
+        return paper, total, J, R
+    det = det3(J)
+    if np.any(det <= 0):
+        return paper, np.inf, J, R
+    C = cofactor3(J)
+    inv_norm2 = np.einsum("mij,mij->m", C, C) / (det * det)
+    total += mu * float(np.dot(volume, inv_norm2 - 3.0))
+    return paper, total, J, R
+
+
+def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
+    """Right-hand side B of the global step K U = B (Eq. 10), (n, 3) float64.
+
+    The proxy's target is T_t = J_t - (dE_t / dJ_t) / (2 w_t V_t), so the
+    proxy's gradient at the current map equals the energy's (``weights``
+    None: all 1, the paper's matrix and, for mu = 0 and beta = 0, T_t = R_t).
+    """
+    if similarity:
+        scale = np.einsum("mij,mij->m", R, J) / 3.0
+        target = R * (1.0 - similarity + similarity * scale)[:, None, None]
+    else:
+        target = R
+    half_grad = J - target
+    if mu > 0.0:
+        Jinv_T = cofactor3(J) / det3(J)[:, None, None]
+        # d/dJ ||J^{-1}||^2 = -2 J^{-T} J^{-1} J^{-T}
+        half_grad = half_grad - mu * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
+    if weights is None:
+        T, wv = J - half_grad, volume
+    else:
+        T, wv = J - half_grad / weights[:, None, None], volume * weights
+    M = ((G @ T.transpose(0, 2, 1)) * wv[:, None, None]).reshape(-1, 3)
+    corners = F.reshape(-1)
+    return np.stack([np.bincount(corners, weights=M[:, c], minlength=n) for c in range(3)], axis=1)
+
+
+def barrier_weights(J, mu, cap=1e30):
+    """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4, (m,) float64."""
+    C = cofactor3(J)
+    d = det3(J)
+    inv2 = np.einsum("mij,mij->m", C, C) / (d * d)
+    return np.minimum(1.0 + 3.0 * mu * inv2 * inv2, cap)
+
+
+def radius_energy(D, F, layout, R, radius):
+    """Paper energy of the directions ``D`` (n, 3) at ``radius``, rotations fixed.
+
+    ``layout`` (m, 10) holds each triangle's planar layout
+    (:func:`~meshlab_arap_sphere.core.tetrahedra.triangle_layouts`).
+    """
+    X, vol = reference_tetrahedra(None, F, radius, layout)
+    E = radius * (D[F].transpose(0, 2, 1) @ inverse3(X)) - R
+    return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))

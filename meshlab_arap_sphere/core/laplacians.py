@@ -1,0 +1,57 @@
+"""Graph and cotangent Laplacians of a triangle mesh (scipy.sparse)."""
+import numpy as np
+import scipy.sparse as sp
+
+
+def unique_edges(F):
+    """Unique undirected edges (k, 2) int64 of the triangles F (m, 3)."""
+    all_edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    return np.unique(np.sort(all_edges, axis=1), axis=0)
+
+
+def uniform_laplacian(F, n):
+    """Graph Laplacian ``D - A`` of the mesh edges.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+    n : int
+        Number of vertices.
+
+    Returns
+    -------
+    (n, n) scipy.sparse.csr_matrix, float64
+    """
+    edges = unique_edges(F)
+    i, j = edges[:, 0], edges[:, 1]
+    ones = np.ones(len(edges))
+    A = sp.coo_matrix((np.r_[ones, ones], (np.r_[i, j], np.r_[j, i])), shape=(n, n)).tocsr()
+    return sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A
+
+
+def cotan_laplacian(V, F):
+    """Cotangent Laplacian (positive semidefinite convention).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Returns
+    -------
+    (n, n) scipy.sparse.csr_matrix, float64
+        ``L_ij = -(cot a_ij + cot b_ij) / 2`` off the diagonal, rows sum to 0;
+        ``u^T L u / 2`` is the Dirichlet energy of the piecewise linear ``u``.
+    """
+    n = len(V)
+    rows, cols, vals = [], [], []
+    for k in range(3):  # three corners per face, vectorised over faces
+        i, j, o = F[:, (k + 1) % 3], F[:, (k + 2) % 3], F[:, k]
+        a, b = V[i] - V[o], V[j] - V[o]
+        cot = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(np.cross(a, b), axis=1), 1e-300)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [-0.5 * cot, -0.5 * cot]
+    W = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n)).tocsr()
+    return (sp.diags(-np.asarray(W.sum(axis=1)).ravel()) + W).tocsr()

@@ -1,0 +1,352 @@
+"""Distortion measures and the bijectivity certificate of a spherical map.
+
+The distortion measures are those of Section 8.1 of the paper (following
+Hormann/Sheffer and Praun/Hoppe): every triangle of the mesh and of the sphere
+map is flattened into its own plane, the 2x2 Jacobian ``J_t`` between the two
+flattenings gives signed singular values ``s1 >= |s2|`` and
+
+    D_area     = sum_t rho_t (s1 s2 + 1 / (s1 s2))
+    D_angle    = sum_t rho_t (s1 / s2 + s2 / s1)
+    D_rigidity = sum_t rho_t ((s1 - 1)^2 + (s2 - 1)^2)
+
+with ``rho_t`` the share of the mesh area in triangle ``t``.  The mesh is
+centred and scaled to a unit bounding box, and the sphere is either rescaled
+to the mesh's total area ('area matched') or divided by the same bounding-box
+size ('raw').  Every convention here (thresholds, sign of flipped faces,
+filtering of non-finite terms) is chosen to agree with the independent checker
+``sphere_eval.py`` that ships with the shared data.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, edge_frames,
+                    face_orientation, flipped_faces)
+
+#: a face is 'collapsed' when its sphere area is under this fraction of its
+#: mesh area (after area matching).
+COLLAPSE_RATIO = 0.01
+
+
+# --------------------------------------------------------------------------
+# per-face geometry
+# --------------------------------------------------------------------------
+def _flatten(edge1, edge2, doubled_area, side=None):
+    """Flatten triangles into their own plane.
+
+    Parameters
+    ----------
+    edge1, edge2 : (m, 3) float64
+    doubled_area : (m,) float64
+    side : (m,) float64 or None
+        +1 / -1 per face; -1 mirrors the flattened triangle (flipped faces).
+
+    Returns
+    -------
+    (m, 2, 2) float64
+        Columns are the two edges in 2D: edge1 = (l1, 0), edge2 = (x2, y2).
+    """
+    length1 = np.linalg.norm(edge1, axis=1)
+    safe_length1 = np.maximum(length1, 1e-300)
+    x2 = np.einsum("ij,ij->i", edge2, edge1) / safe_length1
+    y2 = doubled_area / safe_length1
+    if side is not None:
+        y2 = y2 * side
+    flat = np.zeros((len(edge1), 2, 2))
+    flat[:, 0, 0] = length1
+    flat[:, 0, 1] = x2
+    flat[:, 1, 1] = y2
+    return flat
+
+
+def map_degree(U, F):
+    """Topological degree of the map onto the sphere.
+
+    Parameters
+    ----------
+    U : (n, 3) float64
+        Points are projected radially onto the unit sphere first.
+    F : (m, 3) int64
+
+    Returns
+    -------
+    float
+        Sum of the signed solid angles of the faces / 4 pi (Van Oosterom and
+        Strackee); 1 for a bijective, positively oriented map.
+    """
+    P = U / np.linalg.norm(U, axis=1)[:, None]
+    a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    numerator = np.einsum("ij,ij->i", a, np.cross(b, c))
+    denominator = (1.0 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c)
+                   + np.einsum("ij,ij->i", c, a))
+    return float(np.sum(2.0 * np.arctan2(numerator, denominator)) / (4.0 * np.pi))
+
+
+# --------------------------------------------------------------------------
+# distortion
+# --------------------------------------------------------------------------
+def per_face_singular_values(V, F, U):
+    """Signed singular values of the per-face Jacobian from mesh to map.
+
+    Both triangles are flattened into 2D with their first edge on the x axis;
+    a flipped map face (``face_orientation < 0``) is mirrored so that its
+    Jacobian has negative determinant and ``s2 < 0``.  No rescaling is done
+    here: pass ``V`` and ``U`` in the units to compare.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Mesh vertices.
+    F : (m, 3) int64
+        Triangles.
+    U : (n, 3) float64
+        Sphere map vertices.
+
+    Returns
+    -------
+    s1 : (m,) float64
+        Largest singular value (NaN on degenerate mesh faces).
+    s2 : (m,) float64
+        Smallest singular value times ``sign(det J)`` (NaN on degenerate mesh faces).
+    weights : (m,) float64
+        Share of the total area of the non-degenerate mesh faces (0 on
+        degenerate mesh faces; mesh faces with doubled area
+        ``<= 1e-14 * max`` count as degenerate, like the checker).
+    """
+    e1, e2, _, mesh_area2 = edge_frames(V, F)
+    f1, f2, _, map_area2 = edge_frames(U, F)
+    side = np.sign(face_orientation(U, F))
+    side[side == 0] = 1.0
+    valid = mesh_area2 > SOURCE_DEGENERATE_REL * mesh_area2.max()
+    mesh_flat = _flatten(e1[valid], e2[valid], mesh_area2[valid])
+    map_flat = _flatten(f1[valid], f2[valid], map_area2[valid], side[valid])
+    jacobian = np.einsum("nij,njk->nik", map_flat, np.linalg.inv(mesh_flat))
+    singular = np.linalg.svd(jacobian, compute_uv=False)
+    s1 = np.full(len(F), np.nan)
+    s2 = np.full(len(F), np.nan)
+    s1[valid] = singular[:, 0]
+    s2[valid] = singular[:, 1] * np.sign(np.linalg.det(jacobian))
+    weights = np.zeros(len(F))
+    weights[valid] = mesh_area2[valid] / mesh_area2[valid].sum()
+    return s1, s2, weights
+
+
+def normalised_mesh(V):
+    """Centre ``V`` at its vertex mean and scale to a unit bounding box.
+
+    Returns
+    -------
+    V_unit : (n, 3) float64
+    box_size : float
+        The largest bounding-box side of the input.
+    """
+    centred = V - V.mean(axis=0)
+    box_size = float((centred.max(axis=0) - centred.min(axis=0)).max())
+    return centred / box_size, box_size
+
+
+def _distortion_from_singular_values(s1, s2, weights):
+    valid = weights > 0
+    s1, s2, w = s1[valid], s2[valid], weights[valid]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        area_term = s1 * s2 + 1.0 / (s1 * s2)
+        angle_term = s1 / s2 + s2 / s1
+    rigidity_term = (s1 - 1.0) ** 2 + (s2 - 1.0) ** 2
+    finite = np.isfinite(area_term) & np.isfinite(angle_term)
+    area_ratio = np.abs(s1 * s2)  # map area / mesh area of each face
+    return {
+        "D_area": float(np.sum(w[finite] * area_term[finite])),
+        "D_angle": float(np.sum(w[finite] * angle_term[finite])),
+        "D_rigidity": float(np.sum(w * rigidity_term)),
+        "D_rigidity_worst": float(rigidity_term.max()),
+        "collapse_share": float(np.sum(w[area_ratio < COLLAPSE_RATIO])),
+        "area_ratio_min": float(area_ratio.min()),
+    }
+
+
+def _map_scale(V_unit, F, U, area_matched):
+    """Factor applied to ``U`` before comparing it with the unit-box mesh."""
+    if area_matched:
+        _, _, _, mesh_area2 = edge_frames(V_unit, F)
+        _, _, _, map_area2 = edge_frames(U, F)
+        return float(np.sqrt(mesh_area2.sum() / map_area2.sum()))
+    return None
+
+
+def distortion_metrics(V, F, U, *, area_matched=True):
+    """Section 8.1 distortion of a sphere map, the checker's conventions.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Mesh vertices (any placement and scale).
+    F : (m, 3) int64
+        Triangles.
+    U : (n, 3) float64
+        Sphere map, centred at the origin.
+    area_matched : bool
+        True: ``U`` is rescaled so that its total area equals the mesh's
+        (after the mesh is scaled to a unit bounding box).  False ('raw'):
+        ``U`` is divided by the mesh's bounding-box size, like the mesh.
+
+    Returns
+    -------
+    dict
+        ``D_area``, ``D_angle``, ``D_rigidity``, ``D_rigidity_worst``,
+        ``collapse_share`` (mesh-area share of faces whose map area is under
+        1/100 of their mesh area), ``area_ratio_min`` and ``radius`` (mean
+        vertex radius of the rescaled ``U``).
+    """
+    V_unit, box_size = normalised_mesh(np.asarray(V, float))
+    U = np.asarray(U, float)
+    scale = _map_scale(V_unit, F, U, area_matched)
+    U_scaled = U * scale if area_matched else U / box_size
+    out = _distortion_from_singular_values(*per_face_singular_values(V_unit, F, U_scaled))
+    out["radius"] = float(np.linalg.norm(U_scaled, axis=1).mean())
+    return out
+
+
+def per_face_rigidity(V, F, U):
+    """Rigidity distortion of every face, for colouring (area matched).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+
+    Returns
+    -------
+    (m,) float64
+        ``(s1 - 1)^2 + (s2 - 1)^2`` with ``U`` rescaled to the mesh's area
+        and the mesh in a unit bounding box; NaN on degenerate mesh faces.
+    """
+    V_unit, _ = normalised_mesh(np.asarray(V, float))
+    U = np.asarray(U, float)
+    s1, s2, _ = per_face_singular_values(V_unit, F, U * _map_scale(V_unit, F, U, True))
+    return (s1 - 1.0) ** 2 + (s2 - 1.0) ** 2
+
+
+# --------------------------------------------------------------------------
+# certificate
+# --------------------------------------------------------------------------
+@dataclass
+class Certificate:
+    """Outcome of :func:`certify`.
+
+    Attributes
+    ----------
+    certified : bool
+        The map is a bijection onto an origin-centred sphere (see certify).
+    flipped : int
+        Faces with ``det[u0, u1, u2] < 0``.
+    degenerate : int
+        Faces with doubled area ``<= 1e-12 * max``.
+    degree : float
+        Topological degree (1 for a bijection).
+    radius : float
+        Mean vertex radius.
+    radius_rel_spread : float
+        ``(max |u| - min |u|) / mean |u|``.
+    reasons : list of str
+        One sentence per failed condition, with the measured value.
+    """
+
+    certified: bool
+    flipped: int
+    degenerate: int
+    degree: float
+    radius: float
+    radius_rel_spread: float
+    reasons: list = field(default_factory=list)
+
+    def as_dict(self):
+        """Plain dict (JSON serialisable) of the fields."""
+        return asdict(self)
+
+
+def _sphere_fit_centre(U):
+    """Least-squares centre of the sphere through the points ``U`` (n, 3)."""
+    design = np.c_[2.0 * U, np.ones(len(U))]
+    solution, *_ = np.linalg.lstsq(design, np.einsum("ij,ij->i", U, U), rcond=None)
+    return solution[:3]
+
+
+def certify(U, F, *, radius_tol=1e-9):
+    """Check that ``U`` is a bijective, positively oriented sphere map.
+
+    Parameters
+    ----------
+    U : (n, 3) float64
+        Sphere map.
+    F : (m, 3) int64
+        Triangles, outward oriented on the mesh.
+    radius_tol : float
+        Largest allowed ``max_i | |u_i| - r_mean | / r_mean``.
+
+    Returns
+    -------
+    Certificate
+        ``certified`` iff no flipped face, no degenerate face,
+        ``|degree - 1| < 1e-6`` and all vertices lie on the sphere of the mean
+        radius centred at the origin (within ``radius_tol``, relative).
+    """
+    U = np.asarray(U, float)
+    reasons = []
+    if not np.all(np.isfinite(U)):
+        bad = int(np.sum(~np.all(np.isfinite(U), axis=1)))
+        return Certificate(False, -1, -1, float("nan"), float("nan"), float("nan"),
+                           [f"{bad} vertices have non-finite coordinates"])
+    radii = np.linalg.norm(U, axis=1)
+    radius = float(radii.mean())
+    if radius <= 0:
+        return Certificate(False, -1, -1, float("nan"), radius, float("nan"),
+                           ["all vertices are at the origin"])
+    spread = float((radii.max() - radii.min()) / radius)
+    worst_deviation = float(np.abs(radii - radius).max() / radius)
+    flipped = int(np.sum(flipped_faces(U, F)))
+    degenerate = int(np.sum(degenerate_faces(U, F)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        degree = map_degree(U, F)
+    if flipped:
+        reasons.append(f"{flipped} of {len(F)} faces are flipped (det[u0,u1,u2] < 0)")
+    if degenerate:
+        reasons.append(f"{degenerate} of {len(F)} faces are degenerate "
+                       f"(doubled area <= {DEGENERATE_REL:g} x the largest)")
+    if not (abs(degree - 1.0) < 1e-6):
+        reasons.append(f"map degree is {degree:.9g}, not 1")
+    if not (worst_deviation <= radius_tol):
+        centre = _sphere_fit_centre(U)
+        reasons.append(
+            f"vertex radii deviate from the mean radius {radius:.9g} by up to "
+            f"{worst_deviation:.3g} (relative), above {radius_tol:g}; best-fit sphere "
+            f"centre is ({centre[0]:.3g}, {centre[1]:.3g}, {centre[2]:.3g})")
+    return Certificate(not reasons, flipped, degenerate, float(degree), radius, spread, reasons)
+
+
+def map_report(V, F, U, certificate=None):
+    """Certificate fields, area-matched distortion and a 'raw' sub-dict.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+    certificate : Certificate, optional
+        ``certify(U, F)`` if already computed.
+
+    Returns
+    -------
+    dict
+        Keys of :class:`Certificate`, the area-matched keys of
+        :func:`distortion_metrics` (``radius`` is the area-matched radius),
+        ``radius_mean`` (radius of ``U`` as given) and ``raw`` (distortion with
+        ``U`` scaled like the mesh).
+    """
+    report = (certify(U, F) if certificate is None else certificate).as_dict()
+    report["radius_mean"] = report.pop("radius")
+    report.update(distortion_metrics(V, F, U, area_matched=True))
+    report["raw"] = distortion_metrics(V, F, U, area_matched=False)
+    return report

@@ -1,0 +1,402 @@
+"""The arrays-first entry point, ``parametrize(V, F) -> SphereMap``, and its stages.
+
+Chain: validation -> start (initial map, or coarse-to-fine) -> ARAP sphere
+solver + flip repair -> polish on the paper's measures -> certification.
+Each stage is a function of its own (:func:`start_stage`,
+:func:`solve_stage`, :func:`polish_stage`, :func:`certify_stage`) that a
+test can call.  Cleaning (pymeshlab) is not done here: it belongs to the file
+pipeline (:mod:`meshlab_arap_sphere.apps.pipeline`), which hands clean arrays
+to this function.
+"""
+import dataclasses
+import time
+import warnings
+from typing import Optional
+
+import numpy as np
+
+from ..errors import CertificationError
+from ..options import MappingOptions
+from .arap import ArapSphereSolver
+from .metrics import certify, map_report
+from .polish import polish_map
+from .repair import repair_flips
+from .start import initial_method, start_map, start_stage
+from .validation import orient_outward, validate_mesh
+
+
+@dataclasses.dataclass
+class SphereMap:
+    """A certified spherical parametrization.
+
+    Attributes
+    ----------
+    U : (n, 3) float64
+        Sphere positions, centred at the origin, radius ``radius``.
+    F : (m, 3) int64
+        Faces of the map: the input's, reversed if the input was inward.
+    radius : float
+        Sphere radius in the input's units (1.0 with ``unit_sphere``).
+    optimal_radius : float
+        The radius minimising the ARAP energy (paper Sec. 6.2) of the final
+        map, input units.
+    metrics : dict
+        Distortion measures (paper Sec. 8.1, mesh scaled to a unit bounding
+        box, sphere area matched to the mesh) and the certificate fields.
+    certificate : dict
+    history : dict
+        ``energy`` (paper energy per iteration), ``total_energy``, ``radius``,
+        ``polish`` (the polish objective per polish iteration).
+    iterations : int
+    init : dict
+        Which initial map was requested and used, and why it fell back.
+    repair : dict
+    polish : dict
+        Iterations, objective before/after, why it stopped; ``None`` when off.
+    reoriented : bool
+        Whether the input faces were reversed (inward-facing input).
+    timings : dict
+        Seconds per stage.
+    warnings : list of str
+        "Works but suspicious" findings (also issued as Python warnings).
+    mesh_facts : dict
+        What validation measured (Euler characteristic, genus, signed volume, ...).
+    options : MappingOptions
+        The options the map was made with.
+    """
+
+    U: np.ndarray
+    F: np.ndarray
+    radius: float
+    optimal_radius: float
+    metrics: dict
+    certificate: dict
+    history: dict
+    iterations: int
+    init: dict
+    repair: dict
+    reoriented: bool
+    timings: dict
+    warnings: list = dataclasses.field(default_factory=list)
+    mesh_facts: dict = dataclasses.field(default_factory=dict)
+    polish: Optional[dict] = None
+    options: Optional[MappingOptions] = None
+
+
+@dataclasses.dataclass
+class LoopOutcome:
+    """What :func:`solve_stage` hands on: the solver, its result, the loop's certified map.
+
+    Attributes
+    ----------
+    solver : ArapSphereSolver
+        Holds the factorization the polish reuses.
+    result : ArapResult
+        Histories merged over every run of the loop.
+    U : (n, 3) float64
+        The loop's map after flip repair (bijective).
+    repair : dict
+        What flip repair did.
+    init : dict
+        The start's info (updated if the solver refused the start).
+    """
+
+    solver: ArapSphereSolver
+    result: object
+    U: np.ndarray
+    repair: dict
+    init: dict
+
+
+def _noop(_message):
+    pass
+
+
+def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_values):
+    """Map a closed genus-0 triangle mesh onto a sphere as rigidly as possible.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int
+        Triangles; one closed, manifold, consistently oriented genus-0 surface.
+        Inward orientation is accepted and reversed (see ``SphereMap.F``).
+    options : MappingOptions, optional
+        Every mapping option (:class:`~meshlab_arap_sphere.options.MappingOptions`
+        holds their defaults, limits and help); keywords replace single
+        fields (``parametrize(V, F, polish=False)``):
+
+        * ``init``: initial map ('auto', 'conformal', 'tutte', 'harmonic');
+          any map with a flipped face falls back to 'tutte'.
+        * ``mode``: 'certified' (the paper's local/global loop with a
+          vanishing barrier and a flip-free line search) or 'paper' (the
+          plain loop, then flip repair; if local repair fails, the certified
+          loop is run).
+        * ``max_iterations``, ``tolerance`` (relative energy change at which
+          a stage stops), ``unit_sphere`` (radius 1 instead of the optimal
+          radius), ``similarity`` (ASAP weight; 0 is the paper's energy).
+        * ``hierarchy``: coarse-to-fine start (:func:`start_stage`).
+        * ``polish``, ``polish_angle_weight``, ``polish_area_weight``
+          (:func:`polish_stage`).
+    log : callable(str), optional
+        Progress messages.
+    assume_valid : bool
+        Skip validation (only the outward re-orientation is done): for callers
+        that just validated the mesh, such as the file pipeline after
+        :func:`~meshlab_arap_sphere.mesh.cleaning.clean_mesh`.
+
+    Returns
+    -------
+    SphereMap
+
+    Raises
+    ------
+    ValueError
+        An unknown option or a value outside its limits.
+    InvalidMeshError
+        The mesh is not a closed manifold genus-0 triangle mesh (message
+        states the measured fact).
+    CertificationError
+        No certified map could be produced.
+    """
+    options = MappingOptions.merged(options, **option_values)
+    log = log or _noop
+    t = time.perf_counter()
+    if assume_valid:
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        F, reoriented = orient_outward(V, np.ascontiguousarray(F, dtype=np.int64))
+        facts = None
+    else:
+        V, F, facts, reoriented = validate_mesh(V, F)
+    timings = {"validate": time.perf_counter() - t}
+    if reoriented:
+        log("input faces point inward: reversed their orientation")
+
+    U0, init_info, initial = start_stage(V, F, options, log, timings)
+    loop = solve_stage(V, F, U0, init_info, options, log, timings, initial)
+    found = _large_triangle_warning(V, F, loop.solver.r0)
+    for message in found:
+        warnings.warn(message, stacklevel=2)
+    polished = polish_stage(V, F, loop, options, log, timings)
+    sphere = certify_stage(V, F, loop, polished, options, timings)
+    sphere.reoriented = bool(reoriented)
+    sphere.warnings = found
+    sphere.mesh_facts = facts.as_dict() if facts is not None else {}
+    return sphere
+
+
+# --------------------------------------------------------------------------
+# stage 2: the ARAP loop and flip repair
+
+
+def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, initial=None):
+    """The ARAP loop from ``U0`` (paper Sec. 5-6), then flip repair (Sec. 7.3).
+
+    In 'paper' mode the loop can fold faces; they are repaired locally and
+    the certified loop continues from the repaired map (the harmonic re-solve
+    squeezes the repaired region), or, if repair fails, the certified loop
+    starts again from ``U0``.
+
+    Parameters
+    ----------
+    V : (n, 3) float64; F : (m, 3) int64
+    U0 : (n, 3) float64
+        Bijective start (:func:`start_stage`).
+    init_info : dict
+        The start's info.
+    options : MappingOptions
+    log : callable(str)
+    timings : dict, optional
+        Receives ``arap`` and ``repair`` seconds.
+    initial : (U, info), optional
+        The initial map to use if the solver refuses a hierarchy's start.
+
+    Returns
+    -------
+    LoopOutcome
+    """
+    timings = {} if timings is None else timings
+    loop_options = dict(max_iterations=options.max_iterations, tolerance=options.tolerance,
+                        similarity=options.similarity)
+    t = time.perf_counter()
+    solver = ArapSphereSolver(V, F)
+    if "hierarchy" in init_info and not solver.is_bijective_start(U0):
+        # never expected (the hierarchy checks its result the same way);
+        # kept so that a start the solver refuses can only cost time
+        U0, fine_info = initial if initial is not None else start_map(V, F, initial_method(options))
+        init_info = dict(init_info, hierarchy_fallback="the carried map has a face the solver "
+                         "counts as flipped; started from the initial map",
+                         used=fine_info["used"], fallback_reason=fine_info.get("fallback_reason"))
+
+    def progress(it, _U, paper, total, radius):
+        if it % 25 == 0:
+            log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
+
+    result = solver.run(U0, mode=options.mode, callback=progress, **loop_options)
+    timings["arap"] = time.perf_counter() - t
+    log(f"ARAP ({options.mode}): {result.iterations} iterations, radius {result.radius:.6g} "
+        f"({timings['arap']:.2f} s)")
+
+    t = time.perf_counter()
+    U, repair_info = repair_flips(F, result.U)
+    repair_info["fallback"] = None
+    if repair_info["flipped_after"] > 0:
+        log(f"flip repair left {repair_info['flipped_after']} flipped faces: "
+            "re-running the certified solver from the initial map")
+        solver = ArapSphereSolver(V, F)
+        result = solver.run(U0, mode="certified", callback=progress, **loop_options)
+        U = result.U
+        repair_info["fallback"] = "certified solver"
+    elif repair_info["flipped_before"]:
+        log(f"flip repair: {repair_info['flipped_before']} flipped faces fixed "
+            f"({repair_info['freed_vertices']} vertices re-solved); polishing with the "
+            "certified loop")
+        # The harmonic re-solve squeezes the repaired region (ears, fins); the
+        # certified loop, started from this now bijective map, restores it
+        # without folding anything again.
+        history = result
+        result = solver.run(U, mode="certified", callback=progress, **loop_options)
+        U = result.U
+        repair_info["polish_iterations"] = int(result.iterations)
+        result.energy = history.energy + result.energy
+        result.total_energy = history.total_energy + result.total_energy
+        result.radius_history = history.radius_history + result.radius_history
+        result.iterations += history.iterations
+    timings["repair"] = time.perf_counter() - t
+    return LoopOutcome(solver=solver, result=result, U=U, repair=repair_info, init=init_info)
+
+
+# --------------------------------------------------------------------------
+# stage 3: the polish
+
+
+@dataclasses.dataclass
+class PolishOutcome:
+    """What :func:`polish_stage` hands to the certificate.
+
+    Attributes
+    ----------
+    U : (n, 3) float64
+        The polished map (the loop's when the polish is off or did nothing).
+    info : dict or None
+        Iterations, objective before/after, stop reason; None when off.
+    history : list of float
+        The polish objective per iteration.
+    optimal_radius : float
+        The paper's optimal radius (Sec. 6.2) of ``U``, input units.
+    """
+
+    U: np.ndarray
+    info: Optional[dict]
+    history: list
+    optimal_radius: float
+
+
+def polish_stage(V, F, loop, options, log=_noop, timings=None):
+    """Lower D_rigidity + w_angle D_angle + w_area D_area from the loop's certified map.
+
+    Through certified maps only (:func:`~meshlab_arap_sphere.core.polish.polish_map`),
+    preconditioned with the loop's factorization.  ``options.polish`` False:
+    the loop's own map.
+
+    Returns
+    -------
+    PolishOutcome
+    """
+    timings = {} if timings is None else timings
+    outcome = PolishOutcome(U=loop.U, info=None, history=[],
+                            optimal_radius=float(loop.result.radius))
+    if not options.polish:
+        return outcome
+    t = time.perf_counter()
+    solver = loop.solver
+    U_start = loop.U * (solver.radius / np.linalg.norm(loop.U, axis=1)[:, None])
+    polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(),
+                          angle_weight=options.polish_angle_weight,
+                          area_weight=options.polish_area_weight, log=log)
+    outcome.info = {"iterations": polished.iterations, "converged": polished.converged,
+                    "stop_reason": polished.stop_reason,
+                    "angle_weight": float(options.polish_angle_weight),
+                    "area_weight": float(options.polish_area_weight),
+                    "objective_before": polished.objective[0] if polished.objective else None,
+                    "objective_after": polished.objective[-1] if polished.objective else None,
+                    "used": bool(polished.iterations)}
+    if polished.iterations:
+        outcome.U = polished.U
+        outcome.history = polished.objective
+        outcome.optimal_radius = float(solver.optimal_radius(polished.U))
+    timings["polish"] = time.perf_counter() - t
+    return outcome
+
+
+# --------------------------------------------------------------------------
+# stage 4: the certificate
+
+
+def certify_stage(V, F, loop, polished, options, timings=None):
+    """Scale the final map to its radius, certify it and measure it.
+
+    The polished map is certified; if it fails (not expected: every polish
+    step keeps each face oriented and non-degenerate) the loop's certified
+    map is used instead.
+
+    Returns
+    -------
+    SphereMap
+
+    Raises
+    ------
+    CertificationError
+        Neither map is certified.
+    """
+    timings = {} if timings is None else timings
+    t = time.perf_counter()
+    polish_info, history_polish = polished.info, polished.history
+    optimal_radius = polished.optimal_radius
+    radius = 1.0 if options.unit_sphere else optimal_radius
+    U = polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None])
+    certificate = certify(U, F)
+    if not certificate.certified and polish_info is not None and polish_info["used"]:
+        polish_info.update(used=False, stop_reason="the polished map failed certification: "
+                           + "; ".join(certificate.reasons))
+        history_polish = []
+        optimal_radius = float(loop.result.radius)
+        radius = 1.0 if options.unit_sphere else optimal_radius
+        U = loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None])
+        certificate = certify(U, F)
+    metrics = map_report(V, F, U, certificate)
+    timings["certify"] = time.perf_counter() - t
+    if not certificate.certified:
+        raise CertificationError("the map could not be certified: " + "; ".join(certificate.reasons))
+    result = loop.result
+    return SphereMap(
+        U=U, F=F, radius=radius, optimal_radius=optimal_radius, metrics=metrics,
+        certificate=certificate.as_dict(),
+        history={"energy": list(map(float, result.energy)),
+                 "total_energy": list(map(float, result.total_energy)),
+                 "radius": list(map(float, result.radius_history)),
+                 "polish": list(map(float, history_polish))},
+        iterations=int(result.iterations), init=loop.init, repair=loop.repair,
+        reoriented=False, timings=timings, polish=polish_info, options=options)
+
+
+def _large_triangle_warning(V, F, r0, share_limit=0.05):
+    """A warning when much of the surface is in triangles too large for the sphere.
+
+    A triangle whose circumradius exceeds r0 / 2 cannot lie flat on the
+    sphere with little distortion (the paper's isometric placement needs
+    circumradius <= r); such meshes (long flat triangles on CAD ends) map with
+    high distortion and should be remeshed first.
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    lengths = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
+               * np.linalg.norm(a - c, axis=1))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    large = lengths / (4.0 * area) > 0.5 * r0
+    share = float(area[large].sum() / area.sum())
+    if share <= share_limit:
+        return []
+    return [f"{int(large.sum())} triangles ({100 * share:.0f}% of the area) have a circumradius "
+            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere, expect "
+            "high distortion; remesh the input finer for a better map"]

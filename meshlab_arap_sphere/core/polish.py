@@ -1,0 +1,373 @@
+"""Polish a certified sphere map on the paper's own distortion measures.
+
+The local/global loop (:mod:`.arap`) minimises the paper's energy on
+tetrahedra (Eq. 4) at the radius of its own radius step.  The paper judges
+maps with different numbers (Sec. 8.1, :mod:`.metrics`): every triangle and
+its image are flattened, and the area-weighted terms of the 2x2 Jacobian's
+singular values are summed, with the sphere scaled to the mesh's area.  The
+loop's fixed point is not the minimiser of those measures: on bimba a
+direct descent of D_rigidity from it goes from 0.515 to 0.475.
+
+This stage minimises, over maps on the sphere,
+
+    P(U) = D_rigidity(U) + w_angle D_angle(U) + w_area D_area*(U)
+
+all three area matched, starting from a certified map and never leaving the
+set of certified maps.  D_area* is D_area with each face's image area
+measured along its centroid direction, (n_t . c_t / |c_t|) / 2 (equal to the
+area for the small faces of a fine map, and zero when the face stands on a
+great circle, where it is about to turn over): with D_angle (which grows as
+``1 / area`` for a squeezed face) it is the barrier that keeps every face
+positively oriented and non-degenerate, and it stops fingers and ears from
+being squeezed to buy angle (``collapse_share``).  Default weights
+(measured on the ten shared clean meshes, README "Polish"): w_angle = 0.3
+lowers D_angle where the loop leaves it high at a small rigidity cost,
+w_area = 0.02 leaves D_rigidity nearly untouched and keeps collapse_share at
+zero where w_area = 0.001 let hand_closed squeeze 5 % of its area.
+
+The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
+then radial projection) whose initial inverse Hessian is the inverse of the
+ARAP matrix K of Eq. 10, the Gauss-Newton Hessian of the same rigidity
+energy (the loop's factorization, see
+:meth:`~meshlab_arap_sphere.arap.ArapSphereSolver.preconditioner_solve`).
+The line search rejects every trial with a flipped or degenerate face, so P
+decreases monotonically through certified maps.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..options import MappingOptions
+from . import kernels
+from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
+from .metrics import normalised_mesh
+
+#: weights of D_angle and of the area barrier D_area* (MappingOptions; docs/results.md "Polish")
+DEFAULT_ANGLE_WEIGHT = MappingOptions().polish_angle_weight
+DEFAULT_AREA_WEIGHT = MappingOptions().polish_area_weight
+#: cap on polish iterations; good starts converge in 10-250, but where the loop
+#: stalls far from the optimum the polish finishes its job (hand_closed
+#: decimated to 4000 vertices: the loop leaves D_rigidity 2.13, 400 polish
+#: iterations 0.84, convergence after 795 iterations 0.543)
+DEFAULT_POLISH_ITERATIONS = 2000
+#: the polish stops when P fell by less than this (relative) in 10 iterations
+DEFAULT_POLISH_TOLERANCE = 1e-6
+_WINDOW = 10
+_MEMORY = 10
+_BACKTRACKS = 40
+
+
+class PolishObjective:
+    """The polish objective P and its gradient on the unit sphere.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Mesh vertices (any placement and scale: the mesh is scaled to a unit
+        bounding box like the measures).
+    F : (m, 3) int64
+        Triangles, outward oriented.
+    angle_weight, area_weight : float
+        w_angle and w_area of the module docstring.
+    use_kernels : bool
+        Use the compiled kernels when numba is installed (the numpy path
+        gives the same results to rounding; tested).
+    """
+
+    def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
+                 use_kernels=True):
+        self.use_kernels = bool(use_kernels and kernels.HAVE_NUMBA)
+        V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.n, self.m = len(V_unit), len(self.F)
+        self.angle_weight = float(angle_weight)
+        self.area_weight = float(area_weight)
+        a, b, c = (V_unit[self.F[:, k]] for k in range(3))
+        e1, e2 = b - a, c - a
+        doubled = np.linalg.norm(np.cross(e1, e2), axis=1)
+        # Flattened reference triangle X_t = [[l1, x2], [0, y2]] (columns =
+        # edges), the measures' convention; faces the measures ignore get
+        # weight 0 (their orientation is still enforced).
+        used = doubled > SOURCE_DEGENERATE_REL * doubled.max()
+        l1 = np.linalg.norm(e1, axis=1)
+        x2 = np.einsum("ij,ij->i", e2, e1) / np.where(l1 > 0, l1, 1.0)
+        y2 = doubled / np.where(l1 > 0, l1, 1.0)
+        safe = np.where(used, 1.0, 0.0)
+        l1s, y2s = np.where(used, l1, 1.0), np.where(used, y2, 1.0)
+        # G_t = X_t^{-1} = [[1/l1, -x2/(l1 y2)], [0, 1/y2]]
+        self._g00, self._g01, self._g11 = 1.0 / l1s, -x2 * safe / (l1s * y2s), 1.0 / y2s
+        self.reference_area = np.where(used, 0.5 * doubled, 1.0)
+        self.total_area = float(0.5 * doubled.sum())
+        self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
+        self._scatter = None            # numpy path only, built on first use
+
+    def feasible(self, U):
+        """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
+        return self._evaluate(U, gradient=False)[0] < np.inf
+
+    def __call__(self, U, gradient=True):
+        """P(U) and its gradient.
+
+        Parameters
+        ----------
+        U : (n, 3) float64
+            Unit vectors.
+        gradient : bool
+
+        Returns
+        -------
+        value : float
+            ``inf`` when a face is flipped or degenerate.
+        grad : (n, 3) float64 or None
+            Gradient in the tangent planes of the unit sphere.
+        """
+        return self._evaluate(U, gradient)
+
+    def measures(self, U):
+        """The terms of P at ``U`` (unit sphere): a dict.
+
+        ``D_rigidity``, ``D_angle`` (as :func:`~meshlab_arap_sphere.metrics.distortion_metrics`
+        computes them), ``D_area_toward`` (D_area*) and ``objective`` (P).
+
+        Raises
+        ------
+        ValueError
+            A face of ``U`` is flipped or degenerate (P is infinite there).
+        """
+        parts = self._evaluate(U, gradient=False, parts=True)
+        if not isinstance(parts, dict):
+            raise ValueError("the map has a flipped or degenerate face: its polish terms are infinite")
+        return parts
+
+    def _evaluate(self, U, gradient, parts=False):
+        F = self.F
+        if self.use_kernels:
+            U = np.ascontiguousarray(U, dtype=np.float64)
+            doubled, toward, frob = kernels.polish_faces(U, F, self._g00, self._g01, self._g11).T
+        else:
+            u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
+            e1, e2 = u1 - u0, u2 - u0
+            normal = np.cross(e1, e2)
+            doubled = np.linalg.norm(normal, axis=1)
+            centroid = u0 + u1 + u2
+            centroid_norm = np.linalg.norm(centroid, axis=1)
+            toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
+            # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
+            j0 = e1 * self._g00[:, None]
+            j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
+            frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
+        largest = doubled.max() if len(doubled) else 0.0
+        if not (np.all(toward > 0) and np.all(doubled > POLISH_AREA_MARGIN * DEGENERATE_REL * largest)):
+            return np.inf, None
+        if self.use_kernels:
+            total_image = 0.5 * doubled.sum()
+            scale = np.sqrt(self.total_area / total_image)
+            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = kernels.polish_terms(
+                np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
+                np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
+                self.angle_weight, self.area_weight)
+            if parts:
+                return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
+                        "objective": value}
+            if not gradient:
+                return value, None
+            k_area += 0.5 * d_scale * (-0.5 * scale / total_image)
+            grad = kernels.polish_gradient(U, F, self._g00, self._g01, self._g11,
+                                           d_frob, k_area, k_tow)
+            grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
+            return value, grad
+        image_area = 0.5 * doubled
+        total_image = image_area.sum()
+        scale = np.sqrt(self.total_area / total_image)          # area matching
+        det = image_area / self.reference_area                   # s1 s2 before scaling
+        det_toward = 0.5 * toward / self.reference_area
+        sum_sv = np.sqrt(frob + 2.0 * det)                       # s1 + s2 before scaling
+        s2_ = scale * scale
+        rigidity = s2_ * frob - 2.0 * scale * sum_sv + 2.0       # (c s1 - 1)^2 + (c s2 - 1)^2
+        angle = frob / det                                       # s1/s2 + s2/s1
+        area_c = s2_ * det_toward
+        area = area_c + 1.0 / area_c
+        w = self.weights
+        value = float(np.dot(w, rigidity + self.angle_weight * angle + self.area_weight * area))
+        if parts:
+            return {"D_rigidity": float(np.dot(w, rigidity)), "D_angle": float(np.dot(w, angle)),
+                    "D_area_toward": float(np.dot(w, area)), "objective": value}
+        if not gradient:
+            return value, None
+        wa, wr = self.angle_weight, self.area_weight
+        # partial derivatives per face
+        d_frob = w * (s2_ - scale / sum_sv + wa / det)
+        d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2)
+        d_toward_area = w * wr * (s2_ - 1.0 / (s2_ * det_toward ** 2))   # d/d(det_toward)
+        d_scale = float(np.dot(w, 2.0 * scale * frob - 2.0 * sum_sv
+                               + wr * (2.0 * scale * det_toward - 2.0 / (scale ** 3 * det_toward))))
+        d_total_image = d_scale * (-0.5 * scale / total_image)
+        k_area = (d_det / self.reference_area + d_total_image) * 0.5
+        k_tow = d_toward_area * 0.5 / self.reference_area
+        grad = self._numpy_gradient(e1, e2, j0, j1, normal, doubled, centroid,
+                                    centroid_norm, toward, d_frob, k_area, k_tow)
+        # the objective is scale invariant in U: its gradient is tangent
+        # already; the projection removes rounding
+        grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
+        return value, grad
+
+    def _numpy_gradient(self, e1, e2, j0, j1, normal, doubled, centroid, centroid_norm,
+                        toward, d_frob, k_area, k_tow):
+        # frob = |j0|^2 + |j1|^2 with j0 = e1 g00, j1 = e1 g01 + e2 g11
+        g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
+        g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
+        # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2
+        n_hat = normal / doubled[:, None]
+        k_area, k_tow = k_area[:, None], k_tow[:, None]
+        g_e1 += k_area * np.cross(e2, n_hat)
+        g_e2 += k_area * np.cross(n_hat, e1)
+        # toward = n . c^: d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|
+        c_hat = centroid / centroid_norm[:, None]
+        g_e1 += k_tow * np.cross(e2, c_hat)
+        g_e2 += k_tow * np.cross(c_hat, e1)
+        g_c = k_tow * (normal - c_hat * toward[:, None]) / centroid_norm[:, None]
+        corners = np.empty((self.m, 3, 3))
+        corners[:, 0] = g_c - g_e1 - g_e2
+        corners[:, 1] = g_c + g_e1
+        corners[:, 2] = g_c + g_e2
+        if self._scatter is None:       # corner gradients -> vertices, one sparse product
+            self._scatter = sp.csr_matrix(
+                (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
+                shape=(self.n, 3 * self.m))
+        return self._scatter @ corners.reshape(-1, 3)
+
+
+@dataclass
+class PolishResult:
+    """Outcome of :func:`polish_map`.
+
+    U : (n, 3) float64 -- the polished map on the sphere of the start's radius.
+    iterations : int
+    objective : list of float -- P per iteration (index 0: the start).
+    converged : bool -- the relative decrease test was met.
+    seconds : float
+    """
+
+    U: np.ndarray
+    iterations: int
+    objective: list = field(default_factory=list)
+    converged: bool = False
+    seconds: float = 0.0
+    stop_reason: str = ""
+
+
+def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
+               area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
+               tolerance=DEFAULT_POLISH_TOLERANCE, log=None):
+    """Lower P (module docstring) from a certified map, through certified maps only.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+        Outward oriented.
+    U0 : (n, 3) float64
+        Certified start (vertices on a sphere centred at the origin).
+    solve : callable((n, 3) float64) -> (n, 3) float64
+        Applies K^{-1} for an ARAP matrix K (Eq. 10; any radius, unit or
+        proxy weights): the preconditioner.
+        ``ArapSphereSolver.preconditioner_solve()``.
+    angle_weight, area_weight : float
+    max_iterations : int
+    tolerance : float
+        Stop when P fell by less than ``tolerance * P`` in the last 10 iterations.
+    log : callable(str), optional
+
+    Returns
+    -------
+    PolishResult
+        ``U`` has the start's radius.  If the start is not feasible (a face
+        flipped or degenerate) it is returned unchanged with 0 iterations.
+    """
+    t_start = time.perf_counter()
+    U0 = np.asarray(U0, dtype=np.float64)
+    radius = float(np.linalg.norm(U0, axis=1).mean())
+    objective = PolishObjective(V, F, angle_weight, area_weight)
+    U = U0 / np.linalg.norm(U0, axis=1)[:, None]
+    value, grad = objective(U)
+    if not np.isfinite(value):
+        return PolishResult(U=U0.copy(), iterations=0, objective=[], converged=False,
+                            seconds=time.perf_counter() - t_start,
+                            stop_reason="start has a flipped or degenerate face")
+    edge = U[objective.F[:, 1]] - U[objective.F[:, 0]]
+    step_cap = 2.0 * float(np.linalg.norm(edge, axis=1).mean())   # per-vertex move per trial
+
+    def precondition(Q):                        # K^{-1}, projected to the current tangent planes
+        Z = solve(Q)
+        return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
+
+    S, Y = [], []
+    history = [value]
+    converged, reason, it = False, "iteration cap", 0
+    while it < max_iterations:
+        direction = _lbfgs_direction(grad, S, Y, precondition)
+        slope = np.vdot(grad, direction)
+        if not slope < 0:                      # lost descent: restart from K^{-1}
+            S, Y = [], []
+            direction = -precondition(grad)
+            slope = np.vdot(grad, direction)
+        biggest = float(np.abs(direction).max())
+        t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
+        found = _armijo(objective, U, direction, value, slope, t)
+        if found is None:
+            reason = "line search found no decrease"
+            break
+        trial, new_value, new_grad = found
+        s, y = trial - U, new_grad - grad
+        if np.vdot(s, y) > 1e-10 * np.sqrt(np.vdot(s, s) * np.vdot(y, y)):
+            S.append(s)
+            Y.append(y)
+            if len(S) > _MEMORY:
+                S.pop(0)
+                Y.pop(0)
+        U, value, grad = trial, new_value, new_grad
+        it += 1
+        history.append(value)
+        if len(history) > _WINDOW and history[-_WINDOW - 1] - value < tolerance * abs(value):
+            converged, reason = True, "converged"
+            break
+    if log is not None:
+        log(f"polish: {it} iterations, objective {history[0]:.6g} -> {history[-1]:.6g} ({reason})")
+    return PolishResult(U=radius * U, iterations=it, objective=[float(v) for v in history],
+                        converged=converged, seconds=time.perf_counter() - t_start,
+                        stop_reason=reason)
+
+
+def _lbfgs_direction(grad, S, Y, precondition):
+    """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected)."""
+    q = grad.copy()
+    alphas = []
+    for s, y in zip(reversed(S), reversed(Y)):
+        a = np.vdot(s, q) / np.vdot(y, s)
+        alphas.append(a)
+        q -= a * y
+    z = precondition(q)
+    if S:
+        Ky = precondition(Y[-1])
+        z *= np.vdot(S[-1], Y[-1]) / np.vdot(Y[-1], Ky)
+    for (s, y), a in zip(zip(S, Y), reversed(alphas)):
+        b = np.vdot(y, z) / np.vdot(y, s)
+        z += (a - b) * s
+    return -z
+
+
+def _armijo(objective, U, direction, value, slope, t):
+    """Backtracking on the sphere: (trial, value, gradient) of the first sufficient
+    decrease (infeasible trials have value inf), or None after _BACKTRACKS halvings."""
+    for _ in range(_BACKTRACKS):
+        trial = U + t * direction
+        trial /= np.linalg.norm(trial, axis=1)[:, None]
+        new_value, new_grad = objective(trial)
+        if new_value <= value + 1e-4 * t * slope:
+            return trial, new_value, new_grad
+        t *= 0.5
+    return None

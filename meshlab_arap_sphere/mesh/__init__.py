@@ -1,0 +1,2 @@
+"""Meshes as files: reading and writing with pymeshlab (all-or-nothing outputs), cleaning,
+texture files, the Hausdorff distance."""

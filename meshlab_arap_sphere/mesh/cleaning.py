@@ -1,0 +1,444 @@
+"""Turn a dirty triangle mesh into a valid closed genus-0 mesh, or refuse.
+
+:func:`clean_mesh` leaves a mesh that already passes
+:func:`~.validation.check_mesh` untouched (apart from an outward
+re-orientation).  Otherwise it runs a chain of numpy steps and pymeshlab
+filters, records each step that changed the mesh, and checks the result
+again.  It refuses, with a typed error, what cleaning cannot fix honestly:
+non-zero genus, two or more large components, and holes too large to fill.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import (
+    CleaningError,
+    EmptyMeshError,
+    FaceIndexError,
+    GenusError,
+    InvalidMeshError,
+    NonFiniteVertexError,
+    NotTriangulatedError,
+    OpenBoundaryError,
+)
+from ..options import CleaningOptions
+from ..core.validation import (
+    _coerce_faces,
+    _coerce_vertices,
+    _edge_table,
+    boundary_loops,
+    check_mesh,
+    face_areas,
+    face_components,
+    orient_outward,
+    vertex_fan_counts,
+)
+
+__all__ = ["CleaningReport", "clean_mesh"]
+
+
+@dataclass
+class CleaningReport:
+    """What :func:`clean_mesh` did.
+
+    ``steps`` holds one dict per step that changed the mesh:
+    ``{"step": name, "detail": one line, "count": int}``.
+    """
+
+    changed: bool = False
+    steps: list = field(default_factory=list)
+    vertices_before: int = 0
+    vertices_after: int = 0
+    faces_before: int = 0
+    faces_after: int = 0
+    #: what the final validation measured (MeshFacts.as_dict(), outward orientation)
+    facts: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """JSON-serialisable dict of the report."""
+        return dataclasses.asdict(self)
+
+    def add(self, step: str, detail: str, count: int) -> None:
+        self.steps.append({"step": step, "detail": detail, "count": int(count)})
+        self.changed = True
+
+
+# --------------------------------------------------------------------------
+# numpy steps
+# --------------------------------------------------------------------------
+
+def _remove_unreferenced(V, F):
+    """Drop vertices no face uses, keeping the order of the others.
+
+    Returns V2 (k, 3) float64, F2 (m, 3) int64, n_removed int.
+    """
+    used = np.zeros(len(V), dtype=bool)
+    used[F.reshape(-1)] = True
+    if used.all():
+        return V, F, 0
+    new_index = np.cumsum(used) - 1
+    return V[used], new_index[F], int((~used).sum())
+
+
+def _collapsed_faces(F):
+    """(m,) bool: faces that repeat a vertex index."""
+    return (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+
+
+def _duplicate_faces(F):
+    """(m,) bool: faces using the same three vertices as an earlier face (either orientation)."""
+    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    duplicate = np.ones(len(F), dtype=bool)
+    duplicate[first] = False
+    return duplicate
+
+
+def _nonmanifold_vertex_mask(F, n_vertices):
+    """(n,) bool: vertices with more than one fan or on an edge with more than two faces."""
+    bad = vertex_fan_counts(F, n_vertices) > 1
+    edges, _, valence = _edge_table(F, n_vertices)
+    bad[edges[valence > 2].reshape(-1)] = True
+    return bad
+
+
+def _merge_coincident_vertices(V, F):
+    """Merge vertices with identical coordinates wherever that keeps the mesh manifold.
+
+    Merges every group of exactly coincident vertices into its first member,
+    then reverts (un-merges) every group whose merged vertex became
+    non-manifold (more than one fan, or on an edge with > 2 faces) and was not
+    already, until no merge creates such a vertex.  This is how cow.off's
+    coincident pair 621/2761 stays apart.
+
+    Returns
+    -------
+    F2 : (m', 3) int64 faces (collapsed faces dropped); vertices are not renumbered.
+    n_merged : int, number of vertices mapped onto another one.
+    n_reverted_groups : int
+    n_collapsed : int, faces dropped because they lost a corner.
+    """
+    n = len(V)
+    identity = np.arange(n)
+    _, first_index, group = np.unique(V, axis=0, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    representative = first_index[group]
+    if np.array_equal(representative, identity):
+        return F, 0, 0, 0
+    grouped = np.bincount(group)[group] > 1
+    already_bad = _nonmanifold_vertex_mask(F, n)
+    allowed = grouped.copy()
+    n_reverted = 0
+    for _ in range(20):
+        target = np.where(allowed, representative, identity)
+        merged = target[F]
+        merged = merged[~_collapsed_faces(merged)]
+        newly_bad = _nonmanifold_vertex_mask(merged, n) & ~already_bad & allowed
+        if not newly_bad.any():
+            break
+        revert_groups = np.unique(group[newly_bad])
+        n_reverted += len(revert_groups)
+        allowed &= ~np.isin(group, revert_groups)
+    else:  # pragma: no cover - defensive: give up merging
+        target, allowed = identity, np.zeros(n, bool)
+    merged = target[F]
+    collapsed = _collapsed_faces(merged)
+    return merged[~collapsed], int(np.count_nonzero(target != identity)), n_reverted, int(collapsed.sum())
+
+
+def _fill_triangular_holes(F, n_vertices):
+    """Close every 3-edge hole with one face oriented like its neighbours.
+
+    Returns F2 (m + k, 3) int64 and k.
+    """
+    boundary, sizes, hole_of_edge = boundary_loops(F, n_vertices)
+    if len(boundary) == 0:
+        return F, 0
+    per_hole = np.bincount(hole_of_edge)
+    triangular = np.flatnonzero(per_hole == 3)
+    if len(triangular) == 0:
+        return F, 0
+    selected = np.isin(hole_of_edge, triangular)
+    order = np.argsort(hole_of_edge[selected], kind="stable")
+    edges = boundary[selected][order].reshape(-1, 3, 2)      # (k, 3 edges, tail/head)
+    a, b = edges[:, 0, 0], edges[:, 0, 1]
+    tails = edges[:, :, 0]
+    c = np.where((tails[:, 1] != a) & (tails[:, 1] != b), tails[:, 1], tails[:, 2])
+    new_faces = np.stack([a, c, b], axis=1)                  # reverses the boundary direction
+    return np.vstack([F, new_faces]), len(new_faces)
+
+
+def _count_flipped(F_old, F_new):
+    """Number of faces whose orientation differs (same faces in the same order)."""
+    if F_old.shape != F_new.shape:
+        return -1
+    same = np.zeros(len(F_old), dtype=bool)
+    for shift in range(3):  # three cyclic rotations, vectorised over faces
+        same |= np.all(np.roll(F_old, shift, axis=1) == F_new, axis=1)
+    return int((~same).sum())
+
+
+# --------------------------------------------------------------------------
+# pymeshlab steps
+# --------------------------------------------------------------------------
+
+def _pymeshlab_filter(V, F, filter_name, **params):
+    """Apply one pymeshlab filter to (V, F) and return the new arrays.
+
+    V : (n, 3) float64; F : (m, 3) int64.
+
+    Returns
+    -------
+    V2 : (n', 3) float64; F2 : (m', 3) int64.
+    """
+    import pymeshlab
+
+    from .io import reset_after_failure, short_error
+
+    ms = pymeshlab.MeshSet()
+    try:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F), "cleaning")
+        getattr(ms, filter_name)(**params)
+        mesh = ms.current_mesh()
+        mesh.compact()
+        V2 = np.array(mesh.vertex_matrix(), dtype=np.float64, order="C")
+        F2 = np.array(mesh.face_matrix(), dtype=np.int64, order="C")
+    except Exception as exc:
+        reset_after_failure(ms)
+        raise CleaningError(f"pymeshlab {filter_name} failed: {short_error(exc)}") from None
+    finally:
+        ms.clear()
+    return V2, F2
+
+
+# --------------------------------------------------------------------------
+# the chain
+# --------------------------------------------------------------------------
+
+def _refuse_unfixable(V, F, error):
+    """Re-raise errors cleaning must not try to hide."""
+    if isinstance(error, (EmptyMeshError, NotTriangulatedError, GenusError)):
+        raise error
+    if isinstance(error, NonFiniteVertexError):
+        used = np.zeros(len(V), dtype=bool)
+        used[F.reshape(-1)] = True
+        if (~np.all(np.isfinite(V), axis=1) & used).any():
+            raise error
+    if isinstance(error, FaceIndexError) and ((F < 0) | (F >= len(V))).any():
+        raise error
+
+
+def clean_mesh(V, F, options=None):
+    """Clean a triangle mesh into a closed, connected, manifold genus-0 mesh.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 vertex positions.
+    F : (m, 3) int64 triangle faces.
+    options : CleaningOptions, optional
+        How far cleaning may go (:class:`~meshlab_arap_sphere.options.CleaningOptions`):
+        ``max_hole_edges`` (holes with more boundary edges are not filled),
+        ``debris_fraction`` (a component with less than this fraction of the
+        faces *and* of the area is debris and removed; every other component
+        is large) and ``max_hole_perimeter_ratio`` (holes whose boundary is
+        longer than this times the square root of the surface area are not
+        filled either: a missing cap is not a scanning hole; reject_open_cap
+        has 2.3, stanford-bunny's largest hole 0.48).
+
+    Returns
+    -------
+    V2 : (n', 3) float64; F2 : (m', 3) int64, outward oriented.
+    report : CleaningReport
+
+    Raises
+    ------
+    GenusError
+        Genus is not 0 (before or after cleaning).
+    OpenBoundaryError
+        A hole is too large to fill.
+    CleaningError
+        Two or more large components, or the cleaned mesh still fails
+        :func:`~.validation.check_mesh` (message ``after cleaning: ...``).
+    EmptyMeshError, NotTriangulatedError, NonFiniteVertexError, FaceIndexError
+        Input defects cleaning does not guess around.
+    """
+    options = CleaningOptions() if options is None else options
+    V = _coerce_vertices(V)
+    F = _coerce_faces(F)
+    report = CleaningReport(vertices_before=len(V), faces_before=len(F),
+                            vertices_after=len(V), faces_after=len(F))
+    try:
+        facts = check_mesh(V, F)
+    except InvalidMeshError as error:
+        _refuse_unfixable(V, F, error)
+        original_error = error
+    else:
+        F_out, flipped = orient_outward(V, F)
+        if flipped:
+            report.add("reorient", f"signed volume was negative: flipped all {len(F)} faces", len(F))
+        report.facts = _outward_facts(facts, flipped)
+        return V, F_out, report
+
+    V, F = _drop_unused_and_duplicates(V, F, report)
+    if len(F):
+        V, F = _pymeshlab_step(V, F, report, "remove_null_faces", "removed zero-area faces",
+                               "meshing_remove_null_faces")
+        V, F = _remove_unreferenced_step(V, F, report, "left without faces")
+    if len(F) == 0:
+        raise CleaningError(f"after cleaning: no faces are left (before cleaning: {original_error})")
+    V, F = _repair_and_close_holes(V, F, options, report)
+    V, F = _reorient_step(V, F, report)
+    V, F = _remove_unreferenced_step(V, F, report, "left without faces")
+    return _checked_result(V, F, report, original_error)
+
+
+def _remove_unreferenced_step(V, F, report, why="used by no face"):
+    V, F, removed = _remove_unreferenced(V, F)
+    if removed:
+        report.add("remove_unreferenced_vertices", f"removed {removed} vertices {why}", removed)
+    return V, F
+
+
+def _drop_unused_and_duplicates(V, F, report):
+    """Unreferenced vertices, exactly coincident vertices, collapsed and duplicate faces."""
+    V, F = _remove_unreferenced_step(V, F, report)
+    F, n_merged, n_reverted, n_collapsed = _merge_coincident_vertices(V, F)
+    if n_merged:
+        detail = f"merged {n_merged} vertices with identical coordinates"
+        if n_reverted:
+            detail += f"; kept {n_reverted} coincident groups apart because merging made them non-manifold"
+        report.add("merge_duplicate_vertices", detail, n_merged)
+        V, F, _ = _remove_unreferenced(V, F)
+    if n_collapsed:
+        report.add("remove_collapsed_faces", f"removed {n_collapsed} faces that lost a corner in the merge",
+                   n_collapsed)
+    collapsed = _collapsed_faces(F)
+    if collapsed.any():
+        F = F[~collapsed]
+        report.add("remove_collapsed_faces", f"removed {int(collapsed.sum())} faces repeating a vertex index",
+                   int(collapsed.sum()))
+    duplicate = _duplicate_faces(F)
+    if duplicate.any():
+        F = F[~duplicate]
+        report.add("remove_duplicate_faces", f"removed {int(duplicate.sum())} faces using the same 3 vertices "
+                   "as another face", int(duplicate.sum()))
+    return V, F
+
+
+def _pymeshlab_step(V, F, report, step, what, filter_name, **params):
+    """One pymeshlab filter on (V, F), recorded in ``report`` when it changed the counts."""
+    n_v, n_f = len(V), len(F)
+    V, F = _pymeshlab_filter(V, F, filter_name, **params)
+    if (len(V), len(F)) != (n_v, n_f):
+        report.add(step, f"{what}: vertices {n_v} -> {len(V)}, faces {n_f} -> {len(F)}",
+                   abs(len(F) - n_f) or abs(len(V) - n_v))
+    return V, F
+
+
+def _reorient_step(V, F, report):
+    F_before = F
+    V, F = _pymeshlab_filter(V, F, "meshing_re_orient_faces_coherently")
+    n_flipped = _count_flipped(F_before, F)
+    if n_flipped:
+        report.add("reorient", f"made orientation coherent: flipped {n_flipped} faces", n_flipped)
+    return V, F
+
+
+def _repair_and_close_holes(V, F, options, report):
+    """Non-manifold repairs, debris removal and hole closing, up to three rounds."""
+    max_hole_edges = options.max_hole_edges
+    for _ in range(3):
+        V, F = _pymeshlab_step(V, F, report, "repair_non_manifold_edges",
+                               "removed faces on edges shared by more than 2 faces",
+                               "meshing_repair_non_manifold_edges", method="Remove Faces")
+        V, F = _pymeshlab_step(V, F, report, "split_non_manifold_vertices",
+                               "split vertices whose faces form several fans",
+                               "meshing_repair_non_manifold_vertices", vertdispratio=0.0)
+        V, F, _ = _remove_unreferenced(V, F)
+        V, F = _remove_debris(V, F, options.debris_fraction, report)
+        boundary, hole_sizes, hole_of_edge = boundary_loops(F, len(V))
+        if len(hole_sizes) == 0:
+            break
+        _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges,
+                            options.max_hole_perimeter_ratio)
+        V, F = _reorient_step(V, F, report)
+        n_faces = len(F)
+        V, F = _pymeshlab_step(V, F, report, "close_holes",
+                               f"closed holes of up to {max_hole_edges} edges ({len(hole_sizes)} "
+                               f"holes, {len(boundary)} boundary edges)", "meshing_close_holes",
+                               maxholesize=int(max_hole_edges), selected=False,
+                               newfaceselected=False, selfintersection=True, refinehole=False)
+        F, n_new = _fill_triangular_holes(F, len(V))
+        if n_new:
+            report.add("close_holes", f"closed {n_new} leftover 3-edge holes with one face each", n_new)
+        if len(F) == n_faces:
+            break
+    return V, F
+
+
+def _checked_result(V, F, report, original_error):
+    """Validate the cleaned mesh, orient it outward and finish the report."""
+    try:
+        facts = check_mesh(V, F)
+    except GenusError as error:
+        raise GenusError(f"after cleaning: {error}") from None
+    except InvalidMeshError as error:
+        raise CleaningError(f"after cleaning: {error} (before cleaning: {original_error})") from None
+    F, flipped = orient_outward(V, F)
+    if flipped:
+        report.add("reorient", f"signed volume was negative: flipped all {len(F)} faces", len(F))
+    report.facts = _outward_facts(facts, flipped)
+    report.vertices_after, report.faces_after = len(V), len(F)
+    return V, np.ascontiguousarray(F, dtype=np.int64), report
+
+
+def _outward_facts(facts, flipped):
+    """The validation facts as a dict, for the outward-oriented result."""
+    out = facts.as_dict()
+    if flipped:
+        out["signed_volume"] = -out["signed_volume"]
+    return out
+
+
+def _remove_debris(V, F, debris_fraction, report):
+    """Remove small components; refuse when two or more components are large."""
+    n_components, labels = face_components(F, len(V))
+    if n_components <= 1:
+        return V, F
+    face_share = np.bincount(labels) / len(F)
+    areas = face_areas(V, F)
+    total_area = areas.sum()
+    area_share = np.bincount(labels, weights=areas) / total_area if total_area > 0 else face_share
+    large = (face_share >= debris_fraction) | (area_share >= debris_fraction)
+    if large.sum() != 1:
+        order = np.argsort(-face_share)
+        sizes = ", ".join(f"{int(round(face_share[i] * len(F)))}" for i in order[:5])
+        raise CleaningError(
+            f"{n_components} connected components (sizes {sizes}{', ...' if n_components > 5 else ''} faces), "
+            f"{int(large.sum())} of them large (at least {debris_fraction:.0%} of the faces or area): "
+            "refusing to choose one")
+    keep = large[labels]
+    n_removed = int(n_components - 1)
+    V, F, _ = _remove_unreferenced(V, F[keep])
+    report.add("remove_debris", f"removed {n_removed} small components ({int((~keep).sum())} faces)",
+               n_removed)
+    return V, F
+
+
+def _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges, max_hole_perimeter_ratio):
+    """Raise OpenBoundaryError for a hole too large to fill."""
+    edge_counts = np.bincount(hole_of_edge)
+    lengths = np.linalg.norm(V[boundary[:, 0]] - V[boundary[:, 1]], axis=1)
+    perimeters = np.bincount(hole_of_edge, weights=lengths)
+    ratio = perimeters / np.sqrt(max(face_areas(V, F).sum(), np.finfo(float).tiny))
+    too_many = edge_counts > max_hole_edges
+    too_long = ratio > max_hole_perimeter_ratio
+    if too_many.any() or too_long.any():
+        h = int(np.argmax(np.where(too_many | too_long, edge_counts, -1)))
+        raise OpenBoundaryError(
+            f"mesh is not closed: a hole of {int(edge_counts[h])} edges (boundary length "
+            f"{perimeters[h]:.3g} = {ratio[h]:.2f} x sqrt(surface area)) is too large to fill "
+            f"(limits: {max_hole_edges} edges, {max_hole_perimeter_ratio:g} x sqrt(area)); "
+            f"{len(edge_counts)} holes, {len(boundary)} boundary edges")

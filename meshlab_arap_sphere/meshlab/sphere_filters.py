@@ -1,0 +1,243 @@
+"""Our seven filters (``verb_target_method`` like pymeshlab's), registered in :data:`.filters.FILTERS`.
+
+``meshing_clean_for_spherical_parametrization``
+    The cleaning stage on the current layer (replaced by the cleaned mesh).
+``compute_spherical_initial_map``
+    Tutte / conformal / harmonic initial map, stored on the current layer.
+``compute_spherical_parametrization_arap``
+    ARAP on the current layer's stored initial map.
+``apply_spherical_flip_repair``
+    Local repair of flipped faces of the current layer's sphere map.
+``apply_spherical_measure_polish``
+    Lower the paper's distortion measures of the current layer's certified
+    sphere map, through certified maps only (:mod:`meshlab_arap_sphere.core.polish`).
+``generate_spherical_parametrization_arap``
+    The whole chain; adds a new layer holding the certified sphere.
+``generate_resampled_icosphere_through_sphere``
+    Icosphere pulled back onto the current mesh through its certified sphere
+    (the ``sphere_position`` attribute, or the current layer being the sphere
+    layer; else a map is computed first); adds a new layer, returns sizes and
+    the two-sided Hausdorff RMS/max as fractions of the bbox diagonal.
+
+Every function takes the MeshSet first and the resolved parameters as keywords.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pymeshlab
+
+from ..core.arap import ArapSphereSolver
+from ..core.initial import DEFAULT_METHOD, METHODS, initial_map
+from ..core.metrics import certify, distortion_metrics, per_face_rigidity
+from ..core.parametrize import parametrize
+from ..core.polish import polish_map
+from ..core.repair import repair_flips
+from ..core.resample import icosphere_level_for, resample_through_sphere
+from ..core.uv import sphere_wedge_uv
+from ..core.validation import validate_mesh
+from ..errors import CertificationError, FilterScriptError
+from ..mesh.cleaning import clean_mesh
+from ..mesh.hausdorff import hausdorff_report
+from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, CleaningOptions, MappingOptions
+from .filters import Param, option_params, register
+from .layers import (INITIAL_MAP_ATTRIBUTE, SPHERE_ATTRIBUTE, current_arrays, replace_current,
+                     set_point_attribute, sphere_of_current, stored_map)
+
+_LOOP = ("mode", "max_iterations", "tolerance", "similarity")
+_POLISH_WEIGHTS = ("polish_angle_weight", "polish_area_weight")
+_RADIUS = Param("radius", "length", pymeshlab.PureValue(0.0),
+                "sphere radius; 0 = the ARAP-optimal radius; PercentageValue: 100% = bbox diagonal")
+
+
+def _hierarchy_levels_param():
+    """The ``hierarchy`` option as the int the plugin has always taken (0 auto, 1 off, N levels)."""
+    spec = next(s for s in MappingOptions.specs() if s.name == "hierarchy")
+    return Param("hierarchy_levels", "int", 0 if spec.default == "auto" else 1,
+                 spec.help + " (0 = auto, 1 = off, N >= 2 = levels)", minimum=0)
+
+
+def _hierarchy_setting(levels):
+    return "auto" if levels == 0 else int(levels)
+
+
+@register("meshing_clean_for_spherical_parametrization",
+          "repair the current mesh into one closed, manifold, genus-0 surface (replaces the layer)",
+          option_params(CleaningOptions))
+def _clean(ms, **cleaning):
+    V, F = current_arrays(ms)
+    V2, F2, report = clean_mesh(V, F, CleaningOptions(**cleaning))
+    if report.changed:
+        replace_current(ms, V2, F2)
+    return {"changed": bool(report.changed), "steps": len(report.steps),
+            "vertices_before": int(report.vertices_before), "vertices_after": int(len(V2)),
+            "faces_before": int(report.faces_before), "faces_after": int(len(F2))}
+
+
+@register("compute_spherical_initial_map",
+          f"flip-free initial sphere map, stored as vertex attribute {INITIAL_MAP_ATTRIBUTE!r}",
+          [Param("method", "enum", DEFAULT_METHOD,
+                 "initial map (a map with flips falls back to tutte)", choices=METHODS)])
+def _initial(ms, method):
+    V, F = current_arrays(ms)
+    V, F2, _facts, reoriented = validate_mesh(V, F)
+    U0, info = initial_map(V, F2, method)
+    if reoriented:
+        replace_current(ms, V, F2)
+    set_point_attribute(ms, INITIAL_MAP_ATTRIBUTE, U0)
+    return {"method": info["used"], "reoriented": bool(reoriented),
+            "fallback": info.get("fallback_reason") or ""}
+
+
+@register("compute_spherical_parametrization_arap",
+          f"ARAP sphere map from the stored initial map, stored as vertex attribute {SPHERE_ATTRIBUTE!r}",
+          option_params(MappingOptions, _LOOP))
+def _arap(ms, mode, max_iterations, tolerance, similarity):
+    V, F, U0 = stored_map(ms, INITIAL_MAP_ATTRIBUTE, "compute_spherical_parametrization_arap",
+                          "compute_spherical_initial_map")
+    result = ArapSphereSolver(V, F).run(U0, mode=mode, max_iterations=max_iterations,
+                                        tolerance=tolerance, similarity=similarity)
+    set_point_attribute(ms, SPHERE_ATTRIBUTE, result.U)
+    cert = certify(result.U, F)
+    return {"iterations": int(result.iterations), "radius": float(result.radius),
+            "energy": float(result.energy[-1]), "flipped": int(cert.flipped),
+            "certified": bool(cert.certified)}
+
+
+@register("apply_spherical_flip_repair",
+          f"re-solve the neighbourhoods of flipped faces of the {SPHERE_ATTRIBUTE!r} map in place")
+def _repair(ms):
+    V, F, U = stored_map(ms, SPHERE_ATTRIBUTE, "apply_spherical_flip_repair",
+                         "compute_spherical_parametrization_arap")
+    U, info = repair_flips(F, U)
+    set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
+    return {"flipped_before": int(info["flipped_before"]), "flipped_after": int(info["flipped_after"]),
+            "certified": bool(certify(U, F).certified)}
+
+
+@register("apply_spherical_measure_polish",
+          f"lower D_rigidity + w D_angle + w' D_area of the certified {SPHERE_ATTRIBUTE!r} map "
+          "in place, through certified maps only",
+          option_params(MappingOptions, _POLISH_WEIGHTS))
+def _polish(ms, polish_angle_weight, polish_area_weight):
+    V, F, U = stored_map(ms, SPHERE_ATTRIBUTE, "apply_spherical_measure_polish",
+                         "compute_spherical_parametrization_arap")
+    before = certify(U, F)
+    if not before.certified:
+        raise FilterScriptError("apply_spherical_measure_polish: the stored map is not certified ("
+                                + "; ".join(before.reasons) + "); run apply_spherical_flip_repair first")
+    radius = float(np.linalg.norm(U, axis=1).mean())
+    solver = ArapSphereSolver(V, F, radius=radius)
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve(),
+                        angle_weight=polish_angle_weight, area_weight=polish_area_weight)
+    if result.iterations and certify(result.U, F).certified:
+        U = result.U
+    set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
+    after = distortion_metrics(V, F, U)
+    return {"iterations": int(result.iterations), "stop_reason": result.stop_reason,
+            "D_rigidity": float(after["D_rigidity"]), "D_angle": float(after["D_angle"]),
+            "certified": bool(certify(U, F).certified)}
+
+
+def _generate_params():
+    params = []
+    for param in option_params(MappingOptions):
+        if param.name == "hierarchy":
+            params.append(_hierarchy_levels_param())
+            continue
+        params.append(param)
+        if param.name == "similarity":
+            params += [_RADIUS,
+                       Param("texcoords", "bool", True,
+                             "add per-wedge longitude/latitude texture coordinates to both layers"),
+                       Param("layer_name", "str", "",
+                             "label of the new layer (default: '<source label>_sphere')")]
+    return params
+
+
+@register("generate_spherical_parametrization_arap",
+          "certified ARAP sphere map of the current mesh as a NEW layer (same faces); "
+          "the source layer gains the sphere positions, face quality = rigidity distortion",
+          _generate_params())
+def _generate(ms, radius, texcoords, layer_name, hierarchy_levels, **mapping):
+    V, F = current_arrays(ms)
+    label = ms.current_mesh().label()
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    sphere = parametrize(V, F, hierarchy=_hierarchy_setting(hierarchy_levels), **mapping)
+    U, F_map = sphere.U, sphere.F
+    target = _scale_for(diag, radius)
+    if target is not None:
+        if not target > 0:
+            raise FilterScriptError(f"generate_spherical_parametrization_arap: radius {target!r} is not > 0")
+        U = U * (target / sphere.radius)
+    out_radius = float(np.linalg.norm(U, axis=1).mean())
+    certificate = certify(U, F_map)
+    if not certificate.certified:   # scaling cannot break it; checked so a layer is never uncertified
+        raise CertificationError("the scaled map could not be certified: " + "; ".join(certificate.reasons))
+    quality = np.nan_to_num(per_face_rigidity(V, F_map, U), nan=0.0)
+    extra = {"f_scalar_array": quality}
+    if texcoords:
+        extra["w_tex_coords_matrix"] = sphere_wedge_uv(U, F_map).reshape(-1, 2)
+    source = replace_current(ms, V, F_map, **extra)
+    source.add_vertex_custom_point_attribute(np.ascontiguousarray(U), SPHERE_ATTRIBUTE)
+    sphere_mesh = pymeshlab.Mesh(vertex_matrix=U, face_matrix=F_map, **extra)
+    pymeshlab.MeshSet.add_mesh(ms, sphere_mesh, layer_name or f"{label}_sphere")
+    ms._last_sphere = {"sphere_id": ms.current_mesh_id(), "source_id": source.id()}
+    return _summary(sphere, out_radius) | {"source_layer": int(source.id()),
+                                           "sphere_layer": int(ms.current_mesh_id())}
+
+
+def _scale_for(ms_mesh_bbox_diag, radius_param):
+    """Target radius from a length parameter (0 = keep the optimal radius)."""
+    value = radius_param.value()
+    if value == 0:
+        return None
+    if isinstance(radius_param, pymeshlab.PercentageValue):
+        return value / 100.0 * ms_mesh_bbox_diag
+    return value
+
+
+def _summary(sphere, radius):
+    metrics = {k: float(v) for k, v in sphere.metrics.items()
+               if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}
+    return {
+        "certified": bool(sphere.certificate["certified"]),
+        "flipped": int(sphere.certificate["flipped"]),
+        "degree": float(sphere.certificate["degree"]),
+        "radius": float(radius),
+        "optimal_radius": float(sphere.optimal_radius),
+        "iterations": int(sphere.iterations),
+        "init": sphere.init.get("used"),
+        "reoriented": bool(sphere.reoriented),
+        **{f"metric_{k}": v for k, v in metrics.items()
+           if k not in ("flipped", "degenerate", "degree", "radius_rel_spread")},
+    }
+
+
+@register("generate_resampled_icosphere_through_sphere",
+          "remesh the current mesh onto icosphere connectivity through its certified sphere map "
+          "(its own, or computed first) as a NEW layer: closed, manifold, genus 0",
+          [Param("level", "int", ICOSPHERE_DEFAULT_LEVEL,
+                 "icosphere level: 10*4^level+2 vertices (6: 40962)", minimum=0,
+                 maximum=ICOSPHERE_MAX_LEVEL),
+           Param("vertices", "int", 0,
+                 "if > 0: the smallest level with at least this many vertices (overrides level)",
+                 minimum=0),
+           Param("layer_name", "str", "", "label of the new layer (default: '<label>_remeshed')")])
+def _remesh(ms, level, vertices, layer_name):
+    found = sphere_of_current(ms)
+    if found is None:
+        V, F = current_arrays(ms)
+        sphere = parametrize(V, F, polish=False)   # even sampling: see apps.remesh.remesh_file
+        V, F, U, where, label = V, sphere.F, sphere.U, "computed", ms.current_mesh().label()
+    else:
+        V, F, U, where, label = found
+    if vertices > 0:
+        level = icosphere_level_for(vertices)
+    V_new, F_new, info = resample_through_sphere(V, F, U, level, return_info=True)
+    hd = hausdorff_report(V, F, V_new, F_new)
+    pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=V_new, face_matrix=F_new),
+                               layer_name or f"{label}_remeshed")
+    return {"level": int(level), "vertices": int(len(V_new)), "faces": int(len(F_new)),
+            "hausdorff_rms": float(hd["rms_rel"]), "hausdorff_max": float(hd["max_rel"]),
+            "sphere": where, "located_by_fallback": int(info["fallback"]),
+            "remeshed_layer": int(ms.current_mesh_id())}

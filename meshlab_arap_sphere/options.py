@@ -1,0 +1,208 @@
+"""Every mapping and cleaning option with its default, range and help: the one source.
+
+:class:`MappingOptions` (the chain of :func:`~meshlab_arap_sphere.parametrize`)
+and :class:`CleaningOptions` (the cleaning of the file pipeline and of the
+plugin's cleaning filter) are frozen dataclasses whose fields carry their
+help and limits as metadata.  The API, the plugin's filter parameters
+(``print_filter_parameter_list``), the command line flags (``--help``) and
+batch all derive from :func:`option_specs` of these two classes, so a default
+or a limit is written once, here.
+
+Standard library only: the command line imports this module before numpy.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+#: initial maps a user can ask for ('auto': the package picks, see parametrize)
+INIT_METHODS = ("auto", "conformal", "tutte", "harmonic")
+#: 'certified': the flip-free loop; 'paper': the paper's plain loop, then flip repair
+MODES = ("certified", "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionSpec:
+    """One option: name, kind, default, one-line help and limits.
+
+    ``kind`` is 'bool', 'int', 'float', 'enum' (``choices``), 'str' or
+    'levels' ('auto', 'off' or an int >= ``minimum``).  ``min_open`` /
+    ``max_open`` make the bounds exclusive.  ``cli`` / ``plugin`` say whether
+    the command line and the pymeshlab filters expose it.
+    """
+
+    name: str
+    kind: str
+    default: object
+    help: str
+    choices: tuple = ()
+    minimum: float | None = None
+    maximum: float | None = None
+    min_open: bool = False
+    max_open: bool = False
+    metavar: str | None = None
+    cli: bool = True
+    plugin: bool = True
+
+    @property
+    def flag(self):
+        """The command line flag, e.g. ``--max-iterations``."""
+        return "--" + self.name.replace("_", "-")
+
+    def range_text(self):
+        """The limits in words, e.g. 'in [0, 1)', '> 0', '>= 1' ('' when unbounded)."""
+        low, high = self.minimum, self.maximum
+        if low is not None and high is not None:
+            return (f"in {'(' if self.min_open else '['}{low:g}, {high:g}"
+                    f"{')' if self.max_open else ']'}")
+        if low is not None:
+            return f"{'>' if self.min_open else '>='} {low:g}"
+        if high is not None:
+            return f"{'<' if self.max_open else '<='} {high:g}"
+        return ""
+
+    def check(self, value):
+        """``value`` in canonical form; ValueError (naming the option and the limit) if bad."""
+        def bad(what):
+            return ValueError(f"{self.name} must be {what}, got {value!r}")
+
+        if self.kind == "bool":
+            if value not in (True, False):
+                raise bad("True or False")
+            return bool(value)
+        if self.kind in ("enum", "str"):
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise bad("one of " + ", ".join(self.choices) if self.choices else "a string")
+            return value
+        if self.kind == "levels":
+            return self._check_levels(value, bad)
+        if isinstance(value, bool):
+            raise bad("a number")
+        try:
+            number = int(value) if self.kind == "int" else float(value)
+        except (TypeError, ValueError):
+            raise bad("an integer" if self.kind == "int" else "a number") from None
+        if self.kind == "int" and number != value:
+            raise bad("an integer")
+        if not math.isfinite(number) or not self._within(number):
+            raise bad(("finite and " if self.kind == "float" else "") + (self.range_text() or "finite"))
+        return number
+
+    def _within(self, number):
+        low, high = self.minimum, self.maximum
+        if low is not None and (number <= low if self.min_open else number < low):
+            return False
+        return not (high is not None and (number >= high if self.max_open else number > high))
+
+    def _check_levels(self, value, bad):
+        words = "'auto', 'off' or a number of levels " + self.range_text()
+        if isinstance(value, str) and value.strip().lower() in ("auto", "off"):
+            return value.strip().lower()
+        if isinstance(value, bool):
+            raise bad(words)
+        try:
+            levels = int(str(value).strip())
+        except ValueError:
+            raise bad(words) from None
+        if not self._within(levels):
+            raise bad(words)
+        return levels
+
+
+def option(default, help, **limits):
+    """A dataclass field whose metadata describes the option (see :class:`OptionSpec`)."""
+    kind = limits.pop("kind", None) or {bool: "bool", int: "int", float: "float",
+                                        str: "enum" if "choices" in limits else "str"}[type(default)]
+    return dataclasses.field(default=default, metadata=dict(limits, kind=kind, help=help))
+
+
+def option_specs(options_class):
+    """The :class:`OptionSpec` of every field of ``options_class``, in declaration order."""
+    return tuple(OptionSpec(name=f.name, default=f.default, **f.metadata)
+                 for f in dataclasses.fields(options_class))
+
+
+class _Options:
+    """Shared behaviour: every value is checked on construction."""
+
+    @classmethod
+    def specs(cls):
+        """The :class:`OptionSpec` of every field (see :func:`option_specs`)."""
+        return option_specs(cls)
+
+    def __post_init__(self):
+        for spec in option_specs(type(self)):
+            object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
+
+    @classmethod
+    def merged(cls, options=None, **values):
+        """``options`` (or the defaults) with ``values`` replacing some fields.
+
+        Raises
+        ------
+        ValueError
+            An unknown name or a value outside its limits.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown option {unknown[0]!r}; options are {', '.join(sorted(names))}")
+        base = cls() if options is None else options
+        return dataclasses.replace(base, **values) if values else base
+
+    def as_dict(self):
+        """Plain dict of the fields (JSON serialisable)."""
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class MappingOptions(_Options):
+    """How a mesh is mapped: start, solver, polish (see :func:`~meshlab_arap_sphere.parametrize`)."""
+
+    init: str = option(
+        "auto", "initial map; a map with flipped faces falls back to tutte", choices=INIT_METHODS)
+    mode: str = option(
+        "certified", "certified: the flip-free loop; paper: the paper's plain loop, then flip repair",
+        choices=MODES)
+    max_iterations: int = option(
+        300, "maximum ARAP local/global iterations", minimum=1, metavar="N")
+    tolerance: float = option(
+        1e-4, "relative energy change at which an ARAP stage stops", minimum=0.0, metavar="T")
+    similarity: float = option(
+        0.0, "weight of the as-similar-as-possible term blended into the energy "
+        "(0: the paper's energy; about 0.5 lowers the angle distortion)",
+        minimum=0.0, maximum=1.0, max_open=True, metavar="BETA")
+    unit_sphere: bool = option(
+        False, "map onto the unit sphere instead of the sphere of optimal radius", plugin=False)
+    hierarchy: object = option(
+        "auto", "coarse-to-fine start: map a decimated copy first and carry the map up; auto: "
+        "2 levels for 5k to 200k vertices when the initial map crushes >= 2% of the area",
+        kind="levels", minimum=1, metavar="auto|off|LEVELS")
+    polish: bool = option(
+        True, "finish by lowering D_rigidity + w_angle D_angle + w_area D_area (the paper's "
+        "measures) through certified maps only; off: the ARAP loop's own map")
+    polish_angle_weight: float = option(
+        0.3, "weight w_angle of D_angle in the polish", minimum=0.0, metavar="W")
+    polish_area_weight: float = option(
+        0.02, "weight w_area of D_area in the polish, its barrier against squeezed faces",
+        minimum=0.0, min_open=True, metavar="W")
+
+
+@dataclasses.dataclass(frozen=True)
+class CleaningOptions(_Options):
+    """How far cleaning may go to make a dirty mesh closed and genus 0."""
+
+    max_hole_edges: int = option(
+        100, "holes with more boundary edges are not filled (the mesh is refused)", minimum=0,
+        metavar="N", cli=False)
+    debris_fraction: float = option(
+        0.01, "components under this share of the faces and of the area are removed",
+        minimum=0.0, maximum=1.0, cli=False)
+    max_hole_perimeter_ratio: float = option(
+        1.0, "holes longer than this x sqrt(surface area) are not filled (the mesh is refused)",
+        minimum=0.0, cli=False)
+
+#: icosphere level of ``arap-sphere remesh`` and the remesh filter (40962 vertices)
+ICOSPHERE_DEFAULT_LEVEL = 6
+#: largest icosphere level accepted (10 * 4**9 + 2 = 2.6 M vertices)
+ICOSPHERE_MAX_LEVEL = 9

@@ -1,0 +1,22 @@
+"""The MeshLab filter-script presets shipped in ``meshlab_arap_sphere/filters/`` (package data).
+
+Standard library only: the command line names them in its help.
+"""
+import os
+
+#: preset file names, usable wherever a script is taken
+PRESETS = ("sphere_full_chain.mlx", "sphere_raw_scan.mlx", "clean_only.mlx")
+PRESET_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "filters")
+
+
+def preset_path(name):
+    """Absolute path of a preset shipped with the package (e.g. 'sphere_raw_scan.mlx')."""
+    return os.path.join(PRESET_DIR, name)
+
+
+def resolve_script(script):
+    """``script`` itself, or the shipped preset when it is a bare preset name and no such file exists."""
+    if not os.path.exists(script) and os.path.dirname(script) == "" \
+            and os.path.exists(preset_path(script)):
+        return preset_path(script)
+    return script
