@@ -177,7 +177,7 @@ class MappingOptions(_Options):
     hierarchy: object = option(
         "auto", "coarse-to-fine start: map a decimated copy first and carry the map up; auto: "
         "2 levels for 5k to 200k vertices when the initial map crushes >= 2% of the area",
-        kind="levels", minimum=1, metavar="auto|off|LEVELS")
+        kind="levels", minimum=2, metavar="auto|off|LEVELS")
     polish: bool = option(
         True, "finish by lowering D_rigidity + w_angle D_angle + w_area D_area (the paper's "
         "measures) through certified maps only; off: the ARAP loop's own map")
@@ -193,14 +193,14 @@ class CleaningOptions(_Options):
     """How far cleaning may go to make a dirty mesh closed and genus 0."""
 
     max_hole_edges: int = option(
-        100, "holes with more boundary edges are not filled (the mesh is refused)", minimum=0,
-        metavar="N", cli=False)
+        100, "cleaning closes holes of at most N boundary edges; a mesh with a larger hole is "
+        "refused", minimum=0, metavar="N")
+    max_hole_size: float = option(
+        1.0, "cleaning closes holes whose boundary is at most K x sqrt(surface area) long; a "
+        "mesh with a longer hole is refused", minimum=0.0, metavar="K")
     debris_fraction: float = option(
         0.01, "components under this share of the faces and of the area are removed",
         minimum=0.0, maximum=1.0, cli=False)
-    max_hole_perimeter_ratio: float = option(
-        1.0, "holes longer than this x sqrt(surface area) are not filled (the mesh is refused)",
-        minimum=0.0, cli=False)
 
 #: icosphere level of ``arap-sphere remesh`` and the remesh filter (40962 vertices)
 ICOSPHERE_DEFAULT_LEVEL = 6

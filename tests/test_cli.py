@@ -20,6 +20,7 @@ import pytest
 
 from meshlab_arap_sphere import __version__, cli
 from meshlab_arap_sphere.errors import CertificationError, GenusError
+from meshlab_arap_sphere.options import CleaningOptions
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 FISH = REPO / "samples" / "fish.obj"
@@ -106,7 +107,7 @@ def test_help_imports_no_heavy_modules():
 def test_usage_error_exits_2(argv, tmp_path):
     proc = run_cli(*argv, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
-    assert "usage:" in proc.stderr
+    assert proc.stderr.startswith("error: ") and "--help'" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "out.ply").exists()
 
@@ -215,6 +216,7 @@ def test_run_calls_map_file_with_the_contract(fake_pipeline, tmp_path, capsys):
     assert (input_path, output_path) == (str(FISH), str(out))
     log = kwargs.pop("log")
     assert callable(log)
+    assert kwargs.pop("cleaning") == CleaningOptions()
     assert kwargs == {"init": "tutte", "report_path": str(tmp_path / "r.json"),
                       "cleaned_path": str(tmp_path / "c.ply"), "unit_sphere": True,
                       "max_iterations": 50, "tolerance": 1e-6,
@@ -230,6 +232,7 @@ def test_run_defaults(fake_pipeline, tmp_path, capsys):
     (_, _, kwargs), = fake_pipeline.calls
     kwargs.pop("log")
     # no mapping option given: map_file's own defaults (MappingOptions) apply
+    assert kwargs.pop("cleaning") == CleaningOptions()
     assert kwargs == {"report_path": None, "cleaned_path": None, "uv_path": None,
                       "texture": None, "plots_prefix": None}
     captured = capsys.readouterr()

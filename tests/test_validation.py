@@ -136,7 +136,7 @@ def test_non_manifold_edge(ico):
 
 def test_open_boundary(ico):
     V, F = ico
-    with pytest.raises(errors.OpenBoundaryError, match="mesh is not closed: 3 boundary edges in 1 holes"):
+    with pytest.raises(errors.OpenBoundaryError, match="mesh is not closed: 3 boundary edges in 1 hole "):
         check_mesh(V, F[1:])
     # two separate holes
     far = np.flatnonzero(~np.isin(F, F[0]).any(axis=1))[0]

@@ -9,6 +9,7 @@ uncertified map, and never touches a file that was there before.
 import os
 import platform
 import time
+import warnings
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from ..core.parametrize import parametrize
 from ..errors import CertificationError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.io import OutputSet, jsonable, load_mesh, save_mesh, write_json
-from ..options import MappingOptions
+from ..options import CleaningOptions, MappingOptions
 
 __all__ = ["map_file"]
 
@@ -77,6 +78,7 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
               "output": os.path.abspath(output_path),
               "cleaned_output": os.path.abspath(cleaned_path) if cleaned_path else None,
               "options": options.as_dict(),
+              "cleaning_options": (cleaning or CleaningOptions()).as_dict(),
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
@@ -104,21 +106,16 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
     timings.update(sphere.timings)
     changed = cleaned.changed or sphere.reoriented or not np.array_equal(sphere.F, F_in)
     report.update(_sphere_report(sphere, cleaned, changed))
-    if changed and not cleaned_path:
-        log("warning: cleaning changed the mesh; OUTPUT's vertices follow the cleaned mesh "
-            "(pass --cleaned to write it)")
+    moved = _vertices_changed(V_in, V)
+    if moved and not cleaned_path:
+        message = (f"cleaning changed the vertices ({moved}): OUTPUT's vertices follow the cleaned "
+                   "mesh, not the input's; pass --cleaned CLEANED.ply to write that mesh")
+        warnings.warn(message, stacklevel=2)
+        report["warnings"] = report["warnings"] + [message]
 
     t = time.perf_counter()
     with OutputSet() as out:
-        save_mesh(out.stage(output_path), sphere.U, sphere.F)
-        if cleaned_path:
-            save_mesh(out.stage(cleaned_path), V, sphere.F)
-        if uv_path:
-            from ..mesh.uvfile import write_uv_obj
-            write_uv_obj(out.stage(uv_path), V, sphere.F, sphere.U, texture=texture)
-        if plots_prefix:
-            from .render import write_plots
-            write_plots(out.stage(plots_prefix), V, sphere.F, sphere.U, sphere.history["energy"])
+        _stage_meshes(out, sphere, V, output_path, cleaned_path, uv_path, texture, plots_prefix)
         timings["save"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t_total
         report["timings"] = timings
@@ -126,6 +123,19 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
             write_json(out.stage(report_path), report)
     log(f"wrote {output_path} ({timings['total']:.2f} s in all)")
     return jsonable(report)
+
+
+def _stage_meshes(out, sphere, V, output_path, cleaned_path, uv_path, texture, plots_prefix):
+    """Write the sphere and the optional cleaned mesh, texture files and plots into ``out``."""
+    save_mesh(out.stage(output_path), sphere.U, sphere.F)
+    if cleaned_path:
+        save_mesh(out.stage(cleaned_path), V, sphere.F)
+    if uv_path:
+        from ..mesh.uvfile import write_uv_obj
+        write_uv_obj(out.stage(uv_path), V, sphere.F, sphere.U, texture=texture)
+    if plots_prefix:
+        from . import render
+        render.write_plots(out.stage(plots_prefix), V, sphere.F, sphere.U, sphere.history["energy"])
 
 
 def _sphere_report(sphere, cleaned, changed):
@@ -144,3 +154,11 @@ def _sphere_report(sphere, cleaned, changed):
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},
     )
+
+
+def _vertices_changed(V_in, V):
+    """'2903 -> 2904 vertices', '12 of 945 vertices moved', or '' when V is V_in."""
+    if len(V_in) != len(V):
+        return f"{len(V_in)} -> {len(V)} vertices"
+    moved = int(np.sum(np.any(V_in != V, axis=1)))
+    return f"{moved} of {len(V)} vertices moved or reordered" if moved else ""

@@ -138,9 +138,11 @@ def _draw_mesh(ax, V, F, colors, view, *, edge_color=None, linewidth=0.0):
                                 linewidths=linewidth if edge_color is not None else 0.25,
                                 antialiaseds=edge_color is not None)
     ax.add_collection(collection)
-    half = 0.5 * np.ptp(P[:, :2], axis=0).max() * 1.04
-    ax.set_xlim(-half, half)
-    ax.set_ylim(-half, half)
+    # frame the projected outline itself (the 3-D box centre projects off its centre)
+    low, high = P[:, :2].min(axis=0), P[:, :2].max(axis=0)
+    mid, half = 0.5 * (low + high), 0.5 * (high - low).max() * 1.06
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_aspect("equal")
     ax.set_axis_off()
 
@@ -165,47 +167,102 @@ def render_panels(path, panels, *, size=DEFAULT_SIZE, title=None, colorbar=None,
     max_faces : int
         Panels with more faces are drawn from a decimated copy.
     """
+    fig, canvas = panel_figure(panels, size=size, title=title, colorbar=colorbar, view=view,
+                               max_faces=max_faces)
+    _save_figure(fig, canvas, path, 100)
+    return path
+
+
+def _layout(size, n_panels, title, labels, colorbar):
+    """Figure-fraction boxes of the title band, the panels and the colour bar.
+
+    Sized in pixels from the font sizes, so that at any picture size the
+    title, the panel labels, the meshes and the colour bar's numbers do not
+    overlap or leave the picture.
+    """
+    width, height = size
+    px = 100 / 72.0                                  # pixels per point at dpi 100
+    margin = max(4.0, 0.012 * min(width, height))
+    title_px = (10 * 1.45 * px + margin) if title else 0.0
+    label_lines = max((label.count("\n") + 1 for label in labels if label), default=0)
+    label_px = label_lines * 9 * 1.3 * px + (margin if label_lines else 0.0)
+    cbar_px = (7 * px * 5.2 + 8 * px * 1.6 + 10 + 2 * margin) if colorbar else 0.0
+    panel_top = height - title_px - label_px - margin
+    panel_w = (width - cbar_px - margin * (n_panels + 1)) / n_panels
+    boxes = [((margin + i * (panel_w + margin)) / width, margin / height,
+              panel_w / width, (panel_top - margin) / height) for i in range(n_panels)]
+    cbar = None
+    if colorbar:
+        bar_h = max(panel_top - 2 * margin - 12, 20.0)
+        cbar = ((width - cbar_px + margin) / width, (margin + 6) / height, 10 / width, bar_h / height)
+    return {"title_y": 1.0 - (margin / 2) / height, "panels": boxes, "colorbar": cbar}
+
+
+def panel_figure(panels, *, size=DEFAULT_SIZE, title=None, colorbar=None, view=DEFAULT_VIEW,
+                 max_faces=DEFAULT_MAX_FACES):
+    """The figure of :func:`render_panels`, not saved: ``(Figure, FigureCanvasAgg)``."""
     import numpy as np
 
     matplotlib, Figure, FigureCanvasAgg = require_matplotlib()
     width, height = int(size[0]), int(size[1])
     if width < 50 or height < 50:
         raise ValueError(f"figure size must be at least 50x50 pixels, got {width}x{height}")
-    dpi = 100
-    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+    fig = Figure(figsize=(width / 100, height / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
     colorbar = colorbar or {}
     cmap = matplotlib.colormaps[colorbar.get("cmap", "viridis")]
     norm = matplotlib.colors.Normalize(colorbar.get("vmin", 0.0), colorbar.get("vmax", 1.0))
-    n = len(panels)
-    cbar_w = 0.06 if colorbar else 0.0
-    top = 0.86 if title else 0.96
-    panel_w = (1.0 - cbar_w - 0.02) / n
-    for i, panel in enumerate(panels):
+    drawn, labels = [], []
+    for panel in panels:
         V, F, values = decimate_for_display(panel["V"], panel["F"], panel.get("values"), max_faces)
-        if values is not None:
-            vals = np.where(np.isfinite(values), values, norm.vmin)
-            colors = cmap(norm(vals))
-        else:
-            colors = np.tile(np.r_[matplotlib.colors.to_rgb(panel.get("color", "0.8")), 1.0], (len(F), 1))
-        ax = fig.add_axes((0.01 + i * panel_w, 0.04, panel_w - 0.01, top - 0.08))
-        edges = "0.15" if panel.get("edges") else None
-        _draw_mesh(ax, V, F, colors, view, edge_color=edges, linewidth=0.15 if edges else 0.0)
         label = panel.get("label", "")
         if len(F) < len(panel["F"]):
             label += f"\n(drawn decimated: {len(F)} of {len(panel['F'])} faces)"
+        drawn.append((V, F, values, panel))
+        labels.append(label)
+    layout = _layout((width, height), len(panels), title, labels, colorbar)
+    for (V, F, values, panel), label, box in zip(drawn, labels, layout["panels"]):
+        if values is not None:
+            colors = cmap(norm(np.where(np.isfinite(values), values, norm.vmin)))
+        else:
+            colors = np.tile(np.r_[matplotlib.colors.to_rgb(panel.get("color", "0.8")), 1.0], (len(F), 1))
+        ax = fig.add_axes(box)
+        edges = "0.15" if panel.get("edges") else None
+        _draw_mesh(ax, V, F, colors, view, edge_color=edges, linewidth=0.15 if edges else 0.0)
         if label:
-            ax.set_title(label, fontsize=9)
+            ax.set_title(label, fontsize=9, pad=2)
+    fitted = [(ax.title, box[2] * width) for ax, box in zip(fig.axes, layout["panels"])
+              if ax.get_title()]
     if colorbar:
-        cax = fig.add_axes((1.0 - cbar_w - 0.005, 0.12, 0.015, top - 0.22))
+        cax = fig.add_axes(layout["colorbar"])
         mappable = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
         cb = fig.colorbar(mappable, cax=cax, extend="max" if colorbar.get("clipped") else "neither")
         cb.set_label(colorbar.get("label", ""), fontsize=8)
         cb.ax.tick_params(labelsize=7)
+        fitted.append((cb.ax.yaxis.label, layout["colorbar"][3] * height))
     if title:
-        fig.suptitle(title, fontsize=10, y=0.985)
-    _save_figure(fig, canvas, path, dpi)
-    return path
+        fitted.append((fig.suptitle(title, fontsize=10, y=layout["title_y"], va="top"),
+                       width - 8.0))
+    _fit_texts(canvas, fitted)
+    return fig, canvas
+
+
+def _fit_texts(canvas, texts, smallest=5.0):
+    """Shrink each text until its long side fits its room (pixels); a text too long even at
+    ``smallest`` points is cut short with an ellipsis."""
+    renderer = canvas.get_renderer()
+    for text, room in texts:
+        for _ in range(4):
+            box = text.get_window_extent(renderer)
+            extent = max(box.width, box.height)
+            if extent <= room:
+                break
+            size = text.get_fontsize() * room / extent * 0.97
+            if size < smallest:
+                keep = max(int(len(text.get_text()) * room / extent) - 1, 1)
+                text.set_text(text.get_text()[:keep] + "…")
+                size = smallest
+            text.set_fontsize(size)
 
 
 def colour_scale(values):
@@ -294,6 +351,11 @@ def render_map(path, V, F, U, *, size=DEFAULT_SIZE, name=None, view=DEFAULT_VIEW
     return {"metrics": metrics, "path": path}
 
 
+def energy_title(energy):
+    """Title of the energy plot: ``energy`` holds the start and one value per iteration."""
+    return f"energy per iteration ({max(len(energy) - 1, 0)} iterations)"
+
+
 def write_plots(prefix, V, F, U, energy, *, size=(800, 500)):
     """Energy curve per iteration and histogram of per-face distortion.
 
@@ -331,7 +393,7 @@ def write_plots(prefix, V, F, U, energy, *, size=(800, 500)):
             ax.set_yscale("log")
     ax.set_xlabel("iteration")
     ax.set_ylabel("ARAP energy")
-    ax.set_title(f"energy per iteration ({len(energy)} iterations)", fontsize=10)
+    ax.set_title(energy_title(energy), fontsize=10)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     _save_figure(fig, canvas, paths[0], dpi)
@@ -361,6 +423,12 @@ def load_mesh_and_sphere(input_path, sphere_path):
     Returns
     -------
     V : (n, 3) float64; F : (m, 3) int64 (the sphere file's faces); U : (n, 3) float64
+
+    Raises
+    ------
+    SphereMismatchError
+        SPHERE is not a map of INPUT, or its vertices are not on a sphere
+        centred at the origin (e.g. the model given as its own sphere).
     """
     import numpy as np
 
@@ -374,4 +442,11 @@ def load_mesh_and_sphere(input_path, sphere_path):
     except SphereMismatchError:
         V, F, _ = clean_mesh(V, F)
         U, F_s = load_sphere_for(V, F, sphere_path)
+    radii = np.linalg.norm(U, axis=1)
+    spread = float((radii.max() - radii.min()) / max(radii.mean(), 1e-300))
+    if not spread <= 1e-5:
+        raise SphereMismatchError(
+            f"{os.path.basename(sphere_path)}: its vertices are not on a sphere centred at the "
+            f"origin (radii {radii.min():.4g} to {radii.max():.4g}): give the sphere mesh that "
+            "`arap-sphere run INPUT -o SPHERE` wrote")
     return V, np.asarray(F_s, dtype=np.int64), U

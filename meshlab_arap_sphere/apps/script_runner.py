@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pymeshlab
 
-from ..core.metrics import certify
+from ..core.metrics import certify, map_report
 from ..errors import CertificationError, PathError
 from ..meshlab.meshset import MeshSet
 from ..meshlab.scriptfile import parse_filter_script
@@ -77,17 +77,21 @@ def run_script_file(script, input_path, output_path, *, report_path=None, cleane
         certificate = certify(U, G)
         if not certificate.certified:
             raise CertificationError("the sphere map is not certified: " + "; ".join(certificate.reasons))
-    changed = True
+    changed, measures = True, {}
     if layers is not None:
         Vs, Fs, qs = _layer_arrays(ms, layers[0])
         changed = not (Vs.shape == V.shape and np.array_equal(Fs, F) and np.array_equal(Vs, V))
+        if certificate is not None:
+            measures = {"radius": float(np.linalg.norm(U, axis=1).mean()),
+                        "metrics": {k: v for k, v in map_report(Vs, Fs, U, certificate).items()
+                                    if k not in certificate.as_dict()}}
     report = {"script": os.path.abspath(script), "input": os.path.abspath(input_path),
               "output": os.path.abspath(output_path),
               "steps": [{"line": s.line, "kind": s.kind, "name": s.name, "result": r}
                         for s, r in zip(steps, results)],
               "certificate": certificate.as_dict() if certificate else None,
               "mesh_changed_by_cleaning": bool(changed),
-              "vertices": int(len(U)), "faces": int(len(G))}
+              "vertices": int(len(U)), "faces": int(len(G)), **measures}
     with OutputSet() as out:
         save_mesh(out.stage(output_path), U, G, face_quality=quality)
         if cleaned_path is not None:

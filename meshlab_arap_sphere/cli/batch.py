@@ -4,9 +4,9 @@ import sys
 
 from ..apps.batch.files import THUMB_SIZE, THUMB_SUFFIX
 from ..apps.batch.scan import MESH_EXTENSIONS
-from ..options import MappingOptions
+from ..options import CleaningOptions, MappingOptions
 from .common import (EXIT_INPUTS_FAILED, EXIT_OK, add_option_flags, given_options, positive_float,
-                     positive_int)
+                     positive_int, prepare_kernels)
 
 
 def add_batch_parser(subparsers):
@@ -47,6 +47,7 @@ def add_batch_parser(subparsers):
     where.add_argument("--dask-local", type=positive_int, metavar="N",
                        help="start a local dask cluster with N workers")
     add_option_flags(p, MappingOptions)
+    add_option_flags(p, CleaningOptions)
     p.add_argument("-v", "--verbose", action="store_true",
                    help="one line per finished input on stderr; worker logs and tracebacks")
     p.set_defaults(func=cmd_batch)
@@ -54,7 +55,7 @@ def add_batch_parser(subparsers):
 
 def cmd_batch(args, log):
     """Run ``arap-sphere batch``; return the exit status (0, or EXIT_INPUTS_FAILED)."""
-    from ..apps.batch.runner import BatchSettings, run_batch
+    from ..apps.batch.runner import BatchSettings, check_settings, run_batch
 
     settings = BatchSettings(
         indir=args.indir, outdir=args.outdir, jobs=args.jobs, patterns=args.pattern,
@@ -62,7 +63,10 @@ def cmd_batch(args, log):
         strict=args.strict, thumbnails=args.thumbnails, script=args.script, dask=args.dask,
         dask_local=args.dask_local, verbose=args.verbose,
         progress=sys.stderr.isatty() and not args.verbose,
-        options=given_options(args, MappingOptions))
+        options=given_options(args, MappingOptions),
+        cleaning=given_options(args, CleaningOptions))
+    check_settings(settings)
+    prepare_kernels()                 # once here, not in every worker at the same time
     outcome = run_batch(settings, log)
     print(f"{outcome.total} inputs: {outcome.counts['ok']} ok ({outcome.resumed} already done), "
           f"{outcome.counts['rejected']} rejected, {outcome.counts['failed']} failed, "

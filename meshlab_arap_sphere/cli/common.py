@@ -45,6 +45,16 @@ def make_log(verbose):
     return log
 
 
+def prepare_kernels():
+    """Compile the numba kernels if this is the first run after installing, and say so."""
+    from ..core.warmup import kernels_ready, warm_up
+
+    if not kernels_ready():
+        print("compiling the numba kernels (first run after installing only, about 20 s)",
+              file=sys.stderr, flush=True)
+        warm_up()
+
+
 # --------------------------------------------------------------------------
 # argument types
 

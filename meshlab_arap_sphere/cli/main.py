@@ -35,8 +35,8 @@ import warnings
 from .. import __version__
 from ..errors import ArapSphereError, CertificationError
 from .batch import add_batch_parser
-from .common import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NOT_CERTIFIED, EXIT_REJECTED, make_log,
-                     one_line, print_error)
+from .common import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NOT_CERTIFIED, EXIT_REJECTED, EXIT_USAGE,
+                     make_log, one_line, print_error)
 from .remesh import add_remesh_parser
 from .render import add_render_parser
 from .run import add_run_parser
@@ -46,8 +46,15 @@ _SUBCOMMANDS = (add_run_parser, add_batch_parser, add_script_parser, add_remesh_
                 add_render_parser)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors: ``error: ...; try 'arap-sphere run --help'``."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"error: {one_line(message)}; try '{self.prog} --help'\n")
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="arap-sphere",
         description="As-rigid-as-possible spherical parametrization of closed genus-0 "
                     "triangle meshes, with a certified bijective result.",

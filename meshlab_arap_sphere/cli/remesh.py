@@ -4,7 +4,7 @@ import os
 
 from ..errors import PathError
 from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
-from .common import EXIT_OK, OUTPUT_EXTENSIONS, check_writable_target, positive_int
+from .common import EXIT_OK, OUTPUT_EXTENSIONS, check_writable_target, positive_int, prepare_kernels
 
 
 def format_remesh_summary(name, report):
@@ -70,6 +70,8 @@ def cmd_remesh(args, log):
         level = icosphere_level_for(args.vertices)
     else:
         level = ICOSPHERE_DEFAULT_LEVEL
+    if args.sphere is None:
+        prepare_kernels()
     report = remesh_file(args.input, args.output, level=level, sphere_path=args.sphere,
                          report_path=args.report, log=log)
     print(format_remesh_summary(os.path.basename(args.input), report), flush=True)

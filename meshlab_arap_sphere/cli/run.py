@@ -2,9 +2,10 @@
 import os
 
 from ..errors import CertificationError, PathError
-from ..options import MappingOptions
+from ..options import CleaningOptions, MappingOptions
 from .common import (EXIT_OK, OUTPUT_EXTENSIONS, add_option_flags, check_io_paths,
-                     check_writable_target, format_summary, given_options, is_certified)
+                     check_writable_target, format_summary, given_options, is_certified,
+                     prepare_kernels)
 
 
 def add_run_parser(subparsers):
@@ -23,6 +24,7 @@ def add_run_parser(subparsers):
                    help="write the cleaned input mesh here; its vertices correspond one to one to "
                         "OUTPUT's. Needed whenever cleaning or re-orientation changed the input")
     add_option_flags(p, MappingOptions)
+    add_option_flags(p, CleaningOptions)
     p.add_argument("--uv", metavar="UV.obj",
                    help="also write the cleaned mesh as .obj with longitude/latitude wedge "
                         "texture coordinates of the map")
@@ -43,14 +45,19 @@ def cmd_run(args, log):
     if args.uv is not None:
         check_writable_target(args.uv, "uv mesh", args.input, (".obj",))
     if args.plots is not None:
+        for suffix in (".energy.png", ".distortion.png"):
+            check_writable_target(args.plots + suffix, "plot", args.input, (".png",))
         from ..apps.render import require_matplotlib
         require_matplotlib()                        # fail before mapping, not after
 
     from ..apps.pipeline import map_file
 
+    prepare_kernels()
     report = map_file(args.input, args.output, report_path=args.report,
                       cleaned_path=args.cleaned, log=log, uv_path=args.uv, texture=args.texture,
-                      plots_prefix=args.plots, **given_options(args, MappingOptions))
+                      plots_prefix=args.plots,
+                      cleaning=CleaningOptions(**given_options(args, CleaningOptions)),
+                      **given_options(args, MappingOptions))
     if not is_certified(report):
         # map_file raises CertificationError instead; never report success here.
         raise CertificationError(

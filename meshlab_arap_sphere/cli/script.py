@@ -3,7 +3,7 @@ import os
 
 from ..errors import PathError
 from ..presets import PRESET_DIR, PRESETS, resolve_script
-from .common import EXIT_OK, check_io_paths, same_path
+from .common import EXIT_OK, check_io_paths, prepare_kernels, same_path
 
 
 def add_script_parser(subparsers):
@@ -36,6 +36,7 @@ def cmd_script(args, log):
 
     from ..apps.script_runner import run_script_file
 
+    prepare_kernels()
     report = run_script_file(script, args.input, args.output, report_path=args.report,
                              cleaned_path=args.cleaned, log=log)
     cert = report.get("certificate") or {}

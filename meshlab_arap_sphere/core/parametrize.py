@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import CertificationError
 from ..options import MappingOptions
 from .arap import ArapSphereSolver
-from .metrics import certify, map_report
+from .metrics import certify, map_report, per_face_rigidity
 from .polish import polish_map
 from .repair import repair_flips
 from .start import initial_method, start_map, start_stage
@@ -175,11 +175,11 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
 
     U0, init_info, initial = start_stage(V, F, options, log, timings)
     loop = solve_stage(V, F, U0, init_info, options, log, timings, initial)
-    found = _large_triangle_warning(V, F, loop.solver.r0)
-    for message in found:
-        warnings.warn(message, stacklevel=2)
     polished = polish_stage(V, F, loop, options, log, timings)
     sphere = certify_stage(V, F, loop, polished, options, timings)
+    found = _large_triangle_warning(V, F, sphere.U, loop.solver.r0)
+    for message in found:
+        warnings.warn(message, stacklevel=2)
     sphere.reoriented = bool(reoriented)
     sphere.warnings = found
     sphere.mesh_facts = facts.as_dict() if facts is not None else {}
@@ -381,13 +381,16 @@ def certify_stage(V, F, loop, polished, options, timings=None):
         reoriented=False, timings=timings, polish=polish_info, options=options)
 
 
-def _large_triangle_warning(V, F, r0, share_limit=0.05):
-    """A warning when much of the surface is in triangles too large for the sphere.
+def _large_triangle_warning(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
+    """A warning when much of the surface is in triangles too large for the sphere, and they
+    did map with high distortion.
 
     A triangle whose circumradius exceeds r0 / 2 cannot lie flat on the
     sphere with little distortion (the paper's isometric placement needs
-    circumradius <= r); such meshes (long flat triangles on CAD ends) map with
-    high distortion and should be remeshed first.
+    circumradius <= r); such meshes (long flat triangles on CAD ends) often
+    map with high distortion and should be remeshed first.  The warning is
+    given only when those triangles' measured rigidity distortion is high
+    (a cube's six faces, for one, map without any).
     """
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     lengths = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
@@ -397,6 +400,11 @@ def _large_triangle_warning(V, F, r0, share_limit=0.05):
     share = float(area[large].sum() / area.sum())
     if share <= share_limit:
         return []
+    rigidity = np.nan_to_num(per_face_rigidity(V, F, U)[large], nan=0.0)
+    mean = float(np.dot(area[large], rigidity) / area[large].sum())
+    if mean <= rigidity_limit:
+        return []
     return [f"{int(large.sum())} triangles ({100 * share:.0f}% of the area) have a circumradius "
-            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere, expect "
-            "high distortion; remesh the input finer for a better map"]
+            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere and map "
+            f"with rigidity distortion {mean:.2f} on average; remesh the input finer for a better "
+            "map"]

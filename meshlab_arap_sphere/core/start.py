@@ -54,7 +54,7 @@ def start_map(V, F, method):
 
 
 def hierarchy_levels(hierarchy, n_vertices):
-    """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 1).
+    """Number of levels for a ``hierarchy`` setting ('auto', 'off' or an int >= 2).
 
     'auto' gives the levels used *if* the start crushes part of the surface
     (see :func:`start_stage`): 2 from
@@ -69,7 +69,7 @@ def hierarchy_levels(hierarchy, n_vertices):
     Raises
     ------
     ValueError
-        Not 'auto', 'off' or an int >= 1.
+        Not 'auto', 'off' or an int >= 2.
     """
     spec = next(s for s in MappingOptions.specs() if s.name == "hierarchy")
     setting = spec.check(hierarchy)

@@ -86,6 +86,11 @@ class MeshFacts:
 # low-level, array-returning helpers (shared with cleaning.py)
 # --------------------------------------------------------------------------
 
+def count_of(count, noun):
+    """``'1 hole'``, ``'3 holes'``: a count and its noun in the right number."""
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
+
 def face_areas(V, F):
     """Triangle areas.
 
@@ -438,7 +443,8 @@ def _check_closed_manifold(F, n, edges, valence):
     if (valence == 1).any():
         _, hole_sizes, _ = boundary_loops(F, n)
         raise OpenBoundaryError(
-            f"mesh is not closed: {int((valence == 1).sum())} boundary edges in {len(hole_sizes)} holes "
+            f"mesh is not closed: {int((valence == 1).sum())} boundary edges in "
+            f"{count_of(len(hole_sizes), 'hole')} "
             f"(largest hole: {int(hole_sizes[0])} edges)")
     n_components, face_labels = face_components(F, n)
     if n_components > 1:

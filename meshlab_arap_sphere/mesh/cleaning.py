@@ -31,6 +31,7 @@ from ..core.validation import (
     _edge_table,
     boundary_loops,
     check_mesh,
+    count_of,
     face_areas,
     face_components,
     orient_outward,
@@ -240,12 +241,12 @@ def clean_mesh(V, F, options=None):
     options : CleaningOptions, optional
         How far cleaning may go (:class:`~meshlab_arap_sphere.options.CleaningOptions`):
         ``max_hole_edges`` (holes with more boundary edges are not filled),
-        ``debris_fraction`` (a component with less than this fraction of the
-        faces *and* of the area is debris and removed; every other component
-        is large) and ``max_hole_perimeter_ratio`` (holes whose boundary is
-        longer than this times the square root of the surface area are not
-        filled either: a missing cap is not a scanning hole; reject_open_cap
-        has 2.3, stanford-bunny's largest hole 0.48).
+        ``max_hole_size`` (holes whose boundary is longer than this times the
+        square root of the surface area are not filled either: a missing cap
+        is not a scanning hole; reject_open_cap has 2.3, stanford-bunny's
+        largest hole 0.48) and ``debris_fraction`` (a component with less
+        than this fraction of the faces *and* of the area is debris and
+        removed; every other component is large).
 
     Returns
     -------
@@ -361,18 +362,19 @@ def _repair_and_close_holes(V, F, options, report):
         boundary, hole_sizes, hole_of_edge = boundary_loops(F, len(V))
         if len(hole_sizes) == 0:
             break
-        _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges,
-                            options.max_hole_perimeter_ratio)
+        _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges, options.max_hole_size)
         V, F = _reorient_step(V, F, report)
         n_faces = len(F)
         V, F = _pymeshlab_step(V, F, report, "close_holes",
-                               f"closed holes of up to {max_hole_edges} edges ({len(hole_sizes)} "
-                               f"holes, {len(boundary)} boundary edges)", "meshing_close_holes",
+                               f"closed holes of up to {max_hole_edges} edges "
+                               f"({count_of(len(hole_sizes), 'hole')}, {len(boundary)} boundary "
+                               "edges)", "meshing_close_holes",
                                maxholesize=int(max_hole_edges), selected=False,
                                newfaceselected=False, selfintersection=True, refinehole=False)
         F, n_new = _fill_triangular_holes(F, len(V))
         if n_new:
-            report.add("close_holes", f"closed {n_new} leftover 3-edge holes with one face each", n_new)
+            report.add("close_holes", f"closed {count_of(n_new, 'leftover 3-edge hole')} with one "
+                       "face each", n_new)
         if len(F) == n_faces:
             break
     return V, F
@@ -427,18 +429,28 @@ def _remove_debris(V, F, debris_fraction, report):
     return V, F
 
 
-def _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges, max_hole_perimeter_ratio):
-    """Raise OpenBoundaryError for a hole too large to fill."""
+def _refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges, max_hole_size):
+    """Raise OpenBoundaryError when a hole is too large to fill (then none is filled)."""
     edge_counts = np.bincount(hole_of_edge)
     lengths = np.linalg.norm(V[boundary[:, 0]] - V[boundary[:, 1]], axis=1)
     perimeters = np.bincount(hole_of_edge, weights=lengths)
     ratio = perimeters / np.sqrt(max(face_areas(V, F).sum(), np.finfo(float).tiny))
-    too_many = edge_counts > max_hole_edges
-    too_long = ratio > max_hole_perimeter_ratio
-    if too_many.any() or too_long.any():
-        h = int(np.argmax(np.where(too_many | too_long, edge_counts, -1)))
-        raise OpenBoundaryError(
-            f"mesh is not closed: a hole of {int(edge_counts[h])} edges (boundary length "
-            f"{perimeters[h]:.3g} = {ratio[h]:.2f} x sqrt(surface area)) is too large to fill "
-            f"(limits: {max_hole_edges} edges, {max_hole_perimeter_ratio:g} x sqrt(area)); "
-            f"{len(edge_counts)} holes, {len(boundary)} boundary edges")
+    large = (edge_counts > max_hole_edges) | (ratio > max_hole_size)
+    if not large.any():
+        return
+    h = int(np.argmax(np.where(large, edge_counts, -1)))
+    n_large, n_holes = int(large.sum()), len(edge_counts)
+    hole = (f"hole of {int(edge_counts[h])} edges (boundary length {perimeters[h]:.3g} = "
+            f"{ratio[h]:.2f} x sqrt(surface area))")
+    if n_large == 1:
+        what = f"{'its' if n_holes == 1 else 'a'} {hole} is too large to fill"
+    else:
+        what = f"{n_large} of its {n_holes} holes are too large to fill, the largest a {hole}"
+    others = n_holes - n_large
+    raise OpenBoundaryError(
+        f"mesh is not closed: {what}; the limits are {max_hole_edges} edges and "
+        f"{max_hole_size:g} x sqrt(area) (raise them with --max-hole-edges N and --max-hole-size K, "
+        "or the cleaning filter's max_hole_edges and max_hole_size)"
+        + (f"; nothing was filled: the other {count_of(others, 'hole')} "
+           f"{'is' if others == 1 else 'are'} within the limits, but a mesh is closed only when "
+           "every hole can be" if others else ""))

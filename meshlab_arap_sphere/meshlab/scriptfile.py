@@ -37,7 +37,8 @@ import pymeshlab
 
 from ..errors import FilterScriptError
 from ..mesh.io import atomic_write_text
-from ..presets import PRESETS, preset_path  # noqa: F401  (re-exported)
+from ..presets import PRESETS, preset_path, resolve_script  # noqa: F401  (re-exported)
+from . import sphere_filters  # noqa: F401  (registers our filters in FILTERS)
 from .filters import FILTERS
 
 __all__ = ["parse_filter_script", "write_filter_script", "native_python_name", "preset_path",
@@ -291,6 +292,11 @@ def _python_param(spec, attrs, where):
 def parse_filter_script(path):
     """Parse and validate a .mlx script; nothing is run.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The script, or the bare name of a shipped preset ('sphere_full_chain.mlx').
+
     Returns
     -------
     list of Step
@@ -301,7 +307,8 @@ def parse_filter_script(path):
         Missing/oversized/unsafe/malformed file, unknown element, filter or
         parameter, or a bad value; the message gives ``<file>: line N: ...``.
     """
-    name = os.path.basename(os.fspath(path))
+    path = resolve_script(os.fspath(path))
+    name = os.path.basename(path)
     root = _read_xml(path)
     steps = []
     for node in root.children:

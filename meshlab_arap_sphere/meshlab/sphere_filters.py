@@ -57,7 +57,7 @@ def _hierarchy_levels_param():
 
 
 def _hierarchy_setting(levels):
-    return "auto" if levels == 0 else int(levels)
+    return {0: "auto", 1: "off"}.get(int(levels), int(levels))
 
 
 @register("meshing_clean_for_spherical_parametrization",

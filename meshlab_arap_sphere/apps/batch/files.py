@@ -15,8 +15,18 @@ THUMB_SUFFIX = ".thumb.png"
 #: pixel size of a ``--thumbnails`` render (width, height).
 THUMB_SIZE = (400, 200)
 LOCK_NAME = ".arap-sphere-batch.lock"
+#: every OUTDIR holds this file; scans never enter a folder that does
+OUTDIR_MARKER = ".arap-sphere-outdir"
 SUMMARY_CSV = "summary.csv"
 SUMMARY_JSON = "summary.json"
+
+
+def mark_outdir(outdir):
+    """Mark ``outdir`` as a batch OUTDIR (so that no later scan takes its files for inputs)."""
+    path = os.path.join(outdir, OUTDIR_MARKER)
+    if not os.path.exists(path):
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write("arap-sphere batch output folder: batches do not scan it for inputs\n")
 
 
 def one_line(text):

@@ -21,7 +21,10 @@ class Progress:
         if self.enabled:
             try:
                 from tqdm import tqdm
-                self.bar = tqdm(total=total, unit="mesh", file=sys.stderr, dynamic_ncols=True)
+                # one time-left estimate: ours, by bytes (meshes differ in size), not
+                # tqdm's own by count
+                self.bar = tqdm(total=total, unit="mesh", file=sys.stderr, dynamic_ncols=True,
+                                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
             except ImportError:
                 self.bar = None
         self._last = 0.0

@@ -21,9 +21,10 @@ import time
 
 from ... import __version__
 from ...errors import BatchError, MissingDependencyError
-from ...options import MappingOptions
+from ...options import CleaningOptions, MappingOptions
+from ...presets import resolve_script
 from .executors import run_dask, run_local
-from .files import SUMMARY_CSV, inside, one_line, remove_leftover_temps, sha256
+from .files import SUMMARY_CSV, inside, mark_outdir, one_line, remove_leftover_temps, sha256
 from .lock import OutdirLock
 from .progress import Progress
 from .scan import MESH_EXTENSIONS, check_job_paths, plan_jobs, scan_inputs
@@ -36,9 +37,10 @@ __all__ = ["BatchSettings", "BatchOutcome", "run_batch"]
 class BatchSettings:
     """Everything one batch needs (the command line's arguments, parsed).
 
-    ``options`` holds the mapping options given explicitly (names of
-    :class:`~meshlab_arap_sphere.options.MappingOptions`); the others take
-    their defaults.  ``script`` maps every mesh with a filter-script file
+    ``options`` and ``cleaning`` hold the mapping and cleaning options given
+    explicitly (fields of :class:`~meshlab_arap_sphere.options.MappingOptions`
+    and :class:`~meshlab_arap_sphere.options.CleaningOptions`); the others
+    take their defaults.  ``script`` maps every mesh with a filter-script file
     instead, which sets the mapping options itself.
     """
 
@@ -57,6 +59,7 @@ class BatchSettings:
     verbose: bool = False
     progress: bool = False
     options: dict = dataclasses.field(default_factory=dict)
+    cleaning: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -84,6 +87,12 @@ def check_settings(settings):
         raise BatchError("OUTDIR must differ from INDIR (inputs are never written to)")
     if inside(os.path.realpath(indir), os.path.realpath(outdir)):
         raise BatchError(f"INDIR {indir} is inside OUTDIR {outdir}; choose an OUTDIR outside it")
+    if inside(os.path.realpath(outdir), os.path.realpath(indir)):
+        raise BatchError(f"OUTDIR {outdir} is inside INDIR {indir}: the next batch of INDIR would "
+                         "take the outputs for inputs; choose an OUTDIR outside it")
+    _check_creatable(outdir)
+    if settings.script:
+        _script_setup(settings)
     if settings.dask or settings.dask_local:
         import importlib.util
         if importlib.util.find_spec("distributed") is None:
@@ -96,14 +105,24 @@ def check_settings(settings):
             raise BatchError(f"--thumbnails: {exc}") from None
 
 
+def _check_creatable(outdir):
+    """OUTDIR exists and is writable, or its nearest existing parent is; else BatchError."""
+    folder = os.path.abspath(outdir)
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder) or not os.access(folder, os.W_OK | os.X_OK):
+        raise BatchError(f"cannot create or write OUTDIR {outdir}: {folder} is not a writable folder")
+
+
 def _script_setup(settings):
     """(script path, record for resume) of ``--script``; refuse mapping options beside it."""
-    script = os.path.abspath(settings.script)
+    script = os.path.abspath(resolve_script(settings.script))
     if not os.path.isfile(script):
         raise BatchError(f"--script {settings.script}: no such file")
-    if settings.options:
-        raise BatchError(f"--script: the preset sets the mapping options; "
-                         f"{', '.join('--' + k.replace('_', '-') for k in sorted(settings.options))} "
+    given = sorted(settings.options) + sorted(settings.cleaning)
+    if given:
+        raise BatchError(f"--script: the script sets the mapping and cleaning options; "
+                         f"{', '.join('--' + k.replace('_', '-') for k in given)} "
                          "cannot be combined with it")
     return script, {"path": script, "sha256": sha256(script), "options": {}}
 
@@ -171,6 +190,9 @@ def run_batch(settings, log=None):
     check_settings(settings)
     options = dict(settings.options)
     resolved = MappingOptions(**options).as_dict()
+    cleaning = CleaningOptions(**settings.cleaning).as_dict()
+    if cleaning != CleaningOptions().as_dict():        # recorded for --resume only when changed
+        resolved["cleaning"] = cleaning
     script = script_record = None
     if settings.script:
         script, script_record = _script_setup(settings)
@@ -186,6 +208,7 @@ def run_batch(settings, log=None):
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "jobs": settings.jobs,
             "dask": settings.dask or (f"local:{settings.dask_local}" if settings.dask_local else None)}
     with OutdirLock(outdir, log):
+        mark_outdir(outdir)
         n_tmp = remove_leftover_temps(outdir)
         if n_tmp:
             log(f"removed {n_tmp} temporary files left by an interrupted batch")
@@ -194,7 +217,8 @@ def run_batch(settings, log=None):
         n_resumed = sum(1 for r in rows.values() if r.get("resumed"))
         if n_resumed:
             log(f"resume: {n_resumed} of {len(jobs)} inputs already complete")
-        specs = _specs(settings, todo, {} if script else options, resolved, script, script_record)
+        mapping = {} if script else dict(options, cleaning=settings.cleaning)
+        specs = _specs(settings, todo, mapping, resolved, script, script_record)
         _execute(settings, specs, rows, meta, outdir, len(jobs), n_resumed, t_start, log)
     counts = _counts(rows)
     return BatchOutcome(total=len(jobs), counts=counts, resumed=n_resumed, skipped=len(skipped),

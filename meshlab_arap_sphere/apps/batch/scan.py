@@ -6,7 +6,7 @@ import fnmatch
 import os
 
 from ...errors import BatchError
-from .files import THUMB_SUFFIX, inside
+from .files import OUTDIR_MARKER, THUMB_SUFFIX, inside
 
 #: Surface-mesh formats pymeshlab reads that are looked for by default (case-insensitive).
 #: Point-cloud formats (.xyz, .pts, .ptx, .e57, .asc) are left out: they have no faces.
@@ -91,6 +91,10 @@ def scan_inputs(indir, outdir, patterns=None):
                         skipped.append({"path": sub, "reason": "inside OUTDIR (not scanned)"})
                     continue
                 if entry.is_dir():
+                    if os.path.exists(os.path.join(entry.path, OUTDIR_MARKER)):
+                        skipped.append({"path": sub, "reason": "an arap-sphere batch OUTDIR "
+                                                               "(not scanned)"})
+                        continue
                     walk(entry.path, sub)
                 elif entry.is_file():
                     if not matches(entry.name, sub, patterns):

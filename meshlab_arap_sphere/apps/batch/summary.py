@@ -50,7 +50,9 @@ def row_from_report(rel, status, reason, seconds, report):
     report = report or {}
     metrics = report.get("metrics") or {}
     cert = report.get("certificate") or {}
-    vertices = report.get("vertices", (report.get("input") or {}).get("vertices"))
+    vertices = report.get("vertices")
+    if vertices is None and isinstance(report.get("input"), dict):   # a failed run's report
+        vertices = report["input"].get("vertices")
     return {"path": rel, "status": status, "reason": reason, "vertices": vertices,
             "seconds": None if seconds is None else round(float(seconds), 3),
             "radius": report.get("radius"), "D_area": metrics.get("D_area"),

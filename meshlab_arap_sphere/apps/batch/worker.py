@@ -113,9 +113,12 @@ def _run_mapping(spec, tmp_report, tmp_cleaned, log):
         from ..script_runner import run_script_file
         return run_script_file(spec["script"], spec["input"], spec["sphere"],
                                report_path=tmp_report, cleaned_path=tmp_cleaned, log=log, **options)
+    from ...options import CleaningOptions
     from ..pipeline import map_file
+    options = dict(options)
+    cleaning = CleaningOptions(**options.pop("cleaning", {}))
     return map_file(spec["input"], spec["sphere"], report_path=tmp_report,
-                    cleaned_path=tmp_cleaned, log=log, **options)
+                    cleaned_path=tmp_cleaned, log=log, cleaning=cleaning, **options)
 
 
 def _write_thumbnail(spec, cleaned, report):

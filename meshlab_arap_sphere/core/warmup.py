@@ -1,0 +1,60 @@
+"""Compile the numba kernels once, before the first map, so a caller can say so.
+
+numba compiles :mod:`.kernels` on first use and caches the machine code on
+disk (``cache=True``), which takes 10-20 s once after installing and nothing
+after.  :func:`kernels_ready` tells whether that has happened for this
+source, numba and Python (a marker beside numba's cache), and
+:func:`warm_up` compiles every kernel by mapping a small ellipsoid.
+"""
+import hashlib
+import pathlib
+import sys
+
+import numpy as np
+
+from . import kernels
+
+
+def _marker():
+    """The marker file of the current kernels source, or None without numba."""
+    if not kernels.HAVE_NUMBA:
+        return None
+    source = pathlib.Path(kernels.__file__)
+    stamp = source.read_bytes() + kernels.numba.__version__.encode() + sys.version.encode()
+    return source.parent / "__pycache__" / f"kernels.warm-{hashlib.sha256(stamp).hexdigest()[:16]}"
+
+
+def kernels_ready():
+    """Whether the kernels are compiled and cached (True without numba: nothing to compile)."""
+    marker = _marker()
+    if marker is None:
+        return True
+    if not marker.parent.is_dir() or not _writable(marker.parent):
+        return True          # numba caches elsewhere; nothing to say once per install
+    return marker.exists()
+
+
+def _writable(folder):
+    try:
+        probe = folder / ".arap-sphere-write-probe"
+        probe.touch()
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def warm_up():
+    """Compile (or load) every kernel by mapping a 162-vertex ellipsoid; write the marker."""
+    from .parametrize import parametrize
+    from .resample import icosphere
+
+    V, F = icosphere(2)
+    parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
+    marker = _marker()
+    if marker is not None:
+        try:
+            marker.parent.mkdir(exist_ok=True)
+            marker.touch()
+        except OSError:
+            pass
