@@ -40,10 +40,10 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import minimize_scalar
 
 from ..options import MappingOptions
 from . import kernels, kernels_numpy
+from .bounded import minimize_bounded
 from .linalg3 import cofactor3, det3, inverse3
 from .linsolve import SPDSolver, preconditioned_cg
 from .tetrahedra import reference_tetrahedra, triangle_layouts
@@ -256,7 +256,7 @@ class ArapSphereSolver:
         """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
         return kernels_numpy.jacobians(U, self.F, self.G if G is None else G)
 
-    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0):
+    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0, trial=False):
         """Paper energy and the energy minimised, for the map U.
 
         Parameters
@@ -269,6 +269,10 @@ class ArapSphereSolver:
             energy is (1 - beta) ARAP + beta ASAP + mu barrier, where
             ASAP(J) = min_{s, R} ||J - s R||^2 (the ARAP/ASAP hybrid of Liu et
             al. 2008, trading rigidity for angle preservation).  0: the paper.
+        trial : bool
+            A line-search trial: with mu > 0 and a flipped or degenerate face
+            both energies are ``inf`` (the trial is rejected whatever its
+            paper energy) and the rotations of those faces are not computed.
 
         Returns
         -------
@@ -280,7 +284,8 @@ class ArapSphereSolver:
         J, R : (m, 3, 3) float64
         """
         return self._terms.evaluate(U, self.F, self.G if G is None else G,
-                                    self.volume if volume is None else volume, mu, similarity)
+                                    self.volume if volume is None else volume, mu, similarity,
+                                    infeasible_fast=trial)
 
     def global_step(self, J, R, mu=0.0, similarity=0.0, x0=None):
         """One global step (Eq. 10): the minimiser of the quadratic proxy.
@@ -351,10 +356,9 @@ class ArapSphereSolver:
         high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
         if high <= low:
             return self.radius
-        res = minimize_scalar(energy_at, bounds=(low, high),
-                              method="bounded", options={"xatol": 2e-4})
-        if res.fun < energy_at(0.0):
-            return float(self.radius * np.exp(res.x))
+        best, value = minimize_bounded(energy_at, low, high, xatol=2e-4)
+        if value < energy_at(0.0):
+            return float(self.radius * np.exp(best))
         return self.radius
 
     # -- main loop -----------------------------------------------------------
@@ -454,7 +458,7 @@ class ArapSphereSolver:
         alpha = 1.0
         for _ in range(MAX_BACKTRACKS):
             Un = self.project(U + alpha * step)
-            pn, tn, Jn, Rn = self.energies(Un, mu, similarity=similarity)
+            pn, tn, Jn, Rn = self.energies(Un, mu, similarity=similarity, trial=True)
             if np.isfinite(tn) and tn <= total:
                 return alpha, (Un, pn, tn, Jn, Rn)
             alpha *= 0.5

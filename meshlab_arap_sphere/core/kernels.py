@@ -5,7 +5,7 @@ J_t = U_t G_t (G_t = X_t^{-1}, paper Eq. 4), its rotation R_t = polar(J_t)
 (the local step, Eq. 8) with the energy terms, and the right-hand side of the
 global step (Eq. 10).  In numpy each of these is a chain of (m, 3, 3)
 temporaries; here each is one pass over the faces with the nine entries in
-registers, run on all cores (``prange``).  Without numba the same functions
+registers (``prange`` loops, run on all cores with MESHLAB_ARAP_SPHERE_PARALLEL=1).  Without numba the same functions
 fall back to the vectorised numpy code in :mod:`.kernels_numpy` (same results to
 rounding).
 
@@ -40,8 +40,14 @@ except ImportError:  # pragma: no cover
 _POLAR_ITERATIONS = 40
 _POLAR_TOL = 1e-13
 
+#: the loop's kernels run serially unless MESHLAB_ARAP_SPHERE_PARALLEL=1: on 2 cores shared
+#: with other jobs every parallel region waited for its second thread (fish, 1886 faces:
+#: 11 ms a call instead of 0.02 ms; blob, 40k faces: 24 ms instead of 15 ms), and the
+#: parallel compilation made the first run 16 s instead of 11 s
+PARALLEL = os.environ.get("MESHLAB_ARAP_SPHERE_PARALLEL", "") == "1"
+
 if HAVE_NUMBA:
-    _jit = njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+    _jit = njit(cache=True, nogil=True, parallel=PARALLEL, error_model="numpy")
 
     @njit(cache=True, inline="always")
     def _cofactors3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
@@ -429,7 +435,7 @@ def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
     return _scatter_numba(F, M, len(U))
 
 
-def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     """Jacobians, rotations and energies of the map ``U``.
 
     Parameters
@@ -451,6 +457,9 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
         (1 - beta) ARAP + beta ASAP + mu barrier; ``inf`` when mu > 0 and a
         triangle is flipped or degenerate.
     J, R : (m, 3, 3) float64
+        With ``infeasible_fast``, mu > 0 and a flipped face, both energies
+        are ``inf`` and R is left unset on the flipped faces (a rejected
+        line-search trial: their SVDs cost 55 ms a trial on bunny_hr).
     """
     m = len(F)
     J = np.empty((m, 3, 3))
@@ -458,6 +467,8 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
     bad = np.empty(m, dtype=np.bool_)
     paper, mixed, barrier, nbad = _evaluate_numba(U, F, G, volume, float(mu),
                                                   float(similarity), J, R, bad)
+    if nbad and mu != 0.0 and infeasible_fast:
+        return np.inf, np.inf, J, R
     if nbad:
         # flipped or degenerate triangles: signed polar by SVD (numpy path)
         Jb = J[bad]

@@ -21,7 +21,7 @@ def jacobians(U, F, G):
     return np.matmul(U[F].transpose(0, 2, 1), G)
 
 
-def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     """Jacobians, rotations (Eq. 8) and energies of the map ``U``.
 
     Returns
@@ -34,6 +34,8 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0):
     J, R : (m, 3, 3) float64
     """
     J = jacobians(U, F, G)
+    if infeasible_fast and mu != 0.0 and np.any(det3(J) <= 0):
+        return np.inf, np.inf, J, None                 # a rejected trial: no rotations needed
     R = polar_rotations(J)
     D = J - R
     per_face = np.einsum("mij,mij->m", D, D)

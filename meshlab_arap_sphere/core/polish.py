@@ -305,16 +305,16 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         Z = solve(Q)
         return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
 
-    S, Y = [], []
+    S, Y, RHO = [], [], []                  # L-BFGS pairs and their 1 / (y . s)
     history = [value]
     converged, reason, it = False, "iteration cap", 0
     while it < max_iterations:
-        direction = _lbfgs_direction(grad, S, Y, precondition)
-        slope = np.vdot(grad, direction)
+        direction = _lbfgs_direction(grad, S, Y, RHO, precondition)
+        slope = _dot(grad, direction)
         if not slope < 0:                      # lost descent: restart from K^{-1}
-            S, Y = [], []
+            S, Y, RHO = [], [], []
             direction = -precondition(grad)
-            slope = np.vdot(grad, direction)
+            slope = _dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
         found = _armijo(objective, U, direction, value, slope, t)
@@ -323,12 +323,13 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             break
         trial, new_value, new_grad = found
         s, y = trial - U, new_grad - grad
-        if np.vdot(s, y) > 1e-10 * np.sqrt(np.vdot(s, s) * np.vdot(y, y)):
+        sy = _dot(s, y)
+        if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
             S.append(s)
             Y.append(y)
+            RHO.append(1.0 / sy)
             if len(S) > _MEMORY:
-                S.pop(0)
-                Y.pop(0)
+                del S[0], Y[0], RHO[0]
         U, value, grad = trial, new_value, new_grad
         it += 1
         history.append(value)
@@ -342,21 +343,26 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                         stop_reason=reason)
 
 
-def _lbfgs_direction(grad, S, Y, precondition):
+def _dot(a, b):
+    """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
+    the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
+    its time erratic (bunny_hr 2.1-12 s)."""
+    return float(np.einsum("ij,ij->", a, b))
+
+
+def _lbfgs_direction(grad, S, Y, RHO, precondition):
     """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected)."""
     q = grad.copy()
     alphas = []
-    for s, y in zip(reversed(S), reversed(Y)):
-        a = np.vdot(s, q) / np.vdot(y, s)
+    for s, y, rho in zip(reversed(S), reversed(Y), reversed(RHO)):
+        a = rho * _dot(s, q)
         alphas.append(a)
         q -= a * y
     z = precondition(q)
     if S:
-        Ky = precondition(Y[-1])
-        z *= np.vdot(S[-1], Y[-1]) / np.vdot(Y[-1], Ky)
-    for (s, y), a in zip(zip(S, Y), reversed(alphas)):
-        b = np.vdot(y, z) / np.vdot(y, s)
-        z += (a - b) * s
+        z *= _dot(S[-1], Y[-1]) / _dot(Y[-1], precondition(Y[-1]))
+    for s, y, rho, a in zip(S, Y, RHO, reversed(alphas)):
+        z += (a - rho * _dot(y, z)) * s
     return -z
 
 
