@@ -26,13 +26,17 @@ def assert_valid_sphere_map(V, F, U):
 
 @pytest.fixture(scope="module")
 def small_meshes():
+    """The icosphere and the small clean meshes (from ../shared, else the shipped copies)."""
     meshes = {"icosphere": icosphere(3)}
     for name in SMALL_CLEAN:
-        try:
-            meshes[name] = load_clean(name)
-        except pytest.skip.Exception:
-            pass
+        meshes[name] = load_clean(name)
     return meshes
+
+
+def chord_area(U, F):
+    """Area of the flat triangles spanned by the map's vertices: the polyhedron inscribed in the sphere."""
+    normals = np.cross(U[F[:, 1]] - U[F[:, 0]], U[F[:, 2]] - U[F[:, 0]])
+    return 0.5 * float(np.linalg.norm(normals, axis=1).sum())
 
 
 @pytest.mark.parametrize("method", list(BUILDERS))
@@ -49,12 +53,28 @@ def test_icosphere_maps_close_to_identity_up_to_rotation():
         assert metrics.distortion_metrics(V, F, U)["D_rigidity"] < 0.02, method
 
 
-def test_harmonic_energy_decreases_from_start(small_meshes):
-    V, F = small_meshes.get("spot.obj", small_meshes["icosphere"])
-    U, history = initial.harmonic_map(V, F, start=initial.tutte_map(V, F), return_history=True)
+@pytest.mark.parametrize("name", ["icosphere", "spot.obj"])
+def test_harmonic_energy_decreases_from_start(small_meshes, name):
+    V, F = small_meshes[name]
+    start = initial.tutte_map(V, F)
+    U, history = initial.harmonic_map(V, F, start=start, return_history=True)
+    L = initial.cotan_laplacian(V, F)
+    assert history[0] == pytest.approx(initial.harmonic_energy(L, start), rel=1e-12)   # the start's
     assert len(history) > 1
     assert all(b < a for a, b in zip(history, history[1:]))
-    assert history[-1] >= 4 * np.pi * (1 - 1e-3)  # harmonic energy >= area of the sphere
+    assert history[-1] < 0.99 * history[0]
+    # The Dirichlet energy of a piecewise-linear map is >= the area of its image, here the chord
+    # triangles of the map (on each face (s1^2 + s2^2) / 2 >= s1 s2): a polyhedron inscribed in the
+    # unit sphere, whose area is below the sphere's 4 pi (that bound holds for smooth maps only).
+    area = chord_area(U, F)
+    assert area < 4 * np.pi
+    assert initial.harmonic_energy(L, U) >= area * (1 - 1e-12)
+    assert history[-1] >= area * (1 - 1e-12)        # the clamped Laplacian's energy is larger still
+    if name == "icosphere":
+        # the identity is conformal on every face, so its energy is its chord area exactly; the
+        # flow from the Tutte start ends as low (at a rotation of it, up to rounding)
+        assert initial.harmonic_energy(L, V) == pytest.approx(chord_area(V, F), rel=1e-12)
+        assert history[-1] <= initial.harmonic_energy(L, V) * (1 + 1e-4)
     assert_valid_sphere_map(V, F, U)
 
 
@@ -138,17 +158,20 @@ def test_initial_maps_on_all_clean_meshes(name):
             assert info["flipped_before_fallback"] > 0 and info["fallback_reason"]
 
 
-def test_folded_tutte_fallback_is_re_embedded(load_shared):
-    """fandisk at the paper's size (606 vertices): conformal and Tutte maps both flip slivers."""
+@pytest.mark.parametrize("name, n_vertices, rigidity_bar", [
+    ("fandisk.off", 606, 0.1426),          # the paper's size; its Table 3 gives D_rigidity 0.1426
+    ("spot.obj", 800, None)])              # spot at 801 vertices: 4 conformal, 1 Tutte flip
+def test_folded_tutte_fallback_is_re_embedded(load_shared, name, n_vertices, rigidity_bar):
+    """Decimated (fast-simplification) until the conformal and Tutte maps both flip slivers."""
     import fast_simplification
 
     from meshlab_arap_sphere import parametrize
     from meshlab_arap_sphere.core.start import start_map
     from meshlab_arap_sphere.core.metrics import certify
 
-    V, F = load_shared("fandisk.off")
+    V, F = load_shared(name)
     Vd, Fd = fast_simplification.simplify(V.astype(np.float32), F.astype(np.int32),
-                                          target_reduction=1 - 606 / len(V))
+                                          target_reduction=1 - n_vertices / len(V))
     Vd, Fd = np.asarray(Vd, np.float64), np.asarray(Fd, np.int64)
     with pytest.raises(InitialMapError, match="Tutte fallback has"):
         initial.initial_map(Vd, Fd, "conformal")
@@ -157,4 +180,5 @@ def test_folded_tutte_fallback_is_re_embedded(load_shared):
     assert certify(U0, Fd).certified
     sphere = parametrize(Vd, Fd)
     assert sphere.certificate["certified"]
-    assert sphere.metrics["D_rigidity"] <= 0.1426          # the paper's Table 3 at this size
+    if rigidity_bar is not None:
+        assert sphere.metrics["D_rigidity"] <= rigidity_bar
