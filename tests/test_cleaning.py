@@ -7,42 +7,28 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
+import bad_inputs
+from conftest import (CAT, HUMAN, LARGE_CLEAN, MEDIUM_CLEAN, REPO, SMALL_CLEAN, data_mesh, icosphere,
+                      pymeshlab_sample, run_shared_bad_inputs, shared_mesh)
 from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.mesh.cleaning import clean_mesh
 from meshlab_arap_sphere.mesh.io import atomic_write_text, load_mesh, save_mesh
 from meshlab_arap_sphere.core.validation import check_mesh, mesh_facts
+from meshlab_arap_sphere.options import CleaningOptions
 
 PYTHON = sys.executable
-BAD_NAMES = [
-    "any_bad_index.obj", "clean_inverted_sphere.obj", "clean_small_hole.obj", "clean_triangle_soup.obj",
-    "clean_unreferenced_vertex.obj", "clean_with_debris.obj", "reject_empty.obj", "reject_garbage.ply",
-    "reject_genus1_torus.obj", "reject_nan_vertex.obj", "reject_nonmanifold_vertex.obj", "reject_open_cap.obj",
-    "reject_two_components.obj",
-]
-# make_bad_inputs.py writes these with '%r' % np.float64, which numpy >= 2 prints as
+BAD_NAMES = sorted(bad_inputs.NAMES)
+# The shared make_bad_inputs.py writes these with '%r' % np.float64, which numpy >= 2 prints as
 # 'np.float64(0.39...)': pymeshlab would read every coordinate as 0, so load_mesh parses them itself.
-HAND_WRITTEN = {"any_bad_index.obj", "reject_nan_vertex.obj", "clean_triangle_soup.obj"}
+# tests/bad_inputs.py writes them so ('as_is') and with numpy 1's repr ('legacy_repr').
+HAND_WRITTEN = set(bad_inputs.HAND_WRITTEN)
+VARIANTS = {"as_is": "numpy2", "legacy_repr": "legacy"}
 
 
 @pytest.fixture(scope="module")
-def bad_inputs(tmp_path_factory):
-    """{'as_is': dir, 'legacy_repr': dir}: make_bad_inputs.py output, as shipped and with numpy-1 float repr."""
-    tool = TOOLS / "make_bad_inputs.py"
-    if not tool.exists():
-        pytest.skip(f"{tool} not available")
-    dirs = {}
-    for variant, prelude in [("as_is", ""), ("legacy_repr", "np.set_printoptions(legacy='1.25')")]:
-        out = tmp_path_factory.mktemp(variant)
-        code = textwrap.dedent(f"""
-            import runpy, sys, numpy as np
-            {prelude}
-            sys.argv = ['make_bad_inputs.py', {str(out)!r}]
-            runpy.run_path({str(tool)!r}, run_name='__main__')
-        """)
-        subprocess.run([PYTHON, "-c", code], check=True, capture_output=True, timeout=120)
-        dirs[variant] = out
-    return dirs
+def bad_inputs_dirs(bad_input_dirs):
+    """{'as_is': dir, 'legacy_repr': dir}: tests/bad_inputs.py's files, numpy-2 and numpy-1 float repr."""
+    return {variant: bad_input_dirs[style] for variant, style in VARIANTS.items()}
 
 
 def load_and_clean(path):
@@ -61,8 +47,8 @@ def assert_valid_outward(V, F):
 
 @pytest.mark.parametrize("variant", ["as_is", "legacy_repr"])
 @pytest.mark.parametrize("name", BAD_NAMES)
-def test_bad_inputs(bad_inputs, variant, name):
-    path = bad_inputs[variant] / name
+def test_bad_inputs(bad_inputs_dirs, variant, name):
+    path = bad_inputs_dirs[variant] / name
     assert path.exists()
     if variant == "as_is" and name in HAND_WRITTEN:
         assert "v np.float64(" in path.read_text()[:200]     # the case meshio must parse itself
@@ -84,8 +70,8 @@ def test_bad_inputs(bad_inputs, variant, name):
             assert_valid_outward(V, F)
 
 
-def test_bad_input_messages(bad_inputs):
-    d = bad_inputs["legacy_repr"]
+def test_bad_input_messages(bad_inputs_dirs):
+    d = bad_inputs_dirs["legacy_repr"]
     expectations = {
         "reject_empty.obj": (errors.MeshInputError, "empty"),
         "reject_garbage.ply": (errors.MeshInputError, "cannot be read"),
@@ -101,10 +87,10 @@ def test_bad_input_messages(bad_inputs):
             load_and_clean(d / name)
 
 
-def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs):
-    """The shipped generator's np.float64(...) OBJ files give the same arrays as the numpy-1 repr ones."""
-    V, F = load_mesh(bad_inputs["as_is"] / "clean_triangle_soup.obj")
-    V_legacy, F_legacy = load_mesh(bad_inputs["legacy_repr"] / "clean_triangle_soup.obj")
+def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs_dirs):
+    """np.float64(...) OBJ files (as the shared generator writes) read like numpy-1 repr ones."""
+    V, F = load_mesh(bad_inputs_dirs["as_is"] / "clean_triangle_soup.obj")
+    V_legacy, F_legacy = load_mesh(bad_inputs_dirs["legacy_repr"] / "clean_triangle_soup.obj")
     assert (len(V), len(F)) == (3840, 1280)
     np.testing.assert_array_equal(V, V_legacy)
     np.testing.assert_array_equal(F, F_legacy)
@@ -115,15 +101,15 @@ def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs):
 
     with pytest.raises(errors.MeshInputError,
                        match=r"vertex 6 \(line 6\) has coordinates \[nan, nan, nan\], not finite"):
-        load_mesh(bad_inputs["as_is"] / "reject_nan_vertex.obj")
+        load_mesh(bad_inputs_dirs["as_is"] / "reject_nan_vertex.obj")
     with pytest.raises(errors.MeshInputError,
                        match=r"face 1281 \(line 1923: 'f 1 2 692'\) refers to vertex 692, which does not "
                              r"exist: the file has 642 vertices"):
-        load_mesh(bad_inputs["as_is"] / "any_bad_index.obj")
+        load_mesh(bad_inputs_dirs["as_is"] / "any_bad_index.obj")
 
 
-def test_clean_bad_inputs_steps(bad_inputs):
-    d = bad_inputs["legacy_repr"]
+def test_clean_bad_inputs_steps(bad_inputs_dirs):
+    d = bad_inputs_dirs["legacy_repr"]
     steps = {name: [s["step"] for s in load_and_clean(d / name)[2].steps]
              for name in BAD_NAMES if name.startswith("clean_")}
     assert steps["clean_inverted_sphere.obj"] == ["reorient"]
@@ -133,7 +119,121 @@ def test_clean_bad_inputs_steps(bad_inputs):
     assert "close_holes" in steps["clean_small_hole.obj"]
 
 
+def test_generator_agrees_with_the_shared_tool(bad_inputs_dirs, tmp_path):
+    """Extra, with ../shared: make_bad_inputs.py's files get the same verdicts as tests/bad_inputs.py's."""
+    theirs = {"as_is": run_shared_bad_inputs(tmp_path / "as_is"),
+              "legacy_repr": run_shared_bad_inputs(tmp_path / "legacy", legacy=True)}
+
+    def verdict(path):
+        try:
+            V, F, report = load_and_clean(path)
+        except errors.ArapSphereError as exc:
+            return type(exc).__name__
+        return len(V), len(F), [s["step"] for s in report.steps]
+
+    assert sorted(os.listdir(theirs["as_is"])) == BAD_NAMES
+    for variant, folder in theirs.items():
+        for name in BAD_NAMES:
+            assert verdict(folder / name) == verdict(bad_inputs_dirs[variant] / name), (variant, name)
+
+
+# ---------------------------------------------------------------- generated awkward meshes
+
+
+@pytest.mark.parametrize("genus", [2, 4])
+def test_generated_higher_genus_rejected(genus):
+    V, F = bad_inputs.genus_surface(genus)
+    facts = mesh_facts(V, F)
+    assert facts.genus == genus and facts.boundary_edges == 0 and facts.nonmanifold_vertices == 0
+    with pytest.raises(errors.GenusError, match=rf"genus {genus} \(Euler characteristic {2 - 2 * genus}\)"):
+        clean_mesh(V, F)
+
+
+def test_generated_pinched_vertex_split():
+    """One vertex where two fans meet (Euler characteristic 1): split, it is a closed genus-0 mesh."""
+    V0, F0 = bad_inputs.pinched_sphere()
+    facts = mesh_facts(V0, F0)
+    assert facts.nonmanifold_vertices == 1 and facts.euler_characteristic == 1
+    V, F, report = clean_mesh(V0, F0)
+    assert len(V) == len(V0) + 1 and len(F) == len(F0)
+    assert_valid_outward(V, F)
+    assert [s["step"] for s in report.steps] == ["split_non_manifold_vertices"]
+
+
+def test_generated_coincident_vertices_left_intact():
+    """Valid as it is, with two vertices at one position: merging them would pinch it."""
+    V0, F0, (i, j) = bad_inputs.coincident_trap()
+    assert np.array_equal(V0[i], V0[j])
+    check_mesh(V0, F0)
+    V, F, report = clean_mesh(V0, F0)
+    assert not report.changed and report.steps == []
+    np.testing.assert_array_equal(V, V0)
+    np.testing.assert_array_equal(F, F0)
+
+
+def test_generated_merge_that_breaks_manifoldness_is_reverted():
+    """The trap forced through the chain (an unreferenced vertex added): the two stay apart."""
+    V0, F0, _ = bad_inputs.coincident_trap()
+    V, F, report = clean_mesh(np.vstack([V0, [[100.0, 100, 100]]]), F0)
+    assert_valid_outward(V, F)
+    np.testing.assert_array_equal(V, V0)
+    assert [s["step"] for s in report.steps] == ["remove_unreferenced_vertices"]
+
+
 # ---------------------------------------------------------------- real dirty meshes
+
+
+@pytest.mark.parametrize("name, unreferenced", [("bone.ply", 359), ("airplane.obj", 1617)])
+def test_pymeshlab_samples_with_unreferenced_vertices(name, unreferenced):
+    V0, F0 = load_mesh(pymeshlab_sample(name))
+    used = np.unique(F0)
+    assert len(V0) - len(used) == unreferenced
+    V, F, report = clean_mesh(V0, F0)
+    assert_valid_outward(V, F)
+    np.testing.assert_array_equal(V, V0[used])             # the used vertices, in file order
+    np.testing.assert_array_equal(V[F], V0[F0])            # the same triangles
+    assert [(s["step"], s["count"]) for s in report.steps] == [("remove_unreferenced_vertices", unreferenced)]
+
+
+def _zero_area_faces(V, F):
+    normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    return np.flatnonzero(np.linalg.norm(normals, axis=1) == 0)
+
+
+def test_dirty_shark_as_shipped(load_shared):
+    V, F = load_shared("shark.ply", "dirty")
+    facts = mesh_facts(V, F)
+    assert (len(V), len(F)) == (2560, 5116) and facts.genus == 0 and facts.boundary_edges == 0
+    assert facts.signed_volume < 0 and len(_zero_area_faces(V, F)) == 4
+
+
+def test_dirty_shark_cleaned(load_shared):
+    """Inward, with 4 zero-area faces: re-oriented, no zero-area face left, every vertex kept."""
+    V0, F0 = load_shared("shark.ply", "dirty")
+    V, F, report = clean_mesh(V0, F0)
+    assert_valid_outward(V, F)
+    assert len(_zero_area_faces(V, F)) == 0
+    np.testing.assert_array_equal(V, V0)
+    assert len(F) == len(F0)
+    assert "reorient" in [s["step"] for s in report.steps]
+
+
+def test_dirty_target_refused_with_default_hole_limit(load_shared):
+    V, F = load_shared("target.ply", "dirty")
+    facts = mesh_facts(V, F)
+    assert facts.boundary_edges == 120 and facts.n_components == 1
+    with pytest.raises(errors.OpenBoundaryError, match=r"hole of 34 edges .*1\.72 x sqrt") as info:
+        clean_mesh(V, F)
+    assert "\n" not in str(info.value)
+
+
+def test_dirty_target_closed_with_raised_hole_limit(load_shared):
+    """Its 6 holes (120 boundary edges) closed once the size limit allows the largest."""
+    V0, F0 = load_shared("target.ply", "dirty")
+    V, F, report = clean_mesh(V0, F0, CleaningOptions(max_hole_size=2.0))
+    assert_valid_outward(V, F)
+    np.testing.assert_array_equal(V[:len(V0)], V0)          # the input's vertices kept, in order
+    assert len(F) > len(F0) and "close_holes" in [s["step"] for s in report.steps]
 
 
 def test_dirty_Y(load_shared):
@@ -190,9 +290,14 @@ def test_merge_that_breaks_manifoldness_is_reverted(load_shared):
 # ---------------------------------------------------------------- clean meshes
 
 
-@pytest.mark.parametrize("name", SMALL_CLEAN + MEDIUM_CLEAN + LARGE_CLEAN + ["igea_faces.ply"])
-def test_clean_meshes_unchanged(load_shared, name):
-    V0, F0 = load_shared(name)
+def _load_clean_mesh(name):
+    return load_mesh(data_mesh(name) if name in (HUMAN, CAT) else shared_mesh(name))
+
+
+@pytest.mark.parametrize("name", SMALL_CLEAN + [HUMAN, CAT] + MEDIUM_CLEAN + [
+    pytest.param(name, marks=pytest.mark.slow) for name in LARGE_CLEAN + ["igea_faces.ply"]])
+def test_clean_meshes_unchanged(name):
+    V0, F0 = _load_clean_mesh(name)
     V, F, report = clean_mesh(V0, F0)
     np.testing.assert_array_equal(V, V0)
     if name == "moai.obj":
@@ -204,13 +309,56 @@ def test_clean_meshes_unchanged(load_shared, name):
 
 
 def test_known_sizes_and_positions_only(load_shared):
-    assert [a.shape[0] for a in load_shared("spot.obj")] == [2930, 5856]
+    V, F = load_shared("spot.obj")                     # the OBJ's 3225 vt lines do not split vertices
+    assert (len(V), len(F)) == (2930, 5856)
+    assert V.dtype == np.float64 and F.dtype == np.int64
+
+
+@pytest.mark.slow
+def test_known_sizes_igea_tristrips(load_shared):
     V, F = load_shared("igea.ply")
     assert (len(V), len(F)) == (134345, 268686)
     V2, F2 = load_shared("igea_faces.ply")
     np.testing.assert_array_equal(V, V2)
     np.testing.assert_array_equal(F, F2)
     assert V.dtype == np.float64 and F.dtype == np.int64
+
+
+def _data_readme_rows():
+    """{file: (bytes, V, F)} from the table of tests/data/README.md."""
+    rows = {}
+    for line in (REPO / "tests" / "data" / "README.md").read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) > 4 and cells[0].startswith("`") and cells[1].isdigit():
+            rows[cells[0].strip("`")] = tuple(int(c) for c in cells[1:4])
+    return rows
+
+
+def test_shipped_meshes_as_documented():
+    """tests/data/README.md's table gives each shipped file's size and counts; the budget holds."""
+    rows = _data_readme_rows()
+    shipped = sorted(p.name for p in (REPO / "tests" / "data").glob("*.ply"))
+    assert sorted(rows) == shipped and len(shipped) >= 5
+    for name, (size, n_vertices, n_faces) in rows.items():
+        path = data_mesh(name)
+        V, F = load_mesh(path)
+        assert (path.stat().st_size, len(V), len(F)) == (size, n_vertices, n_faces), name
+    assert sum(size for size, _, _ in rows.values()) <= 500_000
+
+
+def test_shipped_copies_match_shared():
+    """Extra, with ../shared: each shipped copy has the original's vertices and faces."""
+    from conftest import KINDS, SHIPPED
+
+    pairs = [(KINDS[kind] / name, copy) for (kind, name), copy in SHIPPED.items()]
+    pairs = [(original, copy) for original, copy in pairs if original.exists()]
+    if not pairs:
+        pytest.skip("../shared meshes not available")
+    for original, copy in pairs:
+        V0, F0 = load_mesh(original)
+        V, F = load_mesh(copy)
+        np.testing.assert_array_equal(V, V0, err_msg=str(copy))
+        np.testing.assert_array_equal(F, F0, err_msg=str(copy))
 
 
 def test_load_keeps_file_vertex_order(tmp_path):
@@ -288,7 +436,8 @@ def test_wrapped_number_detection_only_on_v_lines(tmp_path):
     assert not has_wrapped_numbers(str(path))
     path.write_text("v 0 0 0\nv 1 0 0\n  v 0 np.float64(1) 0\nf 1 2 3\n")
     assert has_wrapped_numbers(str(path))
-    assert not has_wrapped_numbers(str(shared_mesh("spot.obj")))
+    assert not has_wrapped_numbers(str(shared_mesh("fish_low_resolution.obj")))   # plain v lines, f a//n
+    assert not has_wrapped_numbers(str(data_mesh("spot.ply")))                    # binary
 
 
 def test_failed_load_keeps_working_directory(tmp_path, monkeypatch):
