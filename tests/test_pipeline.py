@@ -1,14 +1,18 @@
 """End-to-end tests of the pipeline through the command line (subprocesses).
 
-* every file ../shared/tools/make_bad_inputs.py writes, judged by its prefix
-  (reject_* / clean_* / any_*), with ../shared/tools/sphere_eval.py as the
-  independent check of the maps;
-* the real dirty meshes in ../shared/meshes/dirty (Y.off and stanford-bunny.obj
-  are marked slow);
+* every file tests/bad_inputs.py writes (the kinds of
+  ../shared/tools/make_bad_inputs.py), judged by its prefix
+  (reject_* / clean_* / any_*), with ../shared/tools/sphere_eval.py, or
+  conftest's reference_evaluate without ../shared, as the independent check of
+  the maps;
+* awkward meshes made by tests/bad_inputs.py (genus 4, a valid mesh with two
+  coincident vertices, a pinched vertex) and their real counterparts in
+  ../shared/meshes/dirty (fertility.off, cow.off, cow.obj; those skip without
+  ../shared); a real mesh with unreferenced vertices from pymeshlab's samples;
+  the large dirty meshes Y.off and stanford-bunny.obj (slow, ../shared);
+* the hard shipped meshes (thin limbs; slow);
 * map_file's all-or-nothing contract (in-process, failures injected);
 * the JSON report of samples/fish.obj.
-
-Tests that need ../shared skip cleanly when it is absent.
 """
 import json
 import math
@@ -20,16 +24,16 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import REPO, TOOLS, icosphere, shared_mesh
+import bad_inputs
+from conftest import (CAT, HUMAN, REPO, assert_bijective_files, data_mesh, icosphere, pymeshlab_sample,
+                      shared_mesh)
 from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.apps import pipeline
 
 PYTHON = sys.executable
 FISH = REPO / "samples" / "fish.obj"
-GENERATOR = TOOLS / "make_bad_inputs.py"
-SPHERE_EVAL = TOOLS / "sphere_eval.py"
 
-#: Everything make_bad_inputs.py writes (test_generator_writes_exactly_these notices a new file).
+#: Everything bad_inputs.py writes (test_generator_writes_exactly_these notices a new file).
 BAD_INPUTS = [
     "reject_genus1_torus.obj", "reject_open_cap.obj", "reject_two_components.obj",
     "reject_nan_vertex.obj", "reject_empty.obj", "reject_garbage.ply", "any_bad_index.obj",
@@ -99,19 +103,9 @@ def assert_certified(result, paths):
     return report
 
 
-def sphere_eval(mesh, sphere):
-    """Run the independent checker on (cleaned mesh, sphere mesh); return its JSON."""
-    result = subprocess.run([PYTHON, str(SPHERE_EVAL), str(mesh), str(sphere), "--json"],
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, (result.stdout, result.stderr[-3000:])
-    return json.loads(result.stdout)
-
-
 def assert_bijective(paths):
-    ev = sphere_eval(paths["cleaned"], paths["output"])
-    assert ev["flipped"] == 0 and ev["degenerate"] == 0, ev
-    assert abs(ev["degree"] - 1) < 1e-6, ev
-    return ev
+    """The independent checker on (cleaned mesh, sphere mesh): no flip, no degenerate face, degree 1."""
+    return assert_bijective_files(paths["cleaned"], paths["output"])
 
 
 def pymeshlab_load(path):
@@ -123,17 +117,13 @@ def pymeshlab_load(path):
     return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)
 
 
-# ---------------------------------------------------------------- make_bad_inputs.py
+# ---------------------------------------------------------------- bad inputs
 
 
 @pytest.fixture(scope="module")
-def bad_dir(tmp_path_factory):
-    """Directory with the generator's files (generated once per module, as shipped)."""
-    if not GENERATOR.exists():
-        pytest.skip(f"{GENERATOR} not available")
-    out = tmp_path_factory.mktemp("bad_inputs")
-    subprocess.run([PYTHON, str(GENERATOR), str(out)], check=True, capture_output=True, timeout=300)
-    return out
+def bad_dir(bad_input_dirs):
+    """Directory with bad_inputs.py's files, coordinates written as make_bad_inputs.py does with numpy 2."""
+    return bad_input_dirs["numpy2"]
 
 
 def test_generator_writes_exactly_these(bad_dir):
@@ -142,8 +132,6 @@ def test_generator_writes_exactly_these(bad_dir):
 
 @pytest.mark.parametrize("name", BAD_INPUTS)
 def test_bad_input_end_to_end(bad_dir, name, tmp_path):
-    if not SPHERE_EVAL.exists():
-        pytest.skip(f"{SPHERE_EVAL} not available")
     out = tmp_path / "out"
     result, paths = map_into(bad_dir / name, out)
     if name.startswith("reject_"):
@@ -169,32 +157,102 @@ def test_bad_index_names_the_face(bad_dir, tmp_path):
     assert "face 1281" in line and "vertex 692" in line and "642" in line
 
 
-# ---------------------------------------------------------------- real dirty meshes
+# ---------------------------------------------------------------- awkward and real dirty meshes
 
 
-def test_fertility_rejected_genus_4(tmp_path):
-    result, _ = map_into(shared_mesh("fertility.off", "dirty"), tmp_path)
-    assert_rejected(result, tmp_path, "genus 4")
+def _awkward_input(tmp_path, kind, source):
+    """(input path, expected vertices of the map or None): the generated mesh or its ../shared original."""
+    if source == "shared":
+        name, n_vertices = {"genus4": ("fertility.off", None), "coincident": ("cow.off", 2762),
+                            "pinched": ("cow.obj", 2904)}[kind]
+        return shared_mesh(name, "dirty"), n_vertices
+    if kind == "genus4":
+        V, F = bad_inputs.genus_surface(4)
+    elif kind == "coincident":
+        V, F, _ = bad_inputs.coincident_trap()
+    else:
+        V, F = bad_inputs.pinched_sphere()
+    path = tmp_path / "in" / f"{kind}.obj"
+    path.parent.mkdir()
+    bad_inputs.write_obj(path, V, F)
+    return path, len(V) + (kind == "pinched")
 
 
-def test_cow_off_left_intact(tmp_path):
-    """The coincident pair 621/2761 must not be merged: OUTPUT has exactly the input's faces."""
-    src = shared_mesh("cow.off", "dirty")
-    result, paths = map_into(src, tmp_path)
+@pytest.mark.parametrize("source", ["generated", "shared"])
+def test_genus_4_rejected(tmp_path, source):
+    src, _ = _awkward_input(tmp_path, "genus4", source)
+    result, _ = map_into(src, tmp_path / "out")
+    assert_rejected(result, tmp_path / "out", "genus 4")
+
+
+@pytest.mark.parametrize("source", ["generated", "shared"])
+def test_coincident_vertices_left_intact(tmp_path, source):
+    """A valid mesh with two vertices at one position (cow.off: 621/2761) must not be merged:
+    OUTPUT has exactly the input's faces."""
+    src, n_vertices = _awkward_input(tmp_path, "coincident", source)
+    result, paths = map_into(src, tmp_path / "out")
     report = assert_certified(result, paths)
     assert report["cleaning"]["changed"] is False and report["cleaning"]["steps"] == []
     V0, F0 = pymeshlab_load(src)
     U, G = pymeshlab_load(paths["output"])
-    assert len(V0) == len(U) == 2762
+    assert len(V0) == len(U) == n_vertices
     np.testing.assert_array_equal(G, F0)
+    assert_bijective(paths)
 
 
-def test_cow_obj_pinched_vertex_split(tmp_path):
-    result, paths = map_into(shared_mesh("cow.obj", "dirty"), tmp_path)
+@pytest.mark.parametrize("source", ["generated", "shared"])
+def test_pinched_vertex_split(tmp_path, source):
+    src, n_vertices = _awkward_input(tmp_path, "pinched", source)
+    result, paths = map_into(src, tmp_path / "out")
     report = assert_certified(result, paths)
-    assert report["vertices"] == 2904
-    assert len(pymeshlab_load(paths["output"])[0]) == 2904
+    assert report["vertices"] == n_vertices
+    assert len(pymeshlab_load(paths["output"])[0]) == n_vertices
     assert [s["step"] for s in report["cleaning"]["steps"]] == ["split_non_manifold_vertices"]
+    assert_bijective(paths)
+
+
+def test_real_mesh_with_unreferenced_vertices(tmp_path):
+    """pymeshlab's bone.ply: 359 of its 1872 vertices are used by no face."""
+    result, paths = map_into(pymeshlab_sample("bone.ply"), tmp_path)
+    report = assert_certified(result, paths)
+    assert report["vertices"] == 1513 and report["input"]["vertices"] == 1872
+    steps = [(s["step"], s["count"]) for s in report["cleaning"]["steps"]]
+    assert steps == [("remove_unreferenced_vertices", 359)]
+    assert assert_bijective(paths)["vertices"] == 1513
+
+
+def test_real_dirty_shark(tmp_path):
+    """Inward oriented, with 4 zero-area faces (shipped; ../shared's when present)."""
+    result, paths = map_into(shared_mesh("shark.ply", "dirty"), tmp_path)
+    report = assert_certified(result, paths)
+    assert report["vertices"] == 2560 and report["cleaning"]["changed"] is True
+    assert "reorient" in [s["step"] for s in report["cleaning"]["steps"]]
+    assert assert_bijective(paths)["vertices"] == 2560
+
+
+def test_real_dirty_target_needs_a_larger_hole_limit(tmp_path):
+    """6 holes, the largest 1.72 x sqrt(area) long: refused by default, closed and mapped with
+    --max-hole-size 2."""
+    src = shared_mesh("target.ply", "dirty")
+    result, _ = map_into(src, tmp_path / "default")
+    line = assert_rejected(result, tmp_path / "default", "34 edges")
+    assert "--max-hole-size" in line
+    result, paths = map_into(src, tmp_path / "raised", "--max-hole-size", "2")
+    report = assert_certified(result, paths)
+    assert "close_holes" in [s["step"] for s in report["cleaning"]["steps"]]
+    assert report["vertices"] >= 1715
+    assert_bijective(paths)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [HUMAN, CAT])
+def test_hard_shipped_meshes(name, tmp_path):
+    """Thin limbs (decimated SMPL woman, cat): the conformal start crushes them; still certified."""
+    result, paths = map_into(data_mesh(name), tmp_path)
+    report = assert_certified(result, paths)
+    assert report["cleaning"]["changed"] is False
+    ev = assert_bijective(paths)
+    assert ev["area_matched"]["collapse_share"] <= 0.05, ev["area_matched"]
 
 
 @pytest.mark.slow
@@ -202,8 +260,6 @@ def test_cow_obj_pinched_vertex_split(tmp_path):
     ("Y.off", 16166, 4.0),                 # 67 % of its area in huge triangles: measured 3.68
     ("stanford-bunny.obj", 34834, 0.26)])               # measured 0.2413
 def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
-    if not SPHERE_EVAL.exists():
-        pytest.skip(f"{SPHERE_EVAL} not available")
     result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)
     report = assert_certified(result, paths)
     assert report["vertices"] == n_vertices
@@ -281,8 +337,6 @@ def test_map_file_success_in_process(small_input, tmp_path):
 
 @pytest.fixture(scope="module")
 def fish_run(tmp_path_factory):
-    if not FISH.exists():
-        pytest.skip(f"{FISH} not available")
     out = tmp_path_factory.mktemp("fish")
     result, paths = map_into(FISH, out)
     return result, paths
@@ -327,8 +381,6 @@ def test_fish_output_radius_matches_report(fish_run):
 
 
 def test_unit_sphere(tmp_path):
-    if not FISH.exists():
-        pytest.skip(f"{FISH} not available")
     result, paths = map_into(FISH, tmp_path, "--unit-sphere", "--init", "tutte")
     report = assert_certified(result, paths)
     assert report["init"]["requested"] == "tutte" and report["options"]["unit_sphere"] is True
