@@ -1,9 +1,11 @@
 """``arap-sphere batch``: statuses, resume after SIGKILL, dask, crash isolation, lock, symlinks.
 
 The batch runs in a subprocess (``python -m meshlab_arap_sphere batch``) on a
-tree mixing real shared meshes (fish, spot, dirty cow and fertility) with bad
-inputs made by ../shared/tools/make_bad_inputs.py.  One ``-j 2`` baseline run
-per module is shared by several tests.
+tree mixing real meshes that come with the repository or with pymeshlab (the
+sample fish, the shipped spot, pymeshlab's bone.ply with 359 unreferenced
+vertices), a generated genus-4 surface and bad inputs made by
+tests/bad_inputs.py; none needs ../shared.  One ``-j 2`` baseline run per
+module is shared by several tests.
 """
 import csv
 import hashlib
@@ -20,7 +22,8 @@ import time
 
 import pytest
 
-from conftest import CLEAN, DIRTY, TOOLS
+import bad_inputs
+from conftest import HUMAN, data_mesh, pymeshlab_sample
 
 from meshlab_arap_sphere.apps.batch import files as batch_files
 from meshlab_arap_sphere.apps.batch import lock, scan, summary, worker
@@ -29,18 +32,15 @@ from meshlab_arap_sphere.errors import BatchError
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
-pytestmark = pytest.mark.skipif(
-    not (CLEAN.is_dir() and DIRTY.is_dir() and (TOOLS / "make_bad_inputs.py").exists()),
-    reason="../shared meshes/tools not available")
-
 HAS_DASK = importlib.util.find_spec("distributed") is not None
 
-#: rel path -> (source, expected status, reason substring or None, expect a cleaned mesh)
+#: rel path -> (source, expected status, reason substring or None, expect a cleaned mesh); the
+#: source is a file name in the bad-inputs folder or one of SOURCES' keys
 TREE = {
-    "fish_low_resolution.obj": (CLEAN / "fish_low_resolution.obj", "ok", None, False),
-    "a/spot.obj": (CLEAN / "spot.obj", "ok", None, False),
-    "a/b/cow.obj": (DIRTY / "cow.obj", "ok", None, True),
-    "a/b/fertility.off": (DIRTY / "fertility.off", "rejected", "genus 4", None),
+    "fish_low_resolution.obj": ("fish", "ok", None, False),
+    "a/spot.ply": ("spot", "ok", None, False),
+    "a/b/bone.ply": ("bone", "ok", None, True),
+    "a/b/genus4.obj": ("genus4", "rejected", "genus 4", None),
     "bad/reject_empty.obj": ("reject_empty.obj", "rejected", "empty", None),
     "bad/reject_genus1_torus.obj": ("reject_genus1_torus.obj", "rejected", "genus 1", None),
     "bad/clean_inverted_sphere.obj": ("clean_inverted_sphere.obj", "ok", None, True),
@@ -76,11 +76,19 @@ def digest_tree(root):
     return out
 
 
+SOURCES = {
+    "fish": lambda bad_dir: REPO / "samples" / "fish.obj",
+    "spot": lambda bad_dir: data_mesh("spot.ply"),
+    "bone": lambda bad_dir: pymeshlab_sample("bone.ply"),
+    "genus4": lambda bad_dir: bad_dir / "genus4.obj",
+}
+
+
 def make_tree(root, bad_dir, names=None):
     for rel, (src, *_rest) in TREE.items():
         if names is not None and rel not in names:
             continue
-        src = src if isinstance(src, pathlib.Path) else bad_dir / src
+        src = SOURCES[src](bad_dir) if src in SOURCES else bad_dir / src
         dst = root / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, dst)
@@ -92,7 +100,8 @@ def check_outputs_valid(outdir, summary):
     from meshlab_arap_sphere.mesh.io import load_mesh
 
     for dirpath, _dirs, files in os.walk(outdir):
-        hidden = [f for f in files if f.startswith(".") and f != batch_files.LOCK_NAME]
+        hidden = [f for f in files if f.startswith(".") and f != batch_files.LOCK_NAME
+                  and not (f == batch_files.OUTDIR_MARKER and dirpath == str(outdir))]
         assert hidden == [], f"temporary files left in {dirpath}: {hidden}"
     for rel, row in summary.items():
         stem = os.path.splitext(rel)[0]
@@ -118,9 +127,9 @@ def check_outputs_valid(outdir, summary):
 
 @pytest.fixture(scope="module")
 def bad_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("badinputs")
-    subprocess.run([sys.executable, str(TOOLS / "make_bad_inputs.py"), str(d)], check=True,
-                   capture_output=True, timeout=300)
+    """tests/bad_inputs.py's files, plus genus4.obj (a closed genus-4 surface)."""
+    d = bad_inputs.write_bad_inputs(tmp_path_factory.mktemp("badinputs"))
+    bad_inputs.write_obj(d / "genus4.obj", *bad_inputs.genus_surface(4))
     return d
 
 
@@ -180,7 +189,7 @@ def test_resume_of_complete_batch_does_no_mapping_work(baseline, tmp_path):
     assert {r: summary[r]["status"] for r in TREE} == {r: v[1] for r, v in TREE.items()}
     meta = {r["path"]: r for r in json.loads((out / "summary.json").read_text())["inputs"]}
     redone = {r for r, row in meta.items() if row["status"] == "ok" and not row["resumed"]}
-    assert redone == {"a/spot.obj", "fish_low_resolution.obj"}
+    assert redone == {"a/spot.ply", "fish_low_resolution.obj"}
     for p, stamp in stamps.items():
         if p.name != "spot.report.json":
             assert p.stat().st_mtime_ns == stamp, f"{p} was rewritten"
@@ -245,15 +254,15 @@ def test_dask_local_matches_local_pool(baseline, tmp_path):
 
 
 def test_crash_hook_fails_only_its_file(tmp_path, bad_dir):
-    names = {"a/spot.obj", "bad/reject_empty.obj", "bad/clean_inverted_sphere.obj"}
+    names = {"a/spot.ply", "bad/reject_empty.obj", "bad/clean_inverted_sphere.obj"}
     indir = make_tree(tmp_path / "in", bad_dir, names)
     out = tmp_path / "out"
     res = run_batch(indir, "-o", out, "-j", 2, env={worker.CRASH_HOOK_ENV: "spot"})
     assert res.returncode == EXIT_INPUTS_FAILED
     assert res.stderr.strip().splitlines()[-1] == "error: 1 of 3 inputs failed"
     summary = read_summary(out)
-    assert summary["a/spot.obj"]["status"] == "failed"
-    assert "SIGKILL" in summary["a/spot.obj"]["reason"]
+    assert summary["a/spot.ply"]["status"] == "failed"
+    assert "SIGKILL" in summary["a/spot.ply"]["reason"]
     assert summary["bad/reject_empty.obj"]["status"] == "rejected"
     assert summary["bad/clean_inverted_sphere.obj"]["status"] == "ok"
     assert not (out / "a" / "spot.sphere.ply").exists()
@@ -263,16 +272,18 @@ def test_crash_hook_fails_only_its_file(tmp_path, bad_dir):
     assert res.stderr.strip().splitlines()[-1] == "error: 2 of 3 inputs failed or were rejected"
 
 
-def test_timeout_kills_the_worker(tmp_path, bad_dir):
-    indir = make_tree(tmp_path / "in", bad_dir, {"a/b/cow.obj"})   # ~6 s of work
+def test_timeout_kills_the_worker(tmp_path):
+    indir = tmp_path / "in"
+    (indir / "a" / "b").mkdir(parents=True)
+    shutil.copyfile(data_mesh(HUMAN), indir / "a" / "b" / "human.ply")   # 4-15 s of work
     out = tmp_path / "out"
     t0 = time.monotonic()
     res = run_batch(indir, "-o", out, "--timeout", "1")
     assert time.monotonic() - t0 < 60
     assert res.returncode == EXIT_INPUTS_FAILED
     summary = read_summary(out)
-    assert summary["a/b/cow.obj"]["status"] == "failed"
-    assert summary["a/b/cow.obj"]["reason"].startswith("timeout")
+    assert summary["a/b/human.ply"]["status"] == "failed"
+    assert summary["a/b/human.ply"]["reason"].startswith("timeout")
     assert res.stderr.strip().splitlines()[-1] == "error: 1 of 1 inputs failed"
     assert [p.name for p in (out / "a" / "b").iterdir()] == []
 
@@ -301,7 +312,7 @@ def test_lock_refused_while_held_and_stale_lock_taken_over(tmp_path, bad_dir):
     assert not (out / batch_files.LOCK_NAME).exists()
 
 
-def test_symlinks_and_outdir_inside_indir(tmp_path, bad_dir):
+def test_symlinks_and_outdirs_in_indir(tmp_path, bad_dir):
     outside = tmp_path / "outside"
     outside.mkdir()
     shutil.copyfile(bad_dir / "clean_inverted_sphere.obj", outside / "secret.obj")
@@ -312,8 +323,12 @@ def test_symlinks_and_outdir_inside_indir(tmp_path, bad_dir):
     (indir / "bad" / "dangling.obj").symlink_to(indir / "bad" / "nope.obj")
     (indir / "inner_link.obj").symlink_to(indir / "bad" / "clean_inverted_sphere.obj")
     outside_before = digest_tree(outside)
-    out = indir / "results"                                 # OUTDIR inside INDIR
-    for extra in ((), ("--resume",)):                       # second run must not scan OUTDIR
+    # OUTDIR inside INDIR is refused before anything is written
+    res = run_batch(indir, "-o", indir / "results")
+    assert res.returncode == 1 and "inside INDIR" in res.stderr
+    assert not (indir / "results").exists()
+    out = tmp_path / "out"
+    for extra in ((), ("--resume",)):
         res = run_batch(indir, "-o", out, *extra)
         assert res.returncode == 0, res.stderr
         summary = read_summary(out)
@@ -324,13 +339,20 @@ def test_symlinks_and_outdir_inside_indir(tmp_path, bad_dir):
     assert "already visited" in skipped["bad/loop"]
     assert "broken symlink" in skipped["bad/dangling.obj"]
     assert "same file" in skipped["inner_link.obj"]
-    assert "results" in skipped
     assert digest_tree(outside) == outside_before and sorted(os.listdir(outside)) == ["secret.obj"]
     assert not list(out.rglob("*secret*")) and not (out / "escape_dir").exists()
+    # that OUTDIR, moved into INDIR, is not taken for inputs by the next batch
+    shutil.move(str(out), str(indir / "results"))
+    out2 = tmp_path / "out2"
+    res = run_batch(indir, "-o", out2)
+    assert res.returncode == 0, res.stderr
+    assert sorted(read_summary(out2)) == ["bad/clean_inverted_sphere.obj"]
+    skipped = {s["path"]: s["reason"] for s in json.loads((out2 / "summary.json").read_text())["skipped"]}
+    assert "OUTDIR" in skipped["results"]
 
 
 def test_symlinked_folder_in_outdir_is_not_written_through(tmp_path, bad_dir):
-    indir = make_tree(tmp_path / "in", bad_dir, {"bad/reject_empty.obj", "a/spot.obj"})
+    indir = make_tree(tmp_path / "in", bad_dir, {"bad/reject_empty.obj", "a/spot.ply"})
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     out = tmp_path / "out"
@@ -338,7 +360,7 @@ def test_symlinked_folder_in_outdir_is_not_written_through(tmp_path, bad_dir):
     (out / "a").symlink_to(elsewhere, target_is_directory=True)
     res = run_batch(indir, "-o", out)
     assert res.returncode == EXIT_INPUTS_FAILED
-    row = read_summary(out)["a/spot.obj"]
+    row = read_summary(out)["a/spot.ply"]
     assert row["status"] == "failed" and "outside OUTDIR" in row["reason"]
     assert os.listdir(elsewhere) == []
 
@@ -378,7 +400,7 @@ def test_thumbnails_written_resumed_and_refused_without_matplotlib(tmp_path):
 
     indir = tmp_path / "in"
     indir.mkdir()
-    shutil.copy(CLEAN / "fish_low_resolution.obj", indir / "fish.obj")
+    shutil.copy(REPO / "samples" / "fish.obj", indir / "fish.obj")
     out = tmp_path / "out"
     proc = run_batch(indir, "-o", out, "--thumbnails")
     assert proc.returncode == 0, proc.stderr
@@ -386,7 +408,8 @@ def test_thumbnails_written_resumed_and_refused_without_matplotlib(tmp_path):
     image = matplotlib.image.imread(str(thumb))
     assert image.shape[:2] == (batch_files.THUMB_SIZE[1], batch_files.THUMB_SIZE[0])
     assert image[..., :3].std() > 0.05                        # not blank
-    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != batch_files.LOCK_NAME]
+    assert not [p for p in out.iterdir() if p.name.startswith(".")
+                and p.name not in (batch_files.LOCK_NAME, batch_files.OUTDIR_MARKER)]
     with open(out / "summary.csv", encoding="utf-8") as fh:
         assert fh.readline().strip() == ",".join(summary.SUMMARY_FIELDS)   # summary unchanged
     report = json.loads((out / "fish.report.json").read_text())
