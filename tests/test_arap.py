@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import icosphere
+from conftest import HUMAN, data_mesh, icosphere
 from meshlab_arap_sphere import parametrize
 from meshlab_arap_sphere.core.arap import ArapSphereSolver
 from meshlab_arap_sphere.core.linalg3 import polar_rotations
@@ -158,12 +158,15 @@ def test_scipy_backend_gives_the_same_map(load_shared):
     assert abs(a.radius - b.radius) <= 1e-2 * a.radius
 
 
-def test_compiled_kernels_match_numpy(load_shared):
-    """The numba kernels and the numpy code compute the same energies and steps."""
+@pytest.mark.parametrize("name", [HUMAN, "bimba.obj"])
+def test_compiled_kernels_match_numpy(load_shared, name):
+    """The numba kernels and the numpy code compute the same energies and steps (on meshes with
+    slivers: the shipped decimated woman, and bimba from ../shared)."""
     from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.mesh.io import load_mesh
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
-    V, F = load_shared("bimba.obj")
+    V, F = load_mesh(data_mesh(name)) if name == HUMAN else load_shared(name)
     U0, _ = initial_map(V, F, "conformal")
     fast = ArapSphereSolver(V, F)
     slow = ArapSphereSolver(V, F, use_kernels=False)

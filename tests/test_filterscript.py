@@ -4,11 +4,13 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from conftest import TOOLS, shared_mesh  # noqa: E402
+import bad_inputs  # noqa: E402
+from conftest import check_sphere_files, pymeshlab_sample, shared_mesh  # noqa: E402
 
 from meshlab_arap_sphere.errors import FilterScriptError  # noqa: E402
 from meshlab_arap_sphere.meshlab.scriptfile import native_python_name, parse_filter_script  # noqa: E402
@@ -98,9 +100,21 @@ def test_presets_shipped_and_valid():
         native.load_filter_script(preset_path(name))
 
 
-def _run_preset(tmp_path, preset, mesh, kind):
+def _preset_input(tmp_path, mesh, kind):
+    if kind == "pymeshlab":
+        return pymeshlab_sample(mesh)
+    if kind == "generated":
+        path = tmp_path / "in" / mesh
+        path.parent.mkdir()
+        bad_inputs.write_obj(path, *bad_inputs.pinched_sphere())
+        return path
+    return shared_mesh(mesh, kind)
+
+
+def _run_preset(tmp_path, preset, src_mesh):
+    """Run ``script PRESET MESH``; check the report, and the map with the independent checker."""
     out, src, rep = tmp_path / "s.ply", tmp_path / "m.ply", tmp_path / "r.json"
-    cmd = [sys.executable, "-m", "meshlab_arap_sphere", "script", preset, str(shared_mesh(mesh, kind)),
+    cmd = [sys.executable, "-m", "meshlab_arap_sphere", "script", preset, str(src_mesh),
            "-o", str(out), "--report", str(rep)]
     if preset != "clean_only.mlx":
         cmd += ["--cleaned", str(src)]
@@ -109,22 +123,32 @@ def _run_preset(tmp_path, preset, mesh, kind):
     report = json.loads(rep.read_text())
     if preset == "clean_only.mlx":
         assert report["certificate"] is None and out.exists()
-        return
+        return out
     assert report["certificate"]["certified"]
-    ev = subprocess.run([sys.executable, str(TOOLS / "sphere_eval.py"), str(src), str(out), "--json"],
-                        capture_output=True, text=True)
-    assert ev.returncode == 0, ev.stdout
-    ev = json.loads(ev.stdout)
+    ev = check_sphere_files(src, out)
     assert ev["flipped"] == 0 and abs(ev["degree"] - 1) < 1e-6
+    return src
 
 
 @pytest.mark.parametrize("preset,mesh,kind", [("sphere_full_chain.mlx", "fish_low_resolution.obj", "clean"),
+                                              ("sphere_raw_scan.mlx", "bone.ply", "pymeshlab"),
                                               ("sphere_raw_scan.mlx", "cow.obj", "dirty"),
-                                              ("clean_only.mlx", "cow.obj", "dirty")])
-def test_presets_on_shared_meshes(tmp_path, preset, mesh, kind):
-    _run_preset(tmp_path, preset, mesh, kind)
+                                              ("clean_only.mlx", "pinched.obj", "generated")])
+def test_presets_on_real_and_generated_meshes(tmp_path, preset, mesh, kind):
+    """fish (clean), pymeshlab's bone.ply (359 unreferenced vertices), cow.obj (../shared; a pinched
+    vertex) and a generated pinched vertex: each preset cleans what it must and maps when it should."""
+    from meshlab_arap_sphere.core.validation import check_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
+
+    path = _preset_input(tmp_path, mesh, kind)
+    V0, F0 = load_mesh(path)
+    V, F = load_mesh(_run_preset(tmp_path, preset, path))      # the cleaned mesh
+    check_mesh(V, F)
+    expected = {"clean": len(V0), "pymeshlab": len(np.unique(F0)), "dirty": len(V0) + 1,
+                "generated": len(V0) + 1}[kind]                 # unused vertices dropped, pinches split
+    assert len(V) == expected
 
 
 @pytest.mark.slow
 def test_full_chain_on_dirty_Y(tmp_path):
-    _run_preset(tmp_path, "sphere_full_chain.mlx", "Y.off", "dirty")
+    _run_preset(tmp_path, "sphere_full_chain.mlx", shared_mesh("Y.off", "dirty"))

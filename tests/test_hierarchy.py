@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import icosphere
+from conftest import HUMAN, data_mesh, icosphere
 from meshlab_arap_sphere.core import faces
 from meshlab_arap_sphere.errors import HierarchyError
 from meshlab_arap_sphere.core import hierarchy as H
@@ -185,8 +185,8 @@ def _flat_subdivided_cube(levels):
     return V, F
 
 
-def test_coarse_mesh_is_always_a_valid_mesh(load_shared):
-    """Flat regions and pinches in the decimation are retried, never returned."""
+def test_coarse_mesh_is_always_a_valid_mesh():
+    """Flat regions in the decimation are retried, never returned."""
     from meshlab_arap_sphere.core.validation import check_mesh
 
     V, F = _flat_subdivided_cube(4)
@@ -196,8 +196,17 @@ def test_coarse_mesh_is_always_a_valid_mesh(load_shared):
         H.coarse_mesh(V, F, 100, retries=0)     # collinear vertices on a flat side
     Vc, Fc = H.coarse_mesh(V, F, 100)
     check_mesh(Vc, Fc)
-    V, F = load_shared("bimba.obj")        # the first decimation pinches two edges
-    Vc, Fc = H.coarse_mesh(V, F, 3000)
+
+
+@pytest.mark.parametrize("name, target", [(HUMAN, 1000), ("bimba.obj", 3000)])
+def test_coarse_mesh_retries_a_pinched_decimation(load_shared, name, target):
+    """The first decimation pinches edges (shared by more than 2 faces); the retries give a valid mesh."""
+    from meshlab_arap_sphere.core.validation import check_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
+
+    V, F = load_mesh(data_mesh(name)) if name == HUMAN else load_shared(name)
+    with pytest.raises(HierarchyError, match="not valid: .*shared by more than 2 faces"):
+        H.coarse_mesh(V, F, target, retries=0)
+    Vc, Fc = H.coarse_mesh(V, F, target)
     check_mesh(Vc, Fc)
-    with pytest.raises(HierarchyError, match="not valid"):
-        H.coarse_mesh(V, F, 3000, retries=0)
+    assert target <= len(Vc) < len(V)

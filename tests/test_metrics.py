@@ -4,7 +4,8 @@ import importlib.util
 import numpy as np
 import pytest
 
-from conftest import LARGE_CLEAN, MEDIUM_CLEAN, SMALL_CLEAN, TOOLS, icosphere, shared_mesh
+from conftest import (HUMAN, LARGE_CLEAN, MEDIUM_CLEAN, REFERENCE_CHECKER, SMALL_CLEAN, SPHERE_EVAL,
+                      data_mesh, icosphere, reference_evaluate, shared_mesh)
 from meshlab_arap_sphere.core import faces, metrics
 from meshlab_arap_sphere.core.initial import conformal_map, tutte_map
 
@@ -13,19 +14,21 @@ METRIC_KEYS = ["D_area", "D_angle", "D_rigidity", "D_rigidity_worst", "collapse_
 INWARD_ORIENTED = {"moai.obj"}
 
 
-@pytest.fixture(scope="module")
-def checker():
-    path = TOOLS / "sphere_eval.py"
-    if not path.exists():
-        pytest.skip(f"checker {path} not available")
-    spec = importlib.util.spec_from_file_location("sphere_eval", path)
+def _sphere_eval_module():
+    spec = importlib.util.spec_from_file_location("sphere_eval", SPHERE_EVAL)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
+@pytest.fixture(scope="module")
+def checker():
+    """The independent checker: ../shared/tools/sphere_eval.py, else conftest's reference_evaluate."""
+    return _sphere_eval_module() if SPHERE_EVAL.exists() else REFERENCE_CHECKER
+
+
 def load_clean(name):
-    path = shared_mesh(name)
+    path = data_mesh(name) if name == HUMAN else shared_mesh(name)
     try:
         from meshlab_arap_sphere.mesh.io import load_mesh
         V, F = load_mesh(str(path))
@@ -67,7 +70,7 @@ def check_against_checker(checker, V, F, U):
     return reference
 
 
-@pytest.mark.parametrize("name", SMALL_CLEAN)
+@pytest.mark.parametrize("name", SMALL_CLEAN + [HUMAN])
 def test_agrees_with_checker_small(checker, name):
     V, F = load_clean(name)
     for U in (conformal_map(V, F), 2.5 * tutte_map(V, F), radial_map(V, 0.3)):
@@ -78,6 +81,28 @@ def test_radial_map_exercises_flipped_faces(checker):
     V, F = load_clean("spot.obj")
     reference = check_against_checker(checker, V, F, radial_map(V))
     assert reference["flipped"] > 0  # the signed-s2 branch is really compared
+
+
+def test_reference_checker_agrees_with_sphere_eval():
+    """Extra, with ../shared: the fallback checker gives sphere_eval.py's figures (so the tests
+    without ../shared check the maps as strictly)."""
+    if not SPHERE_EVAL.exists():
+        pytest.skip(f"{SPHERE_EVAL} not available")
+    theirs = _sphere_eval_module()
+    for name in SMALL_CLEAN + [HUMAN]:
+        V, F = load_clean(name)
+        U_bad = radial_map(V, 0.3)
+        a, b, c = F[0]
+        U_bad[c] = 0.5 * (U_bad[a] + U_bad[b])              # a degenerate (flat) face too
+        for U in (conformal_map(V, F), 2.5 * tutte_map(V, F), U_bad):
+            ref, ours = theirs.evaluate(V, F, U), reference_evaluate(V, F, U)
+            for key in ("vertices", "faces", "flipped", "degenerate"):
+                assert ours[key] == ref[key], (name, key)
+            for key in ("degree", "radius_mean", "radius_rel_spread"):
+                assert ours[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), (name, key)
+            for kind in ("raw", "area_matched"):
+                assert ours[kind].keys() == ref[kind].keys()
+                assert_close(ours[kind], ref[kind], rel=1e-9)
 
 
 @pytest.mark.slow

@@ -1,14 +1,13 @@
 """meshlab_arap_sphere.MeshSet: native filters unchanged, our filters, layers, attributes, scripts."""
-import json
-import subprocess
-import sys
+import shutil
 
 import numpy as np
 import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from conftest import TOOLS, icosphere, shared_mesh  # noqa: E402
+import bad_inputs  # noqa: E402
+from conftest import CLEAN, assert_bijective_files, icosphere, shared_mesh  # noqa: E402
 
 from meshlab_arap_sphere import MeshSet, filter_list, print_filter_parameter_list  # noqa: E402
 from meshlab_arap_sphere.errors import FilterScriptError  # noqa: E402
@@ -116,11 +115,7 @@ def test_generate_two_layers_certified_and_sphere_eval(fish_mapped, tmp_path):
     ms.save_current_mesh(str(tmp_path / "mesh.ply"), save_wedge_texcoord=False)
     ms.set_current_mesh(sphere_id)
     ms.save_current_mesh(str(tmp_path / "sphere.ply"), save_wedge_texcoord=False)
-    proc = subprocess.run([sys.executable, str(TOOLS / "sphere_eval.py"), str(tmp_path / "mesh.ply"),
-                           str(tmp_path / "sphere.ply"), "--json"], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    ev = json.loads(proc.stdout)
-    assert ev["flipped"] == 0 and ev["degenerate"] == 0 and abs(ev["degree"] - 1) < 1e-6
+    assert_bijective_files(tmp_path / "mesh.ply", tmp_path / "sphere.ply")
 
 
 def pymeshlab_load(path):
@@ -142,11 +137,20 @@ def test_sphere_attribute_survives_ply_round_trip(fish_mapped, tmp_path):
     assert np.array_equal(np.c_[back["x"], back["y"], back["z"]], ms.mesh(source_id).vertex_matrix())
 
 
-def test_stepwise_filters_certified():
+@pytest.mark.parametrize("source", ["pinched", "cow.obj"])
+def test_stepwise_filters_certified(source, tmp_path):
+    """A pinched vertex to split: generated (tests/bad_inputs.py), and the real cow.obj from ../shared."""
+    if source == "pinched":
+        path = tmp_path / "pinched.obj"
+        bad_inputs.write_obj(path, *bad_inputs.pinched_sphere())
+    else:
+        path = shared_mesh(source, "dirty")
     ms = MeshSet()
-    ms.load_new_mesh(str(shared_mesh("cow.obj", "dirty")))
+    ms.load_new_mesh(str(path))
+    n_before = ms.current_mesh().vertex_number()
     r = ms.meshing_clean_for_spherical_parametrization()
     assert r["changed"] and ms.get_topological_measures()["genus"] == 0
+    assert ms.current_mesh().vertex_number() == n_before + 1           # the pinched vertex split
     assert ms.compute_spherical_initial_map(method="tutte")["method"] == "tutte"
     arap = ms.compute_spherical_parametrization_arap(max_iterations=20)
     assert arap["iterations"] >= 1
@@ -182,29 +186,46 @@ def test_saved_script_replays_to_same_sphere(tmp_path):
     assert native.mesh_number() == 1
 
 
+DOC_SECTIONS = ("## Use from pymeshlab", "## Filter scripts")
+
+
 def _doc_blocks():
+    """The ```python blocks of the pymeshlab and filter-script sections (README.md or docs/)."""
     import re
 
     from conftest import REPO
-    readme = (REPO / "README.md").read_text(encoding="utf-8") if (REPO / "README.md").exists() else ""
-    text = ""
-    for title in ("## Use from pymeshlab", "## Filter scripts"):
-        if title in readme:
-            text += readme.split(title, 1)[1].split("\n## ", 1)[0]
-    if "```python" not in text:
-        text = (REPO / "docs" / "pymeshlab.md").read_text(encoding="utf-8")
-    return re.findall(r"```python\n(.*?)```", text, re.S)
+    for page in (REPO / "README.md", REPO / "docs" / "python.md", REPO / "docs" / "pymeshlab.md"):
+        text = page.read_text(encoding="utf-8") if page.exists() else ""
+        sections = "".join(text.split(title, 1)[1].split("\n## ", 1)[0] for title in DOC_SECTIONS
+                           if title in text)
+        blocks = re.findall(r"```python\n(.*?)```", sections, re.S)
+        if blocks:
+            return blocks
+    return []
 
 
 @pytest.mark.parametrize("index", [0, 1])
 def test_doc_examples_run(index, tmp_path, monkeypatch):
-    from conftest import SHARED
-    shared_mesh(FISH)
-    monkeypatch.setenv("ARAP_SPHERE_SHARED", str(SHARED))
-    monkeypatch.chdir(tmp_path)
+    """The first examples of the pymeshlab sections run (each after those before it, as a reader
+    would), in a folder holding a copy of samples/.  Examples that read
+    $ARAP_SPHERE_SHARED/meshes/clean/fish_low_resolution.obj get a folder of that layout holding
+    the shipped fish when ../shared is absent."""
+    from conftest import REPO, SHARED
+    shared = SHARED
+    if not (CLEAN / FISH).exists():
+        shared = tmp_path / "shared"
+        (shared / "meshes" / "clean").mkdir(parents=True)
+        shutil.copyfile(shared_mesh(FISH), shared / "meshes" / "clean" / FISH)
+    monkeypatch.setenv("ARAP_SPHERE_SHARED", str(shared))
+    work = tmp_path / "work"
+    shutil.copytree(REPO / "samples", work / "samples")
+    monkeypatch.chdir(work)
     blocks = _doc_blocks()
     assert len(blocks) >= 2
-    exec(compile(blocks[index], f"doc block {index}", "exec"), {})
+    namespace = {}
+    for i, block in enumerate(blocks[:index + 1]):
+        exec(compile(block, f"doc block {i}", "exec"), namespace)
+    assert any(p.suffix in (".ply", ".mlx") for p in work.iterdir())      # the examples wrote their files
 
 
 # --------------------------------------------------------------------------
@@ -232,7 +253,7 @@ def test_remesh_filter_new_closed_genus0_layer():
     r = ms.generate_resampled_icosphere_through_sphere(level=3)      # no sphere yet: computed
     assert r["sphere"] == "computed" and ms.mesh_number() == 2
     assert ms.current_mesh_id() == r["remeshed_layer"]
-    assert ms.current_mesh().label() == FISH + "_remeshed"
+    assert ms.current_mesh().label() == shared_mesh(FISH).name + "_remeshed"
     V, F = _arrays(ms.current_mesh())
     assert r["vertices"] == len(V) == 642 and r["faces"] == len(F) == 1280
     facts = check_mesh(V, F)

@@ -1,16 +1,16 @@
 """Remeshing through the sphere, point location, lon/lat wedge UVs (issue 6).
 
 Spheres are computed once per module: the fish with the real (certified) ARAP
-map, bimba/blob/spot with the instant Tutte map (bijective and certified by
-``initial_map``, with slivers and heavily crowded regions: ideal for testing
-the point location).
+map, the shipped decimated woman and cat, spot, and bimba/blob (../shared)
+with the instant Tutte map (bijective and certified by ``initial_map``, with
+slivers and heavily crowded regions: ideal for testing the point location).
 """
 import json
 
 import numpy as np
 import pytest
 
-from conftest import shared_mesh
+from conftest import CAT, HUMAN, data_mesh, shared_mesh
 from meshlab_arap_sphere.cli import main
 from meshlab_arap_sphere.core.resample import (icosphere, icosphere_level_for,
                                                locate_points_on_sphere_map, resample_through_sphere)
@@ -59,13 +59,18 @@ def fish_map():
 
 @pytest.fixture(scope="module")
 def tutte_maps():
+    """name -> (V, F, Tutte map), computed on first use (bimba and blob skip without ../shared)."""
     from meshlab_arap_sphere.mesh.io import load_mesh
 
-    out = {}
-    for name in ("bimba.obj", "blob.off", "spot.obj"):
-        V, F = load_mesh(str(shared_mesh(name)))
-        out[name] = (V, F, _tutte(V, F))
-    return out
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            V, F = load_mesh(str(data_mesh(name) if name in (HUMAN, CAT) else shared_mesh(name)))
+            cache[name] = (V, F, _tutte(V, F))
+        return cache[name]
+
+    return get
 
 
 # --------------------------------------------------------------------------
@@ -107,9 +112,9 @@ def _check_location(U, F, P, face, bary, tol=1e-9):
     assert bary.min() >= 0
 
 
-@pytest.mark.parametrize("name", ["bimba.obj", "blob.off"])
+@pytest.mark.parametrize("name", [HUMAN, CAT, "bimba.obj", "blob.off"])
 def test_locate_against_brute_force_slivers(tutte_maps, name):
-    V, F, U = tutte_maps[name]
+    V, F, U = tutte_maps(name)
     rng = np.random.default_rng(1)
     P = np.vstack([rng.normal(size=(150, 3)), _unit(U[F[rng.choice(len(F), 50)]].mean(axis=1))])
     face, bary, info = locate_points_on_sphere_map(U, F, P, return_info=True)
@@ -123,7 +128,7 @@ def _crowding(U, F):
     return a[: len(a) // 2].sum() / a.sum()
 
 
-@pytest.mark.parametrize("name", ["bimba.obj", "spot.obj"])
+@pytest.mark.parametrize("name", [HUMAN, "spot.obj", "bimba.obj"])
 def test_locate_crowded_sphere_uses_exact_fallback(tutte_maps, name):
     """A Tutte map crowds vertices into small regions (rotated here so the densest
     one is at the north pole, where lon/lat coordinates also degenerate): huge
@@ -131,7 +136,7 @@ def test_locate_crowded_sphere_uses_exact_fallback(tutte_maps, name):
     defeat the k nearest centroids, and the exact fallback must take over."""
     from scipy.spatial.transform import Rotation
 
-    V, F, U = tutte_maps[name]
+    V, F, U = tutte_maps(name)
     Un = _unit(U)
     small = np.argsort(np.linalg.norm(np.cross(Un[F[:, 1]] - Un[F[:, 0]], Un[F[:, 2]] - Un[F[:, 0]]),
                                       axis=1))[: len(F) // 2]
@@ -153,13 +158,13 @@ def test_locate_crowded_sphere_uses_exact_fallback(tutte_maps, name):
 
 
 def test_resample_through_a_crowded_sphere_is_still_closed(tutte_maps):
-    V, F, U = tutte_maps["spot.obj"]
+    V, F, U = tutte_maps("spot.obj")
     V_new, F_new = resample_through_sphere(V, F, U, 4)
     assert check_mesh(V_new, F_new).genus == 0
 
 
 def test_locate_points_at_vertices(tutte_maps):
-    V, F, U = tutte_maps["spot.obj"]
+    V, F, U = tutte_maps("spot.obj")
     sub = np.arange(0, len(U), 7)
     face, bary = locate_points_on_sphere_map(U, F, U[sub])
     corner = F[face] == sub[:, None]
