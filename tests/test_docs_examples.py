@@ -9,10 +9,6 @@ skipped (installing is not tested here); anything else in a bash block is
 refused, so that every shell line a reader sees in a bash block is tested.
 Synopses and sample output belong in ```text blocks, which are not run.
 
-The compiled kernels run on one thread here (``NUMBA_NUM_THREADS=1`` unless
-set): on a busy 2-core machine their parallel loops made the small sample up
-to five times slower, and the results do not depend on the thread count.
-
 Also checked: every option of every command appears in docs/cli.md, and no
 page points at files users do not have.
 """
@@ -117,28 +113,11 @@ def test_cli_page_names_every_option():
     assert missing == []
 
 
-@pytest.fixture
-def one_kernel_thread():
-    """The in-process examples' numba kernels on one thread (restored afterwards)."""
-    try:
-        import numba
-    except ImportError:
-        yield
-        return
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
-
-
 @pytest.mark.parametrize("page", [p for p in PAGES if any(True for _ in examples(p))], ids=page_id)
-def test_examples_run(page, tmp_path, monkeypatch, one_kernel_thread):
+def test_examples_run(page, tmp_path, monkeypatch):
     shutil.copytree(REPO / "samples", tmp_path / "samples")
     monkeypatch.chdir(tmp_path)
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.setdefault("NUMBA_NUM_THREADS", "1")
     namespace = {"__name__": "__docs_example__"}
     for kind, line, payload in examples(page):
         where = f"{page_id(page)}:{line}"
