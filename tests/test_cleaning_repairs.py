@@ -4,7 +4,8 @@ import pytest
 
 from conftest import icosphere
 from meshlab_arap_sphere.core.validation import check_mesh, face_areas
-from meshlab_arap_sphere.mesh.cleaning import _fill_small_holes, clean_mesh
+from meshlab_arap_sphere.mesh.cleaning import clean_mesh
+from meshlab_arap_sphere.mesh.repairs import fill_small_holes
 
 
 def _mesh_with_a_cap():
@@ -46,7 +47,7 @@ def test_two_caps_on_one_line_are_undone_in_rounds():
 def test_small_holes_left_open_are_closed_like_their_neighbours():
     V, F = icosphere(3)
     open_F = F[~np.isin(F, [0, 3]).any(axis=1)]              # two far vertex stars removed
-    closed, holes = _fill_small_holes(V, open_F)
+    closed, holes = fill_small_holes(V, open_F)
     assert holes == 2 and len(closed) > len(open_F)
     V2 = V[np.unique(closed)]
     remap = np.full(len(V), -1)

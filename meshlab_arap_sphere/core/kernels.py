@@ -239,7 +239,7 @@ if HAVE_NUMBA:
                 M[t, a, 2] = v * (ga0 * t6 + ga1 * t7 + ga2 * t8)
 
     @njit(cache=True, nogil=True)
-    def _scatter_numba(F, M, n):
+    def scatter_corners(F, M, n):
         B = np.zeros((n, 3))
         for t in range(F.shape[0]):
             for a in range(3):
@@ -311,129 +311,6 @@ if HAVE_NUMBA:
                 count += 1
         return count
 
-    # Serial on purpose: between these calls the polish runs numpy reductions
-    # and back-substitutions, and parallel regions there made each call up to
-    # 10x slower on 2 cores (the OpenMP workers spin against BLAS threads).
-    _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
-
-    @njit(cache=True, inline="always")
-    def _polish_face(U, F, t, a, b, c):
-        """Edges e1 = (ax, ay, az), e2 = (bx, by, bz), normal n = e1 x e2,
-        corner sum (cx, cy, cz) and its norm, and the Jacobian's columns
-        j0 = e1 a, j1 = e1 b + e2 c of face t."""
-        i, j, k = F[t, 0], F[t, 1], F[t, 2]
-        ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
-        bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
-        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        cx = U[i, 0] + U[j, 0] + U[k, 0]
-        cy = U[i, 1] + U[j, 1] + U[k, 1]
-        cz = U[i, 2] + U[j, 2] + U[k, 2]
-        cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-        p0, p1, p2 = ax * a, ay * a, az * a
-        q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
-        return (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
-                p0, p1, p2, q0, q1, q2)
-
-    @_jit_serial
-    def _polish_faces_numba(U, F, g00, g01, g11, out):
-        for t in range(F.shape[0]):
-            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
-             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, g00[t], g01[t], g11[t])
-            out[t, 0] = np.sqrt(nx * nx + ny * ny + nz * nz)
-            out[t, 1] = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
-            out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
-
-    @_jit_serial
-    def _polish_terms_numba(doubled, toward, frob, reference_area, weights, scale, wa, wr,
-                            d_frob, k_area, k_tow):
-        """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow."""
-        s2 = scale * scale
-        value = rig_sum = ang_sum = area_sum = d_scale = 0.0
-        for t in range(doubled.shape[0]):
-            w = weights[t]
-            ref = reference_area[t]
-            det = 0.5 * doubled[t] / ref
-            det_toward = 0.5 * toward[t] / ref
-            fr = frob[t]
-            sum_sv = np.sqrt(fr + 2.0 * det)
-            rig = s2 * fr - 2.0 * scale * sum_sv + 2.0
-            ang = fr / det
-            area_c = s2 * det_toward
-            area = area_c + 1.0 / area_c
-            rig_sum += w * rig
-            ang_sum += w * ang
-            area_sum += w * area
-            d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
-            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det))
-            k_area[t] = 0.5 * d_det / ref
-            k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / ref
-            d_scale += w * (2.0 * scale * fr - 2.0 * sum_sv
-                            + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward)))
-        value = rig_sum + wa * ang_sum + wr * area_sum
-        return value, rig_sum, ang_sum, area_sum, d_scale
-
-    @_jit_serial
-    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M):
-        for t in range(F.shape[0]):
-            a, b, c = g00[t], g01[t], g11[t]
-            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
-             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, a, b, c)
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            hx, hy, hz = nx / nn, ny / nn, nz / nn
-            sx, sy, sz = cx / cn, cy / cn, cz / cn
-            toward = nx * sx + ny * sy + nz * sz
-            f2 = 2.0 * d_frob[t]
-            ka, kt = k_area[t], k_tow[t]
-            # d/de1 and d/de2 of frob, image area and area along the centroid
-            x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
-            x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
-            x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
-            y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
-            y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
-            y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
-            w = kt / cn
-            z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
-            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2
-            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = z0 + x0, z1 + x1, z2 + x2
-            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = z0 + y0, z1 + y1, z2 + y2
-
-
-def polish_faces(U, F, g00, g01, g11):
-    """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
-
-    ``g00, g01, g11`` (m,) are the entries of the flattened reference
-    triangle's inverse, see :class:`meshlab_arap_sphere.polish.PolishObjective`.
-    """
-    out = np.empty((len(F), 3))
-    _polish_faces_numba(U, F, g00, g01, g11, out)
-    return out
-
-
-def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
-                 area_weight):
-    """Polish objective from per-face geometry (see :class:`~meshlab_arap_sphere.polish.PolishObjective`).
-
-    Returns
-    -------
-    sums : tuple of float
-        (P, D_rigidity, D_angle, D_area*, dP/dscale).
-    d_frob, k_area, k_tow : (m,) float64
-        Per-face partial derivatives for :func:`polish_gradient` (``k_area``
-        without the area matching's global term).
-    """
-    m = len(doubled)
-    d_frob, k_area, k_tow = np.empty(m), np.empty(m), np.empty(m)
-    sums = _polish_terms_numba(doubled, toward, frob, reference_area, weights, float(scale),
-                               float(angle_weight), float(area_weight), d_frob, k_area, k_tow)
-    return sums, d_frob, k_area, k_tow
-
-
-def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
-    """Vertex gradient (n, 3) of the polish objective from its per-face partials."""
-    M = np.empty((len(F), 3, 3))
-    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M)
-    return _scatter_numba(F, M, len(U))
-
 
 def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     """Jacobians, rotations and energies of the map ``U``.
@@ -502,7 +379,7 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     w = weights if use_weights else np.empty(0)
     M = np.empty((m, 3, 3))
     _rhs_faces_numba(J, R, G, wv, w, use_weights, float(mu), float(similarity), M)
-    return _scatter_numba(F, M, n)
+    return scatter_corners(F, M, n)
 
 
 def barrier_weights(J, mu, cap=1e30):

@@ -42,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..options import MappingOptions
-from . import kernels
+from . import kernels, kernels_polish
 from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .metrics import normalised_mesh
 
@@ -147,7 +147,7 @@ class PolishObjective:
         F = self.F
         if self.use_kernels:
             U = np.ascontiguousarray(U, dtype=np.float64)
-            doubled, toward, frob = kernels.polish_faces(U, F, self._g00, self._g01, self._g11).T
+            doubled, toward, frob = kernels_polish.polish_faces(U, F, self._g00, self._g01, self._g11).T
         else:
             u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
             e1, e2 = u1 - u0, u2 - u0
@@ -166,7 +166,7 @@ class PolishObjective:
         if self.use_kernels:
             total_image = 0.5 * doubled.sum()
             scale = np.sqrt(self.total_area / total_image)
-            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = kernels.polish_terms(
+            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = kernels_polish.polish_terms(
                 np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
                 np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
                 self.angle_weight, self.area_weight)
@@ -176,7 +176,7 @@ class PolishObjective:
             if not gradient:
                 return value, None
             k_area += 0.5 * d_scale * (-0.5 * scale / total_image)
-            grad = kernels.polish_gradient(U, F, self._g00, self._g01, self._g11,
+            grad = kernels_polish.polish_gradient(U, F, self._g00, self._g01, self._g11,
                                            d_frob, k_area, k_tow)
             grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
             return value, grad

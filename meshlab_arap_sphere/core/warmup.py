@@ -12,16 +12,20 @@ import sys
 
 import numpy as np
 
-from . import kernels
+from . import kernels, kernels_polish
+
+#: the modules whose numba functions are cached on disk
+COMPILED = (kernels, kernels_polish)
 
 
 def _marker():
-    """The marker file of the current kernels source, or None without numba."""
+    """The marker file of the current kernel sources, or None without numba."""
     if not kernels.HAVE_NUMBA:
         return None
-    source = pathlib.Path(kernels.__file__)
-    stamp = source.read_bytes() + kernels.numba.__version__.encode() + sys.version.encode()
-    return source.parent / "__pycache__" / f"kernels.warm-{hashlib.sha256(stamp).hexdigest()[:16]}"
+    stamp = b"".join(pathlib.Path(m.__file__).read_bytes() for m in COMPILED)
+    stamp += kernels.numba.__version__.encode() + sys.version.encode()
+    folder = pathlib.Path(kernels.__file__).parent / "__pycache__"
+    return folder / f"kernels.warm-{hashlib.sha256(stamp).hexdigest()[:16]}"
 
 
 def kernels_ready():
