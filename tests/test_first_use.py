@@ -128,6 +128,8 @@ def test_outdir_inside_indir_is_refused_and_outdirs_are_never_scanned(tmp_path):
     inputs, skipped = scan.scan_inputs(str(indir), str(tmp_path / "out"))
     assert [rel for rel, _, _ in inputs] == ["fish.obj"]
     assert skipped == [{"path": "old_outputs", "reason": "an arap-sphere batch OUTDIR (not scanned)"}]
+    proc = run_cli("batch", old, "-o", tmp_path / "again")            # nor mapped as INDIR
+    assert proc.returncode == 1 and "OUTDIR of an earlier batch" in proc.stderr
 
 
 def test_progress_shows_one_time_left(capsys):

@@ -140,7 +140,7 @@ def _draw_mesh(ax, V, F, colors, view, *, edge_color=None, linewidth=0.0):
     ax.add_collection(collection)
     # frame the projected outline itself (the 3-D box centre projects off its centre)
     low, high = P[:, :2].min(axis=0), P[:, :2].max(axis=0)
-    mid, half = 0.5 * (low + high), 0.5 * (high - low).max() * 1.06
+    mid, half = 0.5 * (low + high), 0.5 * (high - low).max() * 1.1
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_aspect("equal")

@@ -34,7 +34,7 @@ def add_remesh_parser(subparsers):
         description="Map INPUT onto the sphere (or reuse --sphere), locate every vertex of an "
                     "icosphere in the spherical triangulation and place it on the surface. "
                     "OUTPUT has the icosphere's faces: closed, manifold, genus 0. Prints the "
-                    "two-sided Hausdorff distance to INPUT (RMS and max, %% of the bbox diagonal).")
+                    "two-sided Hausdorff distance to INPUT (RMS and max, in percent of the bbox diagonal).")
     p.add_argument("input", metavar="INPUT", help="input mesh (any format pymeshlab reads)")
     p.add_argument("-o", "--output", metavar="OUTPUT", required=True,
                    help="remeshed output (.ply .obj .off .stl); never the input")

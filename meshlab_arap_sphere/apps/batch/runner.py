@@ -24,7 +24,8 @@ from ...errors import BatchError, MissingDependencyError
 from ...options import CleaningOptions, MappingOptions
 from ...presets import resolve_script
 from .executors import run_dask, run_local
-from .files import SUMMARY_CSV, inside, mark_outdir, one_line, remove_leftover_temps, sha256
+from .files import (OUTDIR_MARKER, SUMMARY_CSV, inside, mark_outdir, one_line, remove_leftover_temps,
+                    sha256)
 from .lock import OutdirLock
 from .progress import Progress
 from .scan import MESH_EXTENSIONS, check_job_paths, plan_jobs, scan_inputs
@@ -90,6 +91,9 @@ def check_settings(settings):
     if inside(os.path.realpath(outdir), os.path.realpath(indir)):
         raise BatchError(f"OUTDIR {outdir} is inside INDIR {indir}: the next batch of INDIR would "
                          "take the outputs for inputs; choose an OUTDIR outside it")
+    if os.path.exists(os.path.join(indir, OUTDIR_MARKER)):
+        raise BatchError(f"INDIR {indir} is the OUTDIR of an earlier batch (it holds "
+                         f"{OUTDIR_MARKER}): its files are outputs, not inputs")
     _check_creatable(outdir)
     if settings.script:
         _script_setup(settings)
