@@ -1,112 +1,175 @@
 #!/usr/bin/env python3
-"""Benchmark the whole chain on the shared clean meshes; print a Markdown table.
+"""Benchmark whole command-line runs; print Markdown tables (medians of repeated runs).
 
-usage: python scripts/benchmark.py [MESH ...] [--shared DIR] [--jobs N] [--out DIR]
-       [--init conformal] [--max-iterations N] [--hierarchy auto|off|LEVELS]
-       [--polish on|off] [--json results.json]
-       [--scaling 5000,20000,134345,500000] [--plot time.png]
+usage: python scripts/benchmark.py [MESH ...] [--set clean|hard|all] [--repeat N]
+       [--compare REV] [--meshes DIR] [--json OUT] [--scaling N1,N2,...] [--plot PNG]
+       [-- RUN OPTIONS ...]
 
-For every mesh: vertices, seconds per stage (load, clean, hierarchy with the
-coarse level sizes, init, ARAP, repair, polish, save, total), peak memory of
-the process, loop and polish iterations, the three measures (area-matched, as
-../shared/tools/sphere_eval.py prints them), collapse share, flips, and the
-limits from the core issue next to the paper's Table 2/3 values where it has
-the model.  When ../shared/tools/sphere_eval.py exists it is run on the written
-files as an independent check and its D_rigidity is printed too.
+Every measurement is one ``arap-sphere run MESH -o ... --cleaned ... --report ...``
+in a fresh process, as a user runs it: wall seconds (median of ``--repeat``
+runs, after one untimed run that loads the compiled kernels), the child's peak
+memory, the stages' seconds from the report of the median run, the start used
+and its levels, the loop's iterations on the input mesh, the polish's
+iterations, the measures (area matched) and the certificate.  When
+``sphere_eval.py`` (the independent checker) is found beside the meshes
+(``DIR/../tools``) it is run on the written files and its D_rigidity is shown.
 
-With ``--scaling N1,N2,...`` it instead maps igea at those vertex counts
-(decimated with fast-simplification below 134k, midpoint-subdivided and
-decimated back above: igea subdivided once has ~537k vertices) and, with
-``--plot``, writes a log-log PNG of seconds against vertices with the fitted
-growth exponent.
+``--compare REV`` also runs the same meshes with the package of git revision
+REV (checked out in a temporary worktree) and prints before / after.
+``--scaling N1,N2,...`` maps igea resized to those vertex counts (decimated
+below 134k, midpoint-subdivided then decimated above) and, with ``--plot``,
+writes seconds against vertices on log-log axes with the fitted exponent.
 
-This is a measuring tool, not a test: run it by hand, paste the table into the
-README.
+Meshes are names in DIR/clean, DIR/hard or DIR/dirty (DIR: --meshes, else
+$ARAP_SPHERE_MESHES, else ../shared/meshes beside the checkout) or paths.
+This measures; it is not a test.
 """
 import argparse
-import concurrent.futures
 import json
 import os
 import pathlib
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-MESHES = ["fish_low_resolution.obj", "spot.obj", "fandisk.off", "hand_closed.obj", "bimba.obj",
-          "max-planck.obj", "moai.obj", "blob.off", "bumpy-cube.obj", "bunny_hr.obj", "igea.ply"]
-
-# D_rigidity limit, D_angle limit (None: no paper value), paper Table 3 "Ours", paper Table 1 s
-LIMITS = {
-    "fish_low_resolution.obj": (0.678, None, None, None),
-    "spot.obj": (0.692, None, None, None),
-    "fandisk.off": (0.1426, 2.1915, 0.1426, 10.79),
-    "hand_closed.obj": (0.993, None, None, 1246.84),
-    "bimba.obj": (0.5111, 2.1011, 0.5111, 654.87),
-    "max-planck.obj": (0.0947, 2.0805, 0.0947, 655.93),
-    "moai.obj": (0.2148, 2.1446, 0.2148, 49.92),
-    "blob.off": (0.0216, 2.5806, 0.1845, 62.61),
-    "bumpy-cube.obj": (0.0709, None, 0.0160, 156.62),
-    "bunny_hr.obj": (0.472, None, None, 708.89),
-    "igea.ply": (0.0396, None, None, None),
-    "igea_faces.ply": (0.0396, None, None, None),
-}
+CLEAN = ["fish_low_resolution.obj", "spot.obj", "fandisk.off", "hand_closed.obj", "bimba.obj",
+         "max-planck.obj", "moai.obj", "blob.off", "bumpy-cube.obj", "bunny_hr.obj", "igea.ply"]
+HARD = ["human_woman.obj", "cat-low-resolution.obj", "plane.obj", "spheretext.ply"]
 
 
-def run_one(path, out_dir, init, max_iterations, checker, similarity=0.0, hierarchy="auto",
-            polish=True):
-    from meshlab_arap_sphere.errors import ArapSphereError
-    from meshlab_arap_sphere.apps.pipeline import map_file
+def mesh_dir(args):
+    return pathlib.Path(args.meshes or os.environ.get("ARAP_SPHERE_MESHES")
+                        or REPO.parent / "shared" / "meshes")
 
-    name = os.path.basename(path)
-    stem = os.path.splitext(name)[0]
-    sphere = os.path.join(out_dir, stem + ".sphere.ply")
-    cleaned = os.path.join(out_dir, stem + ".cleaned.ply")
-    row = {"mesh": name}
-    try:
-        report = map_file(path, sphere, init=init, cleaned_path=cleaned,
-                          max_iterations=max_iterations, similarity=similarity,
-                          hierarchy=hierarchy, polish=polish)
-    except ArapSphereError as exc:
-        row["error"] = str(exc)
+
+def resolve(name, folder):
+    if os.path.exists(name):
+        return os.path.abspath(name)
+    for kind in ("clean", "hard", "dirty"):
+        if (folder / kind / name).exists():
+            return str(folder / kind / name)
+    raise SystemExit(f"benchmark: no mesh {name!r} in {folder}/{{clean,hard,dirty}}")
+
+
+def run_once(package_root, mesh, out_dir, extra):
+    """One CLI run in a fresh process: (wall seconds, peak MB, report or None, stderr tail, paths)."""
+    stem = pathlib.Path(mesh).stem
+    sphere, cleaned = out_dir / f"{stem}.sphere.ply", out_dir / f"{stem}.cleaned.ply"
+    report = out_dir / f"{stem}.report.json"
+    for p in (sphere, cleaned, report):
+        p.unlink(missing_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(package_root))
+    cmd = [sys.executable, "-m", "meshlab_arap_sphere", "run", mesh, "-o", str(sphere),
+           "--cleaned", str(cleaned), "--report", str(report), *extra]
+    with tempfile.TemporaryFile() as err:
+        t = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=out_dir, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)      # this child's own peak memory
+        seconds = time.perf_counter() - t
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        err.seek(0)
+        tail = (err.read().decode("utf-8", "replace").strip().splitlines() or [""])[-1]
+    data = json.loads(report.read_text()) if report.exists() and proc.returncode == 0 else None
+    return seconds, usage.ru_maxrss / 1024.0, data, tail, (sphere, cleaned)
+
+
+def measure(package_root, mesh, out_dir, extra, repeat, checker):
+    """Median of ``repeat`` timed runs after one untimed run; a result row."""
+    run_once(package_root, mesh, out_dir, extra)                  # loads (or compiles) the kernels
+    runs = [run_once(package_root, mesh, out_dir, extra) for _ in range(repeat)]
+    seconds = [r[0] for r in runs]
+    median = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
+    _, peak, report, tail, (sphere, cleaned) = median
+    row = {"mesh": os.path.basename(mesh), "seconds": statistics.median(seconds),
+           "spread": (min(seconds), max(seconds)), "peak_mb": peak}
+    if report is None:
+        row["error"] = tail
         return row
-    import resource
-
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # kB on Linux
-    row.update(vertices=report["vertices"], iterations=report["iterations"], peak_mb=peak_mb,
-               timings=report["timings"], metrics=report["metrics"],
-               certificate=report["certificate"], init=report["init"]["used"],
-               levels=[level["vertices"] for level in
-                       report["init"].get("hierarchy", {}).get("levels", [])],
-               radius=report["radius"],
+    init = report.get("init") or {}
+    row.update(vertices=report["vertices"], timings=report["timings"], metrics=report["metrics"],
+               certificate=report["certificate"], start=init.get("used"),
+               levels=len((init.get("progressive") or init.get("hierarchy") or {}).get("levels", []))
+               or None,
+               iterations=report["iterations"],
                polish_iterations=(report.get("polish") or {}).get("iterations"))
     if checker:
-        out = subprocess.run([sys.executable, checker, cleaned, sphere, "--json"],
+        out = subprocess.run([sys.executable, checker, str(cleaned), str(sphere), "--json"],
                              capture_output=True, text=True)
         try:
-            row["checker"] = json.loads(out.stdout)
-        except json.JSONDecodeError:
-            row["checker_error"] = out.stderr.strip()[-300:]
+            row["checker"] = json.loads(out.stdout)["area_matched"]["D_rigidity"]
+        except (json.JSONDecodeError, KeyError):
+            row["checker"] = None
     return row
 
 
-def igea_at(n_target, shared, out_dir):
-    """Write igea resized to about ``n_target`` vertices; return the path."""
+def fmt(x, spec=".4f"):
+    return "–" if x is None else format(x, spec)
+
+
+def table(rows):
+    head = ("| mesh | V | s (min–max) | peak MB | load | clean | start | init s | loop | polish | "
+            "save | loop it | polish it | D_rigidity | checker | D_angle | D_area | collapse | "
+            "certified |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['mesh']} | error: {r['error']} |")
+            continue
+        t, m, c = r["timings"], r["metrics"], r["certificate"]
+        start = (r["start"] or "?") + (f" ({r['levels']} levels)" if r.get("levels") else "")
+        init_s = t.get("init", 0.0) + t.get("hierarchy", 0.0) + t.get("progressive", 0.0)
+        lines.append(
+            f"| {r['mesh']} | {r['vertices']} | {r['seconds']:.2f} ({r['spread'][0]:.2f}–"
+            f"{r['spread'][1]:.2f}) | {r['peak_mb']:.0f} | {t.get('load', 0):.2f} | "
+            f"{t.get('clean', 0):.2f} | {start} | {init_s:.2f} | {t.get('arap', 0):.2f} | "
+            f"{fmt(t.get('polish'), '.2f')} | {t.get('save', 0):.2f} | {r['iterations']} | "
+            f"{fmt(r.get('polish_iterations'), 'd')} | {m['D_rigidity']:.4f} | "
+            f"{fmt(r.get('checker'))} | {m['D_angle']:.4f} | {m['D_area']:.4f} | "
+            f"{m['collapse_share']:.4f} | {'yes' if c['certified'] else 'NO'} |")
+    return "\n".join(lines)
+
+
+def compare_table(before, after, rev):
+    lines = [f"| mesh | s at {rev} | s now | ratio | loop it | polish it | D_rigidity |",
+             "|---|---|---|---|---|---|---|"]
+    for b, a in zip(before, after):
+        def cell(key, spec):
+            return (f"{fmt(b.get(key), spec)} → {fmt(a.get(key), spec)}")
+        ratio = (a["seconds"] / b["seconds"]) if "error" not in a and "error" not in b else None
+        rig = (f"{fmt(b.get('metrics', {}).get('D_rigidity'))} → "
+               f"{fmt(a.get('metrics', {}).get('D_rigidity'))}")
+        lines.append(f"| {a['mesh']} | {fmt(b.get('seconds'), '.2f')} | {fmt(a.get('seconds'), '.2f')} "
+                     f"| {fmt(ratio, '.2f')} | {cell('iterations', 'd')} | "
+                     f"{cell('polish_iterations', 'd')} | {rig} |")
+    return "\n".join(lines)
+
+
+def worktree(rev):
+    """A temporary checkout of ``rev``; returns its path (removed at exit by the caller)."""
+    path = tempfile.mkdtemp(prefix="arap-bench-rev-")
+    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", path, rev],
+                   check=True, capture_output=True)
+    return path
+
+
+def igea_at(n_target, folder, out_dir):
+    """igea resized to about ``n_target`` vertices, written as binary PLY; returns the path."""
+    sys.path.insert(0, str(REPO))
     import numpy as np
-    import pymeshlab
     import fast_simplification
+    import pymeshlab
 
     ms = pymeshlab.MeshSet()
-    ms.load_new_mesh(str(pathlib.Path(shared) / "meshes" / "clean" / "igea.ply"))
+    ms.load_new_mesh(str(folder / "clean" / "igea.ply"))
     while ms.current_mesh().vertex_number() < n_target:
         ms.meshing_surface_subdivision_midpoint(iterations=1, threshold=pymeshlab.PureValue(0.0))
     m = ms.current_mesh()
     V, F = m.vertex_matrix(), m.face_matrix()
     if len(V) > 1.02 * n_target:
-        V, F = fast_simplification.simplify(V, F.astype(np.int32),
-                                            target_reduction=1.0 - n_target / len(V))
+        V, F = fast_simplification.simplify(V, F.astype(np.int32), target_reduction=1.0 - n_target / len(V))
     path = os.path.join(out_dir, f"igea_{len(V)}.ply")
     out = pymeshlab.MeshSet()
     out.add_mesh(pymeshlab.Mesh(np.asarray(V, float), np.asarray(F, np.int32)))
@@ -115,7 +178,6 @@ def igea_at(n_target, shared, out_dir):
 
 
 def plot_scaling(rows, path):
-    """Log-log seconds (total) against vertices, with the least-squares exponent."""
     import numpy as np
     import matplotlib
     matplotlib.use("Agg")
@@ -123,10 +185,10 @@ def plot_scaling(rows, path):
 
     ok = [r for r in rows if "error" not in r]
     n = np.array([r["vertices"] for r in ok], float)
-    t = np.array([r["timings"]["total"] for r in ok], float)
+    t = np.array([r["seconds"] for r in ok], float)
     slope = np.polyfit(np.log(n), np.log(t), 1)[0] if len(ok) > 1 else float("nan")
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.loglog(n, t, "o-", label=f"whole CLI run (slope {slope:.2f})")
+    ax.loglog(n, t, "o-", label=f"whole run (fitted slope {slope:.2f})")
     ax.loglog(n, t[0] * n / n[0], ":", color="gray", label="n^1")
     ax.set_xlabel("vertices")
     ax.set_ylabel("seconds")
@@ -137,91 +199,47 @@ def plot_scaling(rows, path):
     return slope
 
 
-def fmt(x, spec=".4f"):
-    return "–" if x is None else format(x, spec)
-
-
-def _hierarchy_cell(row, timings):
-    """Seconds of the coarse levels and their sizes, or '–' when not used."""
-    if not row.get("levels"):
-        return "–"
-    return f"{timings.get('hierarchy', 0):.2f} ({'→'.join(map(str, row['levels'][:-1]))})"
-
-
-def table(rows):
-    head = ("| mesh | V | load | clean | hierarchy | init | ARAP | repair | polish | save | total s | "
-            "peak MB | it | polish it | "
-            "D_area | D_angle (≤) | D_rigidity (≤) | checker D_rig | collapse | flips | degree | paper s |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for r in rows:
-        if "error" in r:
-            lines.append(f"| {r['mesh']} | error: {r['error']} |")
-            continue
-        t, m, c = r["timings"], r["metrics"], r["certificate"]
-        lim = LIMITS.get(r["mesh"], (None, None, None, None))
-        chk = r.get("checker", {}).get("area_matched", {}).get("D_rigidity")
-        lines.append(
-            f"| {r['mesh']} | {r['vertices']} | {t.get('load', 0):.2f} | {t.get('clean', 0):.2f} | "
-            f"{_hierarchy_cell(r, t)} | {t.get('init', 0):.2f} | {t.get('arap', 0):.2f} | {t.get('repair', 0):.2f} | "
-            f"{fmt(t.get('polish'), '.2f')} | "
-            f"{t.get('save', 0):.2f} | {t.get('total', 0):.1f} | {r.get('peak_mb', 0):.0f} | "
-            f"{r['iterations']} | {fmt(r.get('polish_iterations'), 'd')} | "
-            f"{m['D_area']:.4f} | {m['D_angle']:.4f} ({fmt(lim[1])}) | "
-            f"{m['D_rigidity']:.4f} ({fmt(lim[0])}) | {fmt(chk)} | {m['collapse_share']:.4f} | "
-            f"{c['flipped']} | {c['degree']:.6f} | {fmt(lim[3], '.0f')} |")
-    return "\n".join(lines)
-
-
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("meshes", nargs="*", help="mesh names in the shared clean folder, or paths")
-    ap.add_argument("--shared", default=str(REPO.parent / "shared"))
-    ap.add_argument("--jobs", type=int, default=1, help="meshes mapped in parallel (default 1, "
-                    "so per-stage times are not disturbed)")
-    ap.add_argument("--out", help="folder for the written maps (default: a temp folder)")
-    ap.add_argument("--init", default="auto")
-    ap.add_argument("--max-iterations", type=int, default=300)
-    ap.add_argument("--similarity", type=float, default=0.0,
-                    help="ASAP blend weight (0: the paper's energy)")
-    ap.add_argument("--hierarchy", default="auto", help="auto (default), off or LEVELS")
-    ap.add_argument("--polish", choices=("on", "off"), default="on",
-                    help="on (default): the chain's polish stage; off: the loop's own map")
-    ap.add_argument("--json", help="also write the raw results here")
-    ap.add_argument("--scaling", help="comma-separated vertex counts of resized igea meshes")
-    ap.add_argument("--plot", help="with --scaling: log-log PNG of time against vertices")
+    ap.add_argument("meshes_", nargs="*", metavar="MESH")
+    ap.add_argument("--set", choices=("clean", "hard", "all"), default=None)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--compare", metavar="REV")
+    ap.add_argument("--meshes", help="folder with clean/, hard/, dirty/")
+    ap.add_argument("--json")
+    ap.add_argument("--scaling")
+    ap.add_argument("--plot")
     args = ap.parse_args(argv)
-    clean = pathlib.Path(args.shared) / "meshes" / "clean"
-    names = args.meshes or MESHES
-    paths = [n if os.path.exists(n) else str(clean / n) for n in names]
-    if args.scaling:
-        scratch = args.out or tempfile.mkdtemp(prefix="arap-bench-")
-        os.makedirs(scratch, exist_ok=True)
-        paths = [igea_at(int(n), args.shared, scratch) for n in args.scaling.split(",")]
-    checker = pathlib.Path(args.shared) / "tools" / "sphere_eval.py"
+    folder = mesh_dir(args)
+    names = args.meshes_ or {"clean": CLEAN, "hard": HARD, "all": CLEAN + HARD, None: CLEAN}[args.set]
+    out_dir = pathlib.Path(tempfile.mkdtemp(prefix="arap-bench-"))
+    paths = ([igea_at(int(n), folder, str(out_dir)) for n in args.scaling.split(",")]
+             if args.scaling else [resolve(n, folder) for n in names])
+    checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
-    out_dir = args.out or tempfile.mkdtemp(prefix="arap-bench-")
-    os.makedirs(out_dir, exist_ok=True)
-    # one process per mesh, so the peak memory column is that mesh's alone
-    # (spawned, not forked: a forked child would count its parent's memory)
-    import multiprocessing
-
-    with concurrent.futures.ProcessPoolExecutor(
-            max_workers=args.jobs, max_tasks_per_child=1,
-            mp_context=multiprocessing.get_context("spawn")) as pool:
-        hierarchy = args.hierarchy if args.hierarchy in ("auto", "off") else int(args.hierarchy)
-        futures = [pool.submit(run_one, p, out_dir, args.init, args.max_iterations, checker,
-                               args.similarity, hierarchy, args.polish == "on") for p in paths]
-        rows = []
-        for fut in futures:
-            rows.append(fut.result())
-            print(f"done: {rows[-1]['mesh']}", file=sys.stderr, flush=True)
+    rows = []
+    for path in paths:
+        rows.append(measure(REPO, path, out_dir, extra, args.repeat, checker))
+        print(f"done: {rows[-1]['mesh']} {rows[-1]['seconds']:.2f} s", file=sys.stderr, flush=True)
     print(table(rows))
+    result = {"rows": rows}
+    if args.compare:
+        tree = worktree(args.compare)
+        try:
+            before = [measure(pathlib.Path(tree), p, out_dir, extra, args.repeat, None) for p in paths]
+        finally:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", tree],
+                           capture_output=True)
+        print()
+        print(compare_table(before, rows, args.compare))
+        result["before"] = before
     if args.scaling and args.plot:
-        slope = plot_scaling(rows, args.plot)
-        print(f"\ngrowth exponent (log-log slope of total seconds): {slope:.2f}; plot: {args.plot}")
+        print(f"\ngrowth exponent (log-log slope of seconds): {plot_scaling(rows, args.plot):.2f}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1)
+        pathlib.Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
 
 
