@@ -16,7 +16,7 @@ import dataclasses
 import math
 
 #: initial maps a user can ask for ('auto': the package picks, see parametrize)
-INIT_METHODS = ("auto", "conformal", "tutte", "harmonic")
+INIT_METHODS = ("auto", "progressive", "conformal", "tutte", "harmonic")
 #: 'certified': the flip-free loop; 'paper': the paper's plain loop, then flip repair
 MODES = ("certified", "paper")
 
@@ -25,8 +25,7 @@ MODES = ("certified", "paper")
 class OptionSpec:
     """One option: name, kind, default, one-line help and limits.
 
-    ``kind`` is 'bool', 'int', 'float', 'enum' (``choices``), 'str' or
-    'levels' ('auto', 'off' or an int >= ``minimum``).  ``min_open`` /
+    ``kind`` is 'bool', 'int', 'float', 'enum' (``choices``) or 'str'.  ``min_open`` /
     ``max_open`` make the bounds exclusive.  ``cli`` / ``plugin`` say whether
     the command line and the pymeshlab filters expose it.
     """
@@ -74,8 +73,6 @@ class OptionSpec:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
                 raise bad("one of " + ", ".join(self.choices) if self.choices else "a string")
             return value
-        if self.kind == "levels":
-            return self._check_levels(value, bad)
         if isinstance(value, bool):
             raise bad("a number")
         try:
@@ -93,20 +90,6 @@ class OptionSpec:
         if low is not None and (number <= low if self.min_open else number < low):
             return False
         return not (high is not None and (number >= high if self.max_open else number > high))
-
-    def _check_levels(self, value, bad):
-        words = "'auto', 'off' or a number of levels " + self.range_text()
-        if isinstance(value, str) and value.strip().lower() in ("auto", "off"):
-            return value.strip().lower()
-        if isinstance(value, bool):
-            raise bad(words)
-        try:
-            levels = int(str(value).strip())
-        except ValueError:
-            raise bad(words) from None
-        if not self._within(levels):
-            raise bad(words)
-        return levels
 
 
 def option(default, help, **limits):
@@ -160,7 +143,9 @@ class MappingOptions(_Options):
     """How a mesh is mapped: start, solver, polish (see :func:`~meshlab_arap_sphere.parametrize`)."""
 
     init: str = option(
-        "auto", "initial map; a map with flipped faces falls back to tutte", choices=INIT_METHODS)
+        "auto", "start map: progressive (coarse to fine, every level certified; auto), or the "
+        "conformal, tutte or harmonic map of the whole mesh; a start that fails falls back to "
+        "the others", choices=INIT_METHODS)
     mode: str = option(
         "certified", "certified: the flip-free loop; paper: the paper's plain loop, then flip repair",
         choices=MODES)
@@ -174,10 +159,6 @@ class MappingOptions(_Options):
         minimum=0.0, maximum=1.0, max_open=True, metavar="BETA")
     unit_sphere: bool = option(
         False, "map onto the unit sphere instead of the sphere of optimal radius", plugin=False)
-    hierarchy: object = option(
-        "auto", "coarse-to-fine start: map a decimated copy first and carry the map up; auto: "
-        "2 levels for 5k to 200k vertices when the initial map crushes >= 2% of the area",
-        kind="levels", minimum=2, metavar="auto|off|LEVELS")
     polish: bool = option(
         True, "finish by lowering D_rigidity + w_angle D_angle + w_area D_area (the paper's "
         "measures) through certified maps only; off: the ARAP loop's own map")

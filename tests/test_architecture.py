@@ -147,7 +147,6 @@ def test_options_defaults_reach_the_api_plugin_and_command_line():
     for name, value in defaults.items():
         if name in generate:
             assert generate[name] == value, name
-    assert generate["hierarchy_levels"] == 0 and defaults["hierarchy"] == "auto"
     clean = {p.name: p.default for p in FILTERS["meshing_clean_for_spherical_parametrization"].params}
     assert clean == CleaningOptions().as_dict()
     # the command line: no flag given, no option passed, so the object's defaults apply
@@ -164,7 +163,7 @@ def test_option_limits_are_checked_once_for_all_entry_points():
     from meshlab_arap_sphere.options import MappingOptions
 
     for bad in ({"similarity": 1.0}, {"max_iterations": 0}, {"polish_area_weight": 0.0},
-                {"init": "spectral"}, {"hierarchy": "deep"}, {"tolerance": float("nan")},
+                {"init": "spectral"}, {"tolerance": float("nan")},
                 {"polish": "yes"}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             MappingOptions(**bad)

@@ -101,8 +101,7 @@ def test_help_imports_no_heavy_modules():
     ["run", "in.obj", "-o", "out.ply", "--max-iterations", "ten"],
     ["run", "in.obj", "-o", "out.ply", "--tolerance", "-1"],
     ["run", "in.obj", "-o", "out.ply", "--no-such-option"],
-    ["run", "in.obj", "-o", "out.ply", "--hierarchy", "deep"],
-    ["run", "in.obj", "-o", "out.ply", "--hierarchy", "0"],
+    ["run", "in.obj", "-o", "out.ply", "--init", "deep"],
 ])
 def test_usage_error_exits_2(argv, tmp_path):
     proc = run_cli(*argv, cwd=tmp_path)
@@ -203,6 +202,8 @@ def fake_pipeline(monkeypatch):
 
     module.map_file = map_file
     monkeypatch.setitem(sys.modules, "meshlab_arap_sphere.apps.pipeline", module)
+    # the stand-in maps nothing: no kernels to compile first
+    monkeypatch.setattr("meshlab_arap_sphere.cli.run.prepare_kernels", lambda: None)
     return module
 
 
@@ -302,19 +303,16 @@ def test_torus_is_rejected(tmp_path):
     assert not out.exists()
 
 
-def test_hierarchy_option_reaches_the_report(tmp_path):
-    """--hierarchy 2 on the sample: the report lists both levels and the map is certified."""
-    sample = pathlib.Path(__file__).resolve().parents[1] / "samples" / "fish.obj"
-    out, report = tmp_path / "fish.ply", tmp_path / "fish.json"
-    proc = run_cli("run", sample, "-o", out, "--hierarchy", "2", "--report", report)
+def test_start_reaches_the_report(tmp_path):
+    """The progressive start (auto) and a global one on request: the report says which was used."""
+    sample = REPO / "samples" / "fish.obj"
+    report = tmp_path / "r.json"
+    proc = run_cli("run", sample, "-o", tmp_path / "o.ply", "--report", report)
     assert proc.returncode == 0, proc.stderr
-    data = json.loads(report.read_text())
-    assert data["options"]["hierarchy"] == 2
-    assert data["certificate"]["certified"]
-    levels = data["init"].get("hierarchy", {}).get("levels")
-    assert levels is not None, data["init"]
-    assert levels[-1]["vertices"] == data["vertices"] and levels[0]["vertices"] < levels[-1]["vertices"]
-    off = tmp_path / "fish_off.json"
-    assert run_cli("run", sample, "-o", tmp_path / "o.ply", "--hierarchy", "off",
-                   "--report", off).returncode == 0
-    assert "hierarchy" not in json.loads(off.read_text())["init"]
+    init = json.loads(report.read_text())["init"]
+    assert init["used"] == "progressive" and init["requested"] == "auto"
+    assert init["levels"] > 5 and all(level["seconds"] >= 0 for level in init["optimised"])
+    proc = run_cli("run", sample, "-o", tmp_path / "o.ply", "--init", "tutte", "--report", report)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(report.read_text())["init"]["used"] == "tutte"
+

@@ -223,15 +223,6 @@ def test_usage_errors_are_one_line(argv, hint):
     assert proc.stderr.rstrip().endswith(f"try '{hint} --help'")
 
 
-def test_hierarchy_needs_two_levels(tmp_path):
-    from meshlab_arap_sphere.options import MappingOptions
-
-    proc = run_cli("run", FISH, "-o", tmp_path / "o.ply", "--hierarchy", "1")
-    assert proc.returncode == 2 and "hierarchy" in proc.stderr
-    with pytest.raises(ValueError, match="levels >= 2"):
-        MappingOptions(hierarchy=1)
-
-
 def test_first_run_says_the_kernels_are_compiling(tmp_path, monkeypatch, capsys):
     from meshlab_arap_sphere.cli.common import prepare_kernels
     from meshlab_arap_sphere.core import kernels, warmup
@@ -246,6 +237,22 @@ def test_first_run_says_the_kernels_are_compiling(tmp_path, monkeypatch, capsys)
     assert marker.exists()
     prepare_kernels()
     assert capsys.readouterr().err == ""
+
+
+def test_a_new_install_clears_the_old_compiled_code(tmp_path):
+    """numba does not notice when only a called module changed: the warm-up starts clean."""
+    from meshlab_arap_sphere.core import kernels, warmup
+
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("without numba there is no compiled code")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    stale = [cache / "placement._place_kernel-1.py311.nbi", cache / "orient.orient_filtered-9.py311.1.nbc"]
+    other = cache / "somethingelse.cpython-311.pyc"
+    for path in stale + [other]:
+        path.write_bytes(b"old")
+    warmup._clear_cache_files(cache)
+    assert not any(path.exists() for path in stale) and other.exists()
 
 
 # --------------------------------------------------------------------------

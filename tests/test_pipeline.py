@@ -356,9 +356,8 @@ def test_fish_report_contents(fish_run):
     assert report["input"]["faces"] > 0
     assert isinstance(report["cleaning"]["changed"], bool) and isinstance(report["cleaning"]["steps"], list)
     assert report["options"]["init"] == "auto"
-    # 'auto' is resolved before the initial map is built, so init.requested holds the resolved method
-    assert report["init"]["requested"] in ("auto", "tutte", "conformal", "harmonic")
-    assert report["init"]["used"] in ("tutte", "conformal", "harmonic")
+    assert report["init"]["requested"] == "auto"
+    assert report["init"]["used"] == "progressive" and report["init"]["levels"] > 5
     assert _finite(report["radius"]) and report["radius"] > 0
     assert isinstance(report["iterations"], int) and report["iterations"] >= 0
     history = report["energy_history"]

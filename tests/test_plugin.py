@@ -99,7 +99,7 @@ def test_generate_two_layers_certified_and_sphere_eval(fish_mapped, tmp_path):
     ms, result = fish_mapped
     assert ms.mesh_number() == 2
     assert result["certified"] and result["flipped"] == 0 and abs(result["degree"] - 1) < 1e-9
-    assert result["iterations"] >= 1 and result["radius"] > 0
+    assert result["iterations"] + result["polish_iterations"] >= 1 and result["radius"] > 0
     source_id, sphere_id = ms.sphere_layers()
     V, F = _arrays(ms.mesh(source_id))
     U, G = _arrays(ms.mesh(sphere_id))

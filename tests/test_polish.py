@@ -126,11 +126,12 @@ def test_parametrize_polish_lowers_the_objective_and_reports_it(fish_loop):
     assert sphere.certificate["certified"]
     assert sphere.polish["used"] and sphere.polish["iterations"] == len(sphere.history["polish"]) - 1
     objective = PolishObjective(V, F)
-    before, _ = objective(_unit(U_loop), gradient=False)
     after, _ = objective(_unit(sphere.U), gradient=False)
-    assert after < before
-    assert sphere.polish["objective_before"] == pytest.approx(before, rel=1e-9)
     assert sphere.polish["objective_after"] == pytest.approx(after, rel=1e-9)
+    assert sphere.polish["objective_after"] < sphere.polish["objective_before"]
+    # the polished map is better on the polish's measures than the loop's own map
+    loop, _ = objective(_unit(U_loop), gradient=False)
+    assert after < loop
     off = parametrize(V, F, polish=False)
     assert off.polish is None and off.history["polish"] == []
     assert np.allclose(off.U, U_loop)

@@ -106,7 +106,7 @@ def _flag_help(spec):
     else:
         default = spec.default
     limits = spec.range_text()
-    return (spec.help + (f"; {limits}" if limits and spec.kind != "levels" else "")
+    return (spec.help + (f"; {limits}" if limits else "")
             + f" (default: {default})").replace("%", "%%")
 
 

@@ -46,6 +46,7 @@ from . import kernels, kernels_numpy
 from .bounded import minimize_bounded
 from .linalg3 import cofactor3, det3, inverse3
 from .linsolve import SPDSolver, preconditioned_cg
+from .shortloop import iterate_accelerated
 from .tetrahedra import reference_tetrahedra, triangle_layouts
 
 #: the loop's defaults are the chain's (MappingOptions)
@@ -308,9 +309,12 @@ class ArapSphereSolver:
         -------
         P : (n, 3) float64, unprojected positions.
         """
-        B = self._terms.rhs(J, R, self.G, self.F, self.n, self.volume, self.weights, mu,
-                            similarity)
-        return self.solve(B, x0)
+        return self.solve(self.right_hand_side(J, R, mu, similarity), x0)
+
+    def right_hand_side(self, J, R, mu=0.0, similarity=0.0):
+        """B of the global step K U = B (Eq. 10) with the current proxy weights, (n, 3) float64."""
+        return self._terms.rhs(J, R, self.G, self.F, self.n, self.volume, self.weights, mu,
+                               similarity)
 
     def barrier_weights(self, J, mu, cap=1e30):
         """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.
@@ -400,7 +404,7 @@ class ArapSphereSolver:
             raise ValueError(f"mode must be 'certified' or 'paper', got {mode!r}")
         U = self.project(np.asarray(U0, dtype=np.float64))
         certified = mode == "certified"
-        mu = self._start_barrier(U) if certified else 0.0
+        mu = self.start_barrier(U) if certified else 0.0
         paper, total, J, R = self.energies(U, mu, similarity=similarity)
         self.converged = False
         yield {"iteration": 0, "U": U, "energy": paper, "total_energy": total,
@@ -437,7 +441,7 @@ class ArapSphereSolver:
                 break
             paper, total, J, R = self.energies(U, mu, similarity=similarity)
 
-    def _start_barrier(self, U):
+    def start_barrier(self, U):
         """Barrier weight mu of the first stage; ValueError if ``U`` is not bijective."""
         det0 = det3(self.jacobians(U))
         if np.any(det0 <= 0):
@@ -478,13 +482,17 @@ class ArapSphereSolver:
             changed = True
         return U, mu, changed
 
-    def run(self, U0, callback=None, **options):
+    def run(self, U0, callback=None, short=False, **options):
         """Iterate to convergence; see :meth:`iterate` for the options.
 
         Parameters
         ----------
         U0 : (n, 3) float64
         callback : callable(iteration, U, paper_energy, total_energy, radius), optional
+        short : bool
+            The short accelerated loop that hands over to the polish
+            (:func:`~meshlab_arap_sphere.core.shortloop.iterate_accelerated`;
+            options ``max_iterations``, ``tolerance``, ``similarity``).
 
         Returns
         -------
@@ -493,7 +501,9 @@ class ArapSphereSolver:
         t_start = time.perf_counter()
         energy, total_energy, radius_hist = [], [], []
         state = None
-        for state in self.iterate(U0, **options):
+        states = (iterate_accelerated(self, U0, MU_END, **options) if short
+                  else self.iterate(U0, **options))
+        for state in states:
             energy.append(state["energy"])
             total_energy.append(state["total_energy"])
             radius_hist.append(state["radius"])

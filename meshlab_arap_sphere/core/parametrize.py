@@ -17,11 +17,12 @@ import numpy as np
 
 from ..errors import CertificationError
 from ..options import MappingOptions
+from . import shortloop
 from .arap import ArapSphereSolver
 from .metrics import certify, map_report, per_face_rigidity
 from .polish import polish_map
 from .repair import repair_flips
-from .start import initial_method, start_map, start_stage
+from .start import start_stage
 from .validation import orient_outward, validate_mesh
 
 
@@ -127,8 +128,10 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
         holds their defaults, limits and help); keywords replace single
         fields (``parametrize(V, F, polish=False)``):
 
-        * ``init``: initial map ('auto', 'conformal', 'tutte', 'harmonic');
-          any map with a flipped face falls back to 'tutte'.
+        * ``init``: the start ('auto' = 'progressive', the coarse-to-fine
+          start; 'conformal', 'tutte', 'harmonic': global maps of the whole
+          mesh); a start that fails falls back to the others
+          (:func:`~meshlab_arap_sphere.core.start.start_stage`).
         * ``mode``: 'certified' (the paper's local/global loop with a
           vanishing barrier and a flip-free line search) or 'paper' (the
           plain loop, then flip repair; if local repair fails, the certified
@@ -136,7 +139,6 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
         * ``max_iterations``, ``tolerance`` (relative energy change at which
           a stage stops), ``unit_sphere`` (radius 1 instead of the optimal
           radius), ``similarity`` (ASAP weight; 0 is the paper's energy).
-        * ``hierarchy``: coarse-to-fine start (:func:`start_stage`).
         * ``polish``, ``polish_angle_weight``, ``polish_area_weight``
           (:func:`polish_stage`).
     log : callable(str), optional
@@ -173,8 +175,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     if reoriented:
         log("input faces point inward: reversed their orientation")
 
-    U0, init_info, initial = start_stage(V, F, options, log, timings)
-    loop = solve_stage(V, F, U0, init_info, options, log, timings, initial)
+    U0, init_info = start_stage(V, F, options, log, timings)
+    loop = solve_stage(V, F, U0, init_info, options, log, timings)
     polished = polish_stage(V, F, loop, options, log, timings)
     sphere = certify_stage(V, F, loop, polished, options, timings)
     found = _large_triangle_warning(V, F, sphere.U, loop.solver.r0)
@@ -190,13 +192,16 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
 # stage 2: the ARAP loop and flip repair
 
 
-def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, initial=None):
+def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
     """The ARAP loop from ``U0`` (paper Sec. 5-6), then flip repair (Sec. 7.3).
 
-    In 'paper' mode the loop can fold faces; they are repaired locally and
-    the certified loop continues from the repaired map (the harmonic re-solve
-    squeezes the repaired region), or, if repair fails, the certified loop
-    starts again from ``U0``.
+    With the polish on (and mode 'certified') the loop is the short one of
+    :mod:`.shortloop` (at most min(``max_iterations``, 40) iterations, a stop
+    at a relative decrease of ``tolerance`` raised to at least 1e-3): the
+    polish does the rest faster.  In 'paper' mode the loop can fold faces; they are
+    repaired locally and the certified loop continues from the repaired map
+    (the harmonic re-solve squeezes the repaired region), or, if repair
+    fails, the certified loop starts again from ``U0``.
 
     Parameters
     ----------
@@ -209,8 +214,6 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, initial=N
     log : callable(str)
     timings : dict, optional
         Receives ``arap`` and ``repair`` seconds.
-    initial : (U, info), optional
-        The initial map to use if the solver refuses a hierarchy's start.
 
     Returns
     -------
@@ -221,19 +224,17 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, initial=N
                         similarity=options.similarity)
     t = time.perf_counter()
     solver = ArapSphereSolver(V, F)
-    if "hierarchy" in init_info and not solver.is_bijective_start(U0):
-        # never expected (the hierarchy checks its result the same way);
-        # kept so that a start the solver refuses can only cost time
-        U0, fine_info = initial if initial is not None else start_map(V, F, initial_method(options))
-        init_info = dict(init_info, hierarchy_fallback="the carried map has a face the solver "
-                         "counts as flipped; started from the initial map",
-                         used=fine_info["used"], fallback_reason=fine_info.get("fallback_reason"))
 
     def progress(it, _U, paper, total, radius):
         if it % 25 == 0:
             log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
 
-    result = solver.run(U0, mode=options.mode, callback=progress, **loop_options)
+    if options.polish and options.mode == "certified":
+        result = solver.run(U0, short=True, callback=progress, similarity=options.similarity,
+                            max_iterations=min(options.max_iterations, shortloop.MAX_ITERATIONS),
+                            tolerance=max(options.tolerance, shortloop.TOLERANCE))
+    else:
+        result = solver.run(U0, mode=options.mode, callback=progress, **loop_options)
     timings["arap"] = time.perf_counter() - t
     log(f"ARAP ({options.mode}): {result.iterations} iterations, radius {result.radius:.6g} "
         f"({timings['arap']:.2f} s)")

@@ -3,8 +3,9 @@
 numba compiles :mod:`.kernels` on first use and caches the machine code on
 disk (``cache=True``), which takes 10-20 s once after installing and nothing
 after.  :func:`kernels_ready` tells whether that has happened for this
-source, numba and Python (a marker beside numba's cache), and
-:func:`warm_up` compiles every kernel by mapping a small ellipsoid.
+sources, numba and Python (a marker beside numba's cache), and
+:func:`warm_up` clears the old cache files and compiles every kernel by
+mapping a small ellipsoid.
 """
 import hashlib
 import pathlib
@@ -12,10 +13,10 @@ import sys
 
 import numpy as np
 
-from . import kernels, kernels_polish
+from . import collapse, kernels, kernels_polish, orient, placement
 
 #: the modules whose numba functions are cached on disk
-COMPILED = (kernels, kernels_polish)
+COMPILED = (kernels, kernels_polish, orient, collapse, placement)
 
 
 def _marker():
@@ -48,14 +49,28 @@ def _writable(folder):
         return False
 
 
+def _clear_cache_files(folder):
+    """Remove numba's cache files of :data:`COMPILED` (a cached function that calls another
+    module's compiled function is not recompiled when only the callee changes)."""
+    for module in COMPILED:
+        stem = pathlib.Path(module.__file__).stem
+        for path in folder.glob(f"{stem}.*.nb[ic]"):
+            try:
+                path.unlink()
+            except OSError:
+                pass
+
+
 def warm_up():
-    """Compile (or load) every kernel by mapping a 162-vertex ellipsoid; write the marker."""
+    """Compile every kernel afresh by mapping a 162-vertex ellipsoid; write the marker."""
     from .parametrize import parametrize
     from .resample import icosphere
 
+    marker = _marker()
+    if marker is not None and marker.parent.is_dir():
+        _clear_cache_files(marker.parent)
     V, F = icosphere(2)
     parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
-    marker = _marker()
     if marker is not None:
         try:
             marker.parent.mkdir(exist_ok=True)

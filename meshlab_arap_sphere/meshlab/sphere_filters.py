@@ -27,18 +27,19 @@ import numpy as np
 import pymeshlab
 
 from ..core.arap import ArapSphereSolver
-from ..core.initial import DEFAULT_METHOD, METHODS, initial_map
 from ..core.metrics import certify, distortion_metrics, per_face_rigidity
 from ..core.parametrize import parametrize
 from ..core.polish import polish_map
 from ..core.repair import repair_flips
 from ..core.resample import icosphere_level_for, resample_through_sphere
+from ..core.start import AUTO_START, start_stage
 from ..core.uv import sphere_wedge_uv
 from ..core.validation import validate_mesh
 from ..errors import CertificationError, FilterScriptError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report
-from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, CleaningOptions, MappingOptions
+from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, INIT_METHODS, CleaningOptions,
+                       MappingOptions)
 from .filters import Param, option_params, register
 from .layers import (INITIAL_MAP_ATTRIBUTE, SPHERE_ATTRIBUTE, current_arrays, replace_current,
                      set_point_attribute, sphere_of_current, stored_map)
@@ -47,17 +48,6 @@ _LOOP = ("mode", "max_iterations", "tolerance", "similarity")
 _POLISH_WEIGHTS = ("polish_angle_weight", "polish_area_weight")
 _RADIUS = Param("radius", "length", pymeshlab.PureValue(0.0),
                 "sphere radius; 0 = the ARAP-optimal radius; PercentageValue: 100% = bbox diagonal")
-
-
-def _hierarchy_levels_param():
-    """The ``hierarchy`` option as the int the plugin has always taken (0 auto, 1 off, N levels)."""
-    spec = next(s for s in MappingOptions.specs() if s.name == "hierarchy")
-    return Param("hierarchy_levels", "int", 0 if spec.default == "auto" else 1,
-                 spec.help + " (0 = auto, 1 = off, N >= 2 = levels)", minimum=0)
-
-
-def _hierarchy_setting(levels):
-    return {0: "auto", 1: "off"}.get(int(levels), int(levels))
 
 
 @register("meshing_clean_for_spherical_parametrization",
@@ -75,12 +65,14 @@ def _clean(ms, **cleaning):
 
 @register("compute_spherical_initial_map",
           f"flip-free initial sphere map, stored as vertex attribute {INITIAL_MAP_ATTRIBUTE!r}",
-          [Param("method", "enum", DEFAULT_METHOD,
-                 "initial map (a map with flips falls back to tutte)", choices=METHODS)])
+          [Param("method", "enum", AUTO_START,
+                 "start map: progressive (coarse to fine, every level certified), or the "
+                 "conformal, tutte or harmonic map of the whole mesh; a start that fails falls "
+                 "back to the others", choices=tuple(m for m in INIT_METHODS if m != "auto"))])
 def _initial(ms, method):
     V, F = current_arrays(ms)
     V, F2, _facts, reoriented = validate_mesh(V, F)
-    U0, info = initial_map(V, F2, method)
+    U0, info = start_stage(V, F2, MappingOptions(init=method))
     if reoriented:
         replace_current(ms, V, F2)
     set_point_attribute(ms, INITIAL_MAP_ATTRIBUTE, U0)
@@ -141,9 +133,6 @@ def _polish(ms, polish_angle_weight, polish_area_weight):
 def _generate_params():
     params = []
     for param in option_params(MappingOptions):
-        if param.name == "hierarchy":
-            params.append(_hierarchy_levels_param())
-            continue
         params.append(param)
         if param.name == "similarity":
             params += [_RADIUS,
@@ -158,11 +147,11 @@ def _generate_params():
           "certified ARAP sphere map of the current mesh as a NEW layer (same faces); "
           "the source layer gains the sphere positions, face quality = rigidity distortion",
           _generate_params())
-def _generate(ms, radius, texcoords, layer_name, hierarchy_levels, **mapping):
+def _generate(ms, radius, texcoords, layer_name, **mapping):
     V, F = current_arrays(ms)
     label = ms.current_mesh().label()
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    sphere = parametrize(V, F, hierarchy=_hierarchy_setting(hierarchy_levels), **mapping)
+    sphere = parametrize(V, F, **mapping)
     U, F_map = sphere.U, sphere.F
     target = _scale_for(diag, radius)
     if target is not None:
@@ -206,6 +195,7 @@ def _summary(sphere, radius):
         "radius": float(radius),
         "optimal_radius": float(sphere.optimal_radius),
         "iterations": int(sphere.iterations),
+        "polish_iterations": int((sphere.polish or {}).get("iterations") or 0),
         "init": sphere.init.get("used"),
         "reoriented": bool(sphere.reoriented),
         **{f"metric_{k}": v for k, v in metrics.items()

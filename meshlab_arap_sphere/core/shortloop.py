@@ -1,0 +1,161 @@
+"""The short certified ARAP loop that runs before the polish: one factorization, accelerated steps.
+
+When the polish (:mod:`.polish`, L-BFGS on the paper's measures
+preconditioned by the ARAP matrix K of Eq. 10) follows, the loop on the
+input mesh only takes the steps that are cheap and large, then hands over:
+
+* the radius step (Sec. 6.2, majorize-minimize) first, then one stage with
+  the barrier at its final, small weight (the full loop's first weight,
+  a tenth of the energy, makes the barrier so stiff under the paper's K
+  that no step can be placed: bimba from the progressive start rises even
+  at a hundredth of the step; at the small weight a quarter step lowers the
+  energy by 2.6 %);
+* the paper's K factored once (the polish then reuses the factorization);
+  each step is the tangent-projected gradient step in the K metric,
+  U - K^{-1} P_T (K U - B): K U - B is half the gradient of the energy with
+  barrier, for any proxy weights, so this is a descent direction;
+* Anderson acceleration (Peng et al. 2018) of the fixed point
+  U -> project(step(U)), its candidate kept only when every face stays
+  positively oriented and the energy does not rise; else the plain step with
+  a short line search, and the acceleration restarts;
+* stop when the energy falls by less than ``tolerance`` (relative) in one
+  step, when the line search cannot place a step, or after
+  ``max_iterations``.
+
+Measured on the shared meshes (docs/results.md): 0-7 iterations where the
+full loop took 19-281, and the same final measures after the polish.
+"""
+import numpy as np
+
+#: at most this many iterations, and a stop at this relative energy decrease (the polish
+#: does the rest: docs/results.md)
+MAX_ITERATIONS = 40
+TOLERANCE = 1e-3
+#: Anderson history depth
+ANDERSON_DEPTH = 5
+#: step halvings before the loop hands over to the polish
+MAX_BACKTRACKS = 5
+
+
+def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance=TOLERANCE,
+                        similarity=0.0, depth=ANDERSON_DEPTH, max_backtracks=MAX_BACKTRACKS):
+    """The short loop from the bijective start ``U0``, one state per step.
+
+    Parameters
+    ----------
+    solver : ArapSphereSolver
+        Fresh (its factorization, of the paper's K, is made here and kept).
+    U0 : (n, 3) float64
+        Bijective start map (any radius).
+    mu : float
+        Barrier weight (the full loop's last one, see the module docstring).
+    max_iterations : int
+    tolerance : float
+        Relative energy decrease below which the loop stops.
+    similarity : float
+        ASAP weight beta (0: the paper's energy).
+
+    Yields
+    ------
+    dict
+        As :meth:`ArapSphereSolver.iterate`: ``iteration``, ``U``, ``energy``,
+        ``total_energy``, ``radius``, ``mu``, ``step`` (-1 for an accelerated step).
+    """
+    U = solver.project(np.asarray(U0, dtype=np.float64))
+    solver.start_barrier(U)                        # refuses a start that is not bijective
+    r_new = solver.optimal_radius(U)
+    if abs(r_new - solver.radius) > 1e-4 * solver.radius:
+        U = U * (r_new / solver.radius)
+        solver.set_radius(r_new)
+    solve = solver.preconditioner_solve()
+    paper, total, J, R = solver.energies(U, mu, similarity=similarity)
+    solver.converged = False
+    yield _state(0, U, paper, total, solver, mu, 0.0)
+    history = _Anderson(depth)
+    for it in range(1, max_iterations + 1):
+        P = _metric_step(solver, solve, U, J, R, mu, similarity)
+        G = solver.project(P)
+        found, alpha = None, -1.0
+        candidate = history.candidate(U, G, solver)
+        if candidate is not None:
+            energies = solver.energies(candidate, mu, similarity=similarity, trial=True)
+            if np.isfinite(energies[1]) and energies[1] <= total:
+                found = (candidate, energies)
+        if found is None:
+            history.reset()
+            found, alpha = _line_search(solver, U, P, G, total, mu, similarity, max_backtracks,
+                                        tolerance)
+            if found is None:
+                solver.converged = True
+                return
+        U_new, (paper_new, total_new, J, R) = found
+        relative = (total - total_new) / max(abs(total), 1e-300)
+        U, paper, total = U_new, paper_new, total_new
+        yield _state(it, U, paper, total, solver, mu, alpha)
+        if abs(relative) < tolerance:
+            solver.converged = True
+            return
+
+
+def _state(it, U, paper, total, solver, mu, step):
+    return {"iteration": it, "U": U, "energy": paper, "total_energy": total,
+            "radius": solver.radius, "mu": mu, "step": step}
+
+
+def _metric_step(solver, solve, U, J, R, mu, similarity):
+    """U - K^{-1} P_T (K U - B): the gradient step in the K metric, in the tangent planes."""
+    H = solver.K @ U - solver.right_hand_side(J, R, mu, similarity)
+    H -= U * (np.einsum("ij,ij->i", H, U) / np.einsum("ij,ij->i", U, U))[:, None]
+    return U - solve(H)
+
+
+def _line_search(solver, U, P, G, total, mu, similarity, max_backtracks, tolerance):
+    """Halve the plain step until the energy does not rise: ((U, energies), alpha) or (None, 0).
+
+    A full step whose rise is under ``tolerance`` (relative) is not
+    backtracked: nothing worth the work is left.
+    """
+    alpha, step = 1.0, P - U
+    for _ in range(max_backtracks):
+        trial = G if alpha == 1.0 else solver.project(U + alpha * step)
+        energies = solver.energies(trial, mu, similarity=similarity, trial=True)
+        if np.isfinite(energies[1]) and energies[1] <= total:
+            return (trial, energies), alpha
+        if alpha == 1.0 and np.isfinite(energies[1]) and energies[1] - total <= tolerance * abs(total):
+            break
+        alpha *= 0.5
+    return None, 0.0
+
+
+class _Anderson:
+    """Anderson acceleration (type II) of the fixed point U -> G(U), ``depth`` differences."""
+
+    def __init__(self, depth):
+        self.depth = depth
+        self.reset()
+
+    def reset(self):
+        self.d_residual, self.d_value = [], []
+        self.last = None
+
+    def candidate(self, U, G, solver):
+        """The accelerated point (projected onto the sphere), or None without history."""
+        residual, value = (G - U).reshape(-1), G.reshape(-1)
+        if self.last is not None:
+            self.d_residual.append(residual - self.last[0])
+            self.d_value.append(value - self.last[1])
+            if len(self.d_residual) > self.depth:
+                del self.d_residual[0], self.d_value[0]
+        self.last = (residual, value)
+        if not self.d_residual or self.depth == 0:
+            return None
+        dF = np.stack(self.d_residual, axis=1)
+        gram = dF.T @ dF
+        gram[np.diag_indices_from(gram)] *= 1.0 + 1e-10
+        try:
+            gamma = np.linalg.solve(gram, dF.T @ residual)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(gamma)):
+            return None
+        return solver.project((value - np.stack(self.d_value, axis=1) @ gamma).reshape(-1, 3))
