@@ -24,10 +24,9 @@ initial map of the whole mesh:
 
 Measured with the defaults, then :func:`.polish.polish_map` on the input level
 straight from this start (no loop; shared hard meshes, fish, bunny_hr, igea):
-every level certified, the checker's D_rigidity equal to the prototype's
-(RESULTS_progressive.md of worktree proto13) to 4 digits and independent of
-the vertex order; the start takes 0.15-0.6 s up to 30k vertices and 2 s at
-134k (decimation 0.6 s, placement 0.45 s there).  The first call compiles
+every level certified, the checker's D_rigidity independent of the vertex
+order (docs/results.md has the figures); the start takes 0.15-0.6 s up to
+30k vertices and 2 s at 134k (decimation 0.6 s, placement 0.45 s there).  The first call compiles
 the kernels of :mod:`.collapse`, :mod:`.decimate`, :mod:`.placement` and
 :mod:`.orient` (about 25 s; cached on disk afterwards).
 """
