@@ -180,6 +180,9 @@ def test_presets_have_one_copy(tmp_path):
 
     shipped = sorted(p.name for p in pathlib.Path(PRESET_DIR).glob("*.mlx"))
     assert shipped == sorted(PRESETS)
-    copies = [p for p in REPO.rglob("*.mlx") if ".git" not in p.parts and "tests" not in p.parts
+    # build/ and dist/ are pip's scratch copies of the package, not sources.
+    not_sources = {".git", "tests", "build", "dist"}
+    copies = [p for p in REPO.rglob("*.mlx")
+              if not_sources.isdisjoint(p.relative_to(REPO).parts)
               and pathlib.Path(PRESET_DIR) not in p.parents]
     assert not copies
