@@ -257,7 +257,9 @@ def test_hard_shipped_meshes(name, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name, n_vertices, rigidity_limit", [
-    ("Y.off", 16166, 4.0),                 # 67 % of its area in huge triangles: measured 3.68
+    # 67 % of its area in huge triangles beside 0.004-degree slivers: the polish
+    # stalls after the progressive start (27.8), the second start gives 1.59
+    ("Y.off", 16166, 1.8),
     ("stanford-bunny.obj", 34834, 0.26)])               # measured 0.2413
 def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
     result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)

@@ -215,3 +215,65 @@ def test_plugin_polish_filter_lowers_the_objective_and_refuses_folded_maps():
     set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
     with pytest.raises(FilterScriptError, match="not certified"):
         ms.apply_spherical_measure_polish()
+
+
+# ---------------------------------------------------------------- a second start when the polish stalls
+
+
+def _stages_from_start(V, F, U0, **option_values):
+    """(loop, polished) of the short loop and the polish from ``U0``, as parametrize runs them."""
+    from meshlab_arap_sphere.core.parametrize import polish_stage, solve_stage
+    from meshlab_arap_sphere.core.validation import orient_outward
+    from meshlab_arap_sphere.options import MappingOptions
+
+    options = MappingOptions.merged(None, **option_values)
+    F, _ = orient_outward(V, np.asarray(F, dtype=np.int64))
+    loop = solve_stage(V, F, U0, {"used": "progressive"}, options)
+    return F, options, loop, polish_stage(V, F, loop, options)
+
+
+def test_stalled_polish_tries_a_global_start_and_keeps_the_better_map(fish_loop):
+    from meshlab_arap_sphere.core.parametrize import second_start_stage
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F, _ = fish_loop
+    rough, _ = initial_map(V, F, "tutte")          # a certified but distorted start
+    F, options, loop, polished = _stages_from_start(V, F, rough, polish=True)
+    polished.U = loop.U                            # as if the polish had stalled at once
+    polished.info["stop_reason"] = "iteration cap"
+    kept_loop, kept = second_start_stage(V, F, loop, polished, options)
+    assert kept is not polished
+    assert kept_loop.init["used"] == "conformal"
+    assert kept_loop.init["first_start"]["used"] == "progressive"
+    assert kept_loop.result.iterations > 40        # the full loop, not the short one
+    objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
+    before = objective(_unit(loop.U), gradient=False)[0]
+    after = objective(_unit(kept.U), gradient=False)[0]
+    assert after < before
+    assert certify(kept.U, F).certified
+
+
+def test_converged_polish_needs_no_second_start(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+
+    V, F, U = fish_loop
+    F, options, loop, polished = _stages_from_start(V, F, _unit(U), polish=True)
+    assert polished.info["stop_reason"] == "converged"
+    monkeypatch.setattr(stages, "start_map", lambda *a: pytest.fail("second start built"))
+    assert stages.second_start_stage(V, F, loop, polished, options) == (loop, polished)
+
+
+def test_second_start_that_fails_keeps_the_first_map(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.errors import InitialMapError
+
+    V, F, U = fish_loop
+    F, options, loop, polished = _stages_from_start(V, F, _unit(U), polish=True)
+    polished.info["stop_reason"] = "iteration cap"
+
+    def crushed(*_args):
+        raise InitialMapError("the conformal map has 700 degenerate faces (injected)")
+
+    monkeypatch.setattr(stages, "start_map", crushed)
+    assert stages.second_start_stage(V, F, loop, polished, options) == (loop, polished)
+    assert "injected" in loop.init["second_start"]["reason"]

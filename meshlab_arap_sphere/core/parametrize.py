@@ -15,14 +15,14 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import CertificationError
+from ..errors import CertificationError, InitialMapError
 from ..options import MappingOptions
 from . import shortloop
 from .arap import ArapSphereSolver
 from .metrics import certify, map_report, per_face_rigidity
-from .polish import polish_map
+from .polish import PolishObjective, polish_map
 from .repair import repair_flips
-from .start import start_stage
+from .start import global_start_method, start_map, start_stage
 from .validation import orient_outward, validate_mesh
 
 
@@ -178,6 +178,7 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     U0, init_info = start_stage(V, F, options, log, timings)
     loop = solve_stage(V, F, U0, init_info, options, log, timings)
     polished = polish_stage(V, F, loop, options, log, timings)
+    loop, polished = second_start_stage(V, F, loop, polished, options, log, timings)
     sphere = certify_stage(V, F, loop, polished, options, timings)
     found = _large_triangle_warning(V, F, sphere.U, loop.solver.r0)
     for message in found:
@@ -329,6 +330,67 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None):
         outcome.optimal_radius = float(solver.optimal_radius(polished.U))
     timings["polish"] = time.perf_counter() - t
     return outcome
+
+
+# --------------------------------------------------------------------------
+# stage 3b: a second start when the polish stalls
+
+
+def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
+    """A whole-mesh start and the full certified loop, when the polish stopped at its cap.
+
+    A polish that has not converged in its iteration cap (slivers of 0.004
+    degrees beside huge triangles: its K^{-1} preconditioner is then poor)
+    is far from a minimum, and the short loop's map it started from may lie
+    in a poor basin; the full certified loop (paper Sec. 5-6) from a global
+    start (``options.init`` if global, else conformal with its fallbacks)
+    then the polish often ends much lower (a 16k scan: D_rigidity 27.8 from
+    the progressive start, 3.0 from the Tutte start).  The map with the lower
+    polish objective is kept; the report's ``init`` names both.
+
+    Returns
+    -------
+    loop : LoopOutcome
+    polished : PolishOutcome
+        The kept candidate's.
+    """
+    timings = {} if timings is None else timings
+    info = polished.info
+    if info is None or options.mode != "certified" or info["stop_reason"] != "iteration cap":
+        return loop, polished
+    t = time.perf_counter()
+    method = global_start_method(options.init)
+    log(f"the polish stopped at its cap ({info['iterations']} iterations): trying the "
+        f"{method} start with the full certified loop")
+    try:
+        U0, second_info = start_map(V, F, method)
+    except InitialMapError as exc:
+        loop.init["second_start"] = {"used": None, "kept": False, "reason": str(exc)}
+        timings["second_start"] = time.perf_counter() - t
+        return loop, polished
+    second_info = dict(second_info, requested=options.init)
+    full_loop = dataclasses.replace(options, polish=False)
+    second_loop = solve_stage(V, F, U0, second_info, full_loop, log, {})
+    second = polish_stage(V, F, second_loop, options, log, {})
+    objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
+    first_value, second_value = (float(objective(_unit(c.U), gradient=False)[0])
+                                 for c in (polished, second))
+    keep = second_value < first_value
+    log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
+        f"{'kept' if keep else 'not kept'}")
+    timings["second_start"] = time.perf_counter() - t
+    facts = {"objective": first_value, "stop_reason": info["stop_reason"]}
+    if keep:
+        second_info["first_start"] = dict(facts, used=loop.init.get("used"), kept=False)
+        second_loop.init = second_info
+        return second_loop, second
+    loop.init["second_start"] = {"used": second_info.get("used"), "kept": False,
+                                 "objective": second_value, "first_objective": first_value}
+    return loop, polished
+
+
+def _unit(U):
+    return U / np.linalg.norm(U, axis=1)[:, None]
 
 
 # --------------------------------------------------------------------------

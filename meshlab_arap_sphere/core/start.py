@@ -74,11 +74,16 @@ def _progressive(V, F, options, log):
     return U0, dict(info, used="progressive")
 
 
+def global_start_method(init):
+    """The global start (of the whole mesh) for an ``init`` option value."""
+    return init if init not in ("auto", "progressive") else DEFAULT_METHOD
+
+
 def start_order(init):
     """The starts tried, in order, for an ``init`` option value."""
     requested = AUTO_START if init == "auto" else init
-    global_method = DEFAULT_METHOD if requested == "progressive" else requested
-    return [requested] + (["progressive"] if requested != "progressive" else [global_method])
+    return [requested] + (["progressive"] if requested != "progressive"
+                          else [global_start_method(init)])
 
 
 def start_stage(V, F, options=None, log=_noop, timings=None):
