@@ -301,19 +301,19 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     edge = U[objective.F[:, 1]] - U[objective.F[:, 0]]
     step_cap = 2.0 * float(np.linalg.norm(edge, axis=1).mean())   # per-vertex move per trial
 
-    def precondition(Q):                        # K^{-1}, projected to the current tangent planes
-        Z = solve(Q)
-        return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
-
-    S, Y, RHO = [], [], []                  # L-BFGS pairs and their 1 / (y . s)
+    # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the
+    # same combination of the pairs' K^{-1} y = K^{-1} grad_new - K^{-1} grad_old:
+    # one back-solve per iteration (of the new gradient) instead of two.
+    S, Y, RHO, KY = [], [], [], []          # L-BFGS pairs, 1 / (y . s), K^{-1} y
+    K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, "iteration cap", 0
     while it < max_iterations:
-        direction = _lbfgs_direction(grad, S, Y, RHO, precondition)
+        direction = _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U)
         slope = _dot(grad, direction)
         if not slope < 0:                      # lost descent: restart from K^{-1}
-            S, Y, RHO = [], [], []
-            direction = -precondition(grad)
+            S, Y, RHO, KY = [], [], [], []
+            direction = -_tangent(K_grad, U)
             slope = _dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
@@ -322,15 +322,17 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             reason = "line search found no decrease"
             break
         trial, new_value, new_grad = found
+        new_K_grad = solve(new_grad)
         s, y = trial - U, new_grad - grad
         sy = _dot(s, y)
         if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
             S.append(s)
             Y.append(y)
             RHO.append(1.0 / sy)
+            KY.append(new_K_grad - K_grad)
             if len(S) > _MEMORY:
-                del S[0], Y[0], RHO[0]
-        U, value, grad = trial, new_value, new_grad
+                del S[0], Y[0], RHO[0], KY[0]
+        U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
         if len(history) > _WINDOW and history[-_WINDOW - 1] - value < tolerance * abs(value):
@@ -350,17 +352,27 @@ def _dot(a, b):
     return float(np.einsum("ij,ij->", a, b))
 
 
-def _lbfgs_direction(grad, S, Y, RHO, precondition):
-    """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected)."""
-    q = grad.copy()
+def _tangent(Z, U):
+    """Z projected to the tangent planes of the unit sphere at U: (n, 3)."""
+    return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
+
+
+def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
+    """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected at U).
+
+    ``K_grad`` = K^{-1} grad and ``KY`` the pairs' K^{-1} y: K^{-1} q is their
+    combination, so no back-solve is needed here.
+    """
+    q, K_q = grad.copy(), K_grad.copy()
     alphas = []
-    for s, y, rho in zip(reversed(S), reversed(Y), reversed(RHO)):
+    for s, y, rho, ky in zip(reversed(S), reversed(Y), reversed(RHO), reversed(KY)):
         a = rho * _dot(s, q)
         alphas.append(a)
         q -= a * y
-    z = precondition(q)
+        K_q -= a * ky
+    z = _tangent(K_q, U)
     if S:
-        z *= _dot(S[-1], Y[-1]) / _dot(Y[-1], precondition(Y[-1]))
+        z *= _dot(S[-1], Y[-1]) / _dot(Y[-1], _tangent(KY[-1], U))
     for s, y, rho, a in zip(S, Y, RHO, reversed(alphas)):
         z += (a - rho * _dot(y, z)) * s
     return -z
