@@ -2,8 +2,8 @@
 """Benchmark whole command-line runs; print Markdown tables (medians of repeated runs).
 
 usage: python scripts/benchmark.py [MESH ...] [--set clean|hard|all] [--repeat N]
-       [--compare REV] [--meshes DIR] [--json OUT] [--scaling N1,N2,...] [--plot PNG]
-       [-- RUN OPTIONS ...]
+       [--compare REV] [--meshes DIR] [--json OUT] [--out DIR] [--scaling N1,N2,...]
+       [--plot PNG] [-- RUN OPTIONS ...]
 
 Every measurement is one ``arap-sphere run MESH -o ... --cleaned ... --report ...``
 in a fresh process, as a user runs it: wall seconds (median of ``--repeat``
@@ -16,6 +16,8 @@ iterations, the measures (area matched) and the certificate.  When
 
 ``--compare REV`` also runs the same meshes with the package of git revision
 REV (checked out in a temporary worktree) and prints before / after.
+``--out DIR`` keeps each mesh's ``<stem>.sphere.ply``, ``<stem>.cleaned.ply``
+and report there (``scripts/benchmark_remesh.py DIR`` reads them).
 ``--scaling N1,N2,...`` maps igea resized to those vertex counts (decimated
 below 134k, midpoint-subdivided then decimated above) and, with ``--plot``,
 writes seconds against vertices on log-log axes with the fitted exponent.
@@ -210,12 +212,17 @@ def main(argv=None):
     ap.add_argument("--compare", metavar="REV")
     ap.add_argument("--meshes", help="folder with clean/, hard/, dirty/")
     ap.add_argument("--json")
+    ap.add_argument("--out", help="keep the written spheres, cleaned meshes and reports here")
     ap.add_argument("--scaling")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     folder = mesh_dir(args)
     names = args.meshes_ or {"clean": CLEAN, "hard": HARD, "all": CLEAN + HARD, None: CLEAN}[args.set]
-    out_dir = pathlib.Path(tempfile.mkdtemp(prefix="arap-bench-"))
+    if args.out:
+        out_dir = pathlib.Path(args.out)
+        out_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        out_dir = pathlib.Path(tempfile.mkdtemp(prefix="arap-bench-"))
     paths = ([igea_at(int(n), folder, str(out_dir)) for n in args.scaling.split(",")]
              if args.scaling else [resolve(n, folder) for n in names])
     checker = folder.parent / "tools" / "sphere_eval.py"
@@ -229,7 +236,10 @@ def main(argv=None):
     if args.compare:
         tree = worktree(args.compare)
         try:
-            before = [measure(pathlib.Path(tree), p, out_dir, extra, args.repeat, None) for p in paths]
+            before_dir = out_dir / "before"
+            before_dir.mkdir(exist_ok=True)
+            before = [measure(pathlib.Path(tree), p, before_dir, extra, args.repeat, None)
+                      for p in paths]
         finally:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", tree],
                            capture_output=True)
