@@ -43,7 +43,7 @@ setup(
         "dask": ["dask[distributed]"],
         "plots": ["matplotlib"],
     },
-    entry_points={"console_scripts": ["arap-sphere = meshlab_arap_sphere.cli:main"]},
+    entry_points={"console_scripts": ["arap-sphere = meshlab_arap_sphere.cli:console_main"]},
     classifiers=[
         "Programming Language :: Python :: 3",
         "Operating System :: OS Independent",

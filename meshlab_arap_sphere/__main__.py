@@ -1,7 +1,5 @@
 """``python -m meshlab_arap_sphere``: same as the ``arap-sphere`` command."""
-import sys
-
-from meshlab_arap_sphere.cli import main
+from meshlab_arap_sphere.cli import console_main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

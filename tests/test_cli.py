@@ -61,6 +61,23 @@ def write_torus_obj(path, n_major=16, n_minor=8, R=1.0, r=0.35):
 
 # ---------------------------------------------------------------- contract only
 
+def test_console_command_runs_exit_handlers_and_keeps_the_exit_code(tmp_path):
+    """The command ends with os._exit (Python's finalisation costs 0.3-0.4 s): exit handlers
+    still run, the streams are flushed, and the exit code is main's."""
+    marker = tmp_path / "exit-handler-ran"
+    code = "\n".join([
+        "import atexit, pathlib, sys",
+        f"atexit.register(pathlib.Path({str(marker)!r}).touch)",
+        "from meshlab_arap_sphere.cli import console_main",
+        f"sys.argv = ['arap-sphere', 'run', {str(tmp_path / 'missing.obj')!r}, '-o', "
+        f"{str(tmp_path / 'out.ply')!r}]",
+        "console_main()"])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1
+    assert marker.exists()
+
+
 def test_help_exits_0():
     proc = run_cli("--help")
     assert proc.returncode == 0, proc.stderr

@@ -1,4 +1,4 @@
 """The command line, top of the house: one module per command; nothing in the package imports it."""
-from .main import main
+from .main import console_main, main
 
-__all__ = ["main"]
+__all__ = ["console_main", "main"]

@@ -29,6 +29,8 @@ Each subcommand is a module of its own (:mod:`.run`, :mod:`.script`,
 and a ``cmd_<name>(args, log) -> exit code``.
 """
 import argparse
+import atexit
+import os
 import sys
 import warnings
 
@@ -97,5 +99,26 @@ def main(argv=None):
         return EXIT_INTERNAL
 
 
+def console_main():
+    """The ``arap-sphere`` command: :func:`main`, then a quick exit.
+
+    Python's own finalisation after a map (tearing down pymeshlab's plugins,
+    numba and LLVM) takes 0.3-0.4 s for nothing: every output is written and
+    closed by then.  So the exit handlers run and the streams are flushed, as
+    at a normal exit, and the process then ends at once (``os._exit``).
+    """
+    code = main()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:            # not CPython: the normal exit
+        sys.exit(code)
+    run_exit_handlers()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):        # a closed pipe: nothing more to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -345,8 +345,9 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     in a poor basin; the full certified loop (paper Sec. 5-6) from a global
     start (``options.init`` if global, else conformal with its fallbacks)
     then the polish often ends much lower (a 16k scan: D_rigidity 27.8 from
-    the progressive start, 3.0 from the Tutte start).  The map with the lower
-    polish objective is kept; the report's ``init`` names both.
+    the progressive start, 1.59 from the conformal start).  The map with the
+    lower polish objective is kept; the report's ``init`` names both, and
+    ``timings['second_start']`` holds the seconds of the second attempt.
 
     Returns
     -------
