@@ -53,6 +53,13 @@ HUMAN = "human_woman_2k.ply"
 CAT = "cat_1500.ply"
 
 
+def run_cli(*args, cwd=None, timeout=600):
+    """``python -m meshlab_arap_sphere ARGS`` in a fresh process, this checkout first on the path."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout)
+
+
 def shared_mesh(name, kind="clean"):
     """Path of a ../shared mesh, else of its shipped copy; skip the test when neither exists."""
     path = KINDS[kind] / name

@@ -9,7 +9,6 @@ so no console script has to be on PATH. Three groups:
 * end-to-end tests through the real ``map_file``.
 """
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -18,17 +17,13 @@ import types
 import numpy as np
 import pytest
 
+from conftest import run_cli
 from meshlab_arap_sphere import __version__, cli
 from meshlab_arap_sphere.errors import CertificationError, GenusError
 from meshlab_arap_sphere.options import CleaningOptions
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 FISH = REPO / "samples" / "fish.obj"
-
-def run_cli(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
 
 
 def assert_one_error_line(proc, *fragments):

@@ -8,22 +8,14 @@ import io
 import json
 import os
 import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import icosphere
+from conftest import icosphere, run_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 FISH = REPO / "samples" / "fish.obj"
-
-
-def run_cli(*args, cwd=None):
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
 
 
 def write_obj(path, V, F):

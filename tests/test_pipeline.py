@@ -18,8 +18,6 @@ import json
 import math
 import os
 import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -27,10 +25,10 @@ import pytest
 import bad_inputs
 from conftest import (CAT, HUMAN, REPO, assert_bijective_files, data_mesh, icosphere, pymeshlab_sample,
                       shared_mesh)
+from conftest import run_cli as conftest_run_cli
 from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.apps import pipeline
 
-PYTHON = sys.executable
 FISH = REPO / "samples" / "fish.obj"
 
 #: Everything bad_inputs.py writes (test_generator_writes_exactly_these notices a new file).
@@ -58,9 +56,7 @@ REPORT_METRICS = ("D_area", "D_angle", "D_rigidity", "D_rigidity_worst", "collap
 
 
 def run_cli(*args, timeout=600):
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([PYTHON, "-m", "meshlab_arap_sphere", *map(str, args)],
-                          capture_output=True, text=True, cwd=REPO, env=env, timeout=timeout)
+    return conftest_run_cli(*args, cwd=REPO, timeout=timeout)
 
 
 def map_into(input_path, out_dir, *extra):
