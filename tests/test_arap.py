@@ -192,6 +192,11 @@ def test_compiled_kernels_match_numpy(load_shared, name):
     ps, ts, _, Rs = slow.energies(Uf, 1e-3)
     assert tf == ts == np.inf and pf == pytest.approx(ps, rel=1e-12)
     assert np.allclose(np.linalg.det(Rf), 1.0) and np.allclose(Rf, Rs, atol=1e-11)
+    # a rejected line-search trial stops at the bad face, on both paths; a feasible one does not
+    for solver in (fast, slow):
+        assert solver.energies(Uf, 1e-3, trial=True) == (np.inf, np.inf, None, None)
+        trial = solver.energies(U, 1e-3, trial=True)
+        assert np.isfinite(trial[1]) and trial[1] == solver.energies(U, 1e-3)[1]
     # the flip count used by the Moebius balancing
     from meshlab_arap_sphere.core.faces import flipped_faces
     rng = np.random.default_rng(0)

@@ -73,6 +73,34 @@ def test_kernels_match_numpy(fish_loop):
     assert np.allclose(grad_fast, grad_slow, rtol=1e-9, atol=1e-12 * np.abs(grad_slow).max())
 
 
+def test_compiled_lbfgs_recursion_matches_numpy():
+    """The two-loop recursion of the compiled kernel equals the numpy one, also after the
+    ring buffers wrapped around and after a restart."""
+    from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core.polish import _MEMORY, _Pairs
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(3)
+    n = 500
+    U = _unit(rng.normal(size=(n, 3)))
+    fast, slow = _Pairs(n, compiled=True), _Pairs(n, compiled=False)
+    assert fast.compiled and not slow.compiled
+    grad, K_grad = rng.normal(size=(2, n, 3))
+    for count in (0, 3, _MEMORY + 4):
+        for pairs in (fast, slow):
+            pairs.clear()
+        for _ in range(count):
+            s, y, ky = rng.normal(size=(3, n, 3))
+            rho = 1.0 / abs(np.sum(s * y))
+            fast.push(s, y, ky, rho)
+            slow.push(s, y, ky, rho)
+        assert len(fast.rows) == min(count, _MEMORY)
+        a, b = fast.direction(grad, K_grad, U), slow.direction(grad, K_grad, U)
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-12 * np.abs(b).max())
+        if count == 0:           # no pairs: minus the tangent part of K^{-1} grad
+            assert np.allclose(a, -(K_grad - U * np.sum(K_grad * U, axis=1)[:, None]))
+
+
 def test_flipped_face_is_infeasible(fish_loop):
     V, F, U = fish_loop
     objective = PolishObjective(V, F)

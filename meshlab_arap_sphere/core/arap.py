@@ -273,7 +273,7 @@ class ArapSphereSolver:
         trial : bool
             A line-search trial: with mu > 0 and a flipped or degenerate face
             both energies are ``inf`` (the trial is rejected whatever its
-            paper energy) and the rotations of those faces are not computed.
+            paper energy) and J, R are None.
 
         Returns
         -------

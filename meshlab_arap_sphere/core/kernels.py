@@ -174,6 +174,28 @@ if HAVE_NUMBA:
                 barrier += volume[t] * (nc / (det * det) - 3.0)
         return paper, asap_sum, barrier, nbad
 
+    @njit(cache=True, nogil=True)
+    def _has_bad_face_numba(U, F, G):
+        # serial with an early exit: a rejected line-search trial stops at its first bad face
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            g = G[t]
+            j0 = U[i, 0] * g[0, 0] + U[j, 0] * g[1, 0] + U[k, 0] * g[2, 0]
+            j1 = U[i, 0] * g[0, 1] + U[j, 0] * g[1, 1] + U[k, 0] * g[2, 1]
+            j2 = U[i, 0] * g[0, 2] + U[j, 0] * g[1, 2] + U[k, 0] * g[2, 2]
+            j3 = U[i, 1] * g[0, 0] + U[j, 1] * g[1, 0] + U[k, 1] * g[2, 0]
+            j4 = U[i, 1] * g[0, 1] + U[j, 1] * g[1, 1] + U[k, 1] * g[2, 1]
+            j5 = U[i, 1] * g[0, 2] + U[j, 1] * g[1, 2] + U[k, 1] * g[2, 2]
+            j6 = U[i, 2] * g[0, 0] + U[j, 2] * g[1, 0] + U[k, 2] * g[2, 0]
+            j7 = U[i, 2] * g[0, 1] + U[j, 2] * g[1, 1] + U[k, 2] * g[2, 1]
+            j8 = U[i, 2] * g[0, 2] + U[j, 2] * g[1, 2] + U[k, 2] * g[2, 2]
+            det = (j0 * (j4 * j8 - j5 * j7) + j1 * (j5 * j6 - j3 * j8)
+                   + j2 * (j3 * j7 - j4 * j6))
+            n2 = j0 * j0 + j1 * j1 + j2 * j2 + j3 * j3 + j4 * j4 + j5 * j5 + j6 * j6 + j7 * j7 + j8 * j8
+            if not (det > 1e-14 * max((n2 / 3.0) ** 1.5, 1e-300)):
+                return True
+        return False
+
     @_jit
     def _rhs_faces_numba(J, R, G, wv, weights, use_weights, mu, similarity, M):
         m = J.shape[0]
@@ -334,10 +356,13 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
         (1 - beta) ARAP + beta ASAP + mu barrier; ``inf`` when mu > 0 and a
         triangle is flipped or degenerate.
     J, R : (m, 3, 3) float64
-        With ``infeasible_fast``, mu > 0 and a flipped face, both energies
-        are ``inf`` and R is left unset on the flipped faces (a rejected
-        line-search trial: their SVDs cost 55 ms a trial on bunny_hr).
+        With ``infeasible_fast``, mu > 0 and a flipped or degenerate face,
+        both energies are ``inf`` and J, R are None: a rejected line-search
+        trial stops at its first bad face (bunny_hr: 13 of the finest level's
+        16 trials were rejected, 17 ms each with their rotations).
     """
+    if infeasible_fast and mu != 0.0 and _has_bad_face_numba(U, F, G):
+        return np.inf, np.inf, None, None
     m = len(F)
     J = np.empty((m, 3, 3))
     R = np.empty((m, 3, 3))

@@ -32,10 +32,11 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
         (1 - beta) ARAP + beta ASAP + mu barrier; ``inf`` when mu > 0 and a
         triangle is flipped or degenerate.
     J, R : (m, 3, 3) float64
+        None with ``infeasible_fast``, mu > 0 and a flipped or degenerate face.
     """
     J = jacobians(U, F, G)
     if infeasible_fast and mu != 0.0 and np.any(det3(J) <= 0):
-        return np.inf, np.inf, J, None                 # a rejected trial: no rotations needed
+        return np.inf, np.inf, None, None              # a rejected trial: nothing else needed
     R = polar_rotations(J)
     D = J - R
     per_face = np.einsum("mij,mij->m", D, D)

@@ -98,6 +98,48 @@ if HAVE_NUMBA:
             M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = z0 + y0, z1 + y1, z2 + y2
 
 
+    #: reassociation lets the dot products vectorise (no nnan/ninf assumptions)
+    @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+    def _lbfgs_two_loop_numba(grad, K_grad, U, S, Y, KY, rho, order, z):
+        # flat (3n,) vectors and (memory, 3n) pairs: contiguous loops that vectorise
+        N, k = grad.shape[0], order.shape[0]
+        q, K_q = grad.copy(), K_grad.copy()
+        alphas = np.empty(k)
+        for idx in range(k - 1, -1, -1):
+            p = order[idx]
+            a = 0.0
+            for v in range(N):
+                a += S[p, v] * q[v]
+            a *= rho[p]
+            alphas[idx] = a
+            for v in range(N):
+                q[v] -= a * Y[p, v]
+                K_q[v] -= a * KY[p, v]
+        gamma = 1.0
+        if k > 0:
+            p = order[k - 1]
+            sy = yky = 0.0
+            for v in range(0, N, 3):
+                d = KY[p, v] * U[v] + KY[p, v + 1] * U[v + 1] + KY[p, v + 2] * U[v + 2]
+                for c in range(3):
+                    sy += S[p, v + c] * Y[p, v + c]
+                    yky += Y[p, v + c] * (KY[p, v + c] - d * U[v + c])
+            gamma = sy / yky
+        for v in range(0, N, 3):
+            d = K_q[v] * U[v] + K_q[v + 1] * U[v + 1] + K_q[v + 2] * U[v + 2]
+            for c in range(3):
+                z[v + c] = gamma * (K_q[v + c] - d * U[v + c])
+        for idx in range(k):
+            p = order[idx]
+            b = 0.0
+            for v in range(N):
+                b += Y[p, v] * z[v]
+            b = alphas[idx] - rho[p] * b
+            for v in range(N):
+                z[v] += b * S[p, v]
+        for v in range(N):
+            z[v] = -z[v]
+
 def polish_faces(U, F, g00, g01, g11):
     """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
 
@@ -133,3 +175,20 @@ def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
     M = np.empty((len(F), 3, 3))
     _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M)
     return scatter_corners(F, M, len(U))
+
+
+def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
+    """-H grad by the L-BFGS two-loop recursion with H0 = gamma P_T K^{-1}, (n, 3) float64.
+
+    ``S, Y, KY`` (memory, n, 3) hold the pairs s, y and K^{-1} y, ``rho``
+    (memory,) their 1 / (y . s), ``order`` (k,) int64 the rows in use from
+    the oldest to the newest; ``K_grad`` = K^{-1} grad; P_T projects onto
+    the tangent planes at U.  One pass per pair and loop, no temporaries
+    (the numpy recursion took 4.8 ms of a 22 ms iteration on bunny_hr).
+    """
+    memory = S.shape[0]
+    z = np.empty(grad.size)
+    _lbfgs_two_loop_numba(grad.reshape(-1), K_grad.reshape(-1), U.reshape(-1),
+                          S.reshape(memory, -1), Y.reshape(memory, -1), KY.reshape(memory, -1),
+                          rho, order, z)
+    return z.reshape(grad.shape)

@@ -304,15 +304,15 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the
     # same combination of the pairs' K^{-1} y = K^{-1} grad_new - K^{-1} grad_old:
     # one back-solve per iteration (of the new gradient) instead of two.
-    S, Y, RHO, KY = [], [], [], []          # L-BFGS pairs, 1 / (y . s), K^{-1} y
+    pairs = _Pairs(len(U), compiled=objective.use_kernels)
     K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, "iteration cap", 0
     while it < max_iterations:
-        direction = _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U)
+        direction = pairs.direction(grad, K_grad, U)
         slope = _dot(grad, direction)
         if not slope < 0:                      # lost descent: restart from K^{-1}
-            S, Y, RHO, KY = [], [], [], []
+            pairs.clear()
             direction = -_tangent(K_grad, U)
             slope = _dot(grad, direction)
         biggest = float(np.abs(direction).max())
@@ -326,12 +326,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         s, y = trial - U, new_grad - grad
         sy = _dot(s, y)
         if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
-            S.append(s)
-            Y.append(y)
-            RHO.append(1.0 / sy)
-            KY.append(new_K_grad - K_grad)
-            if len(S) > _MEMORY:
-                del S[0], Y[0], RHO[0], KY[0]
+            pairs.push(s, y, new_K_grad - K_grad, 1.0 / sy)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
@@ -355,6 +350,37 @@ def _dot(a, b):
 def _tangent(Z, U):
     """Z projected to the tangent planes of the unit sphere at U: (n, 3)."""
     return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
+
+
+class _Pairs:
+    """The last ``memory`` L-BFGS pairs s, y, K^{-1} y and 1 / (y . s), in ring buffers.
+
+    ``S, Y, KY`` : (memory, n, 3) float64; ``rows`` the rows in use, oldest first.
+    """
+
+    def __init__(self, n, memory=_MEMORY, compiled=True):
+        self.S, self.Y, self.KY = (np.empty((memory, n, 3)) for _ in range(3))
+        self.rho = np.empty(memory)
+        self.rows = []
+        self.compiled = compiled and kernels.HAVE_NUMBA
+
+    def clear(self):
+        self.rows = []
+
+    def push(self, s, y, ky, rho):
+        row = self.rows.pop(0) if len(self.rows) == len(self.rho) else len(self.rows)
+        self.S[row], self.Y[row], self.KY[row], self.rho[row] = s, y, ky, rho
+        self.rows.append(row)
+
+    def direction(self, grad, K_grad, U):
+        """-H grad, (n, 3) float64 (see :func:`_lbfgs_direction`)."""
+        if self.compiled:
+            return kernels_polish.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
+                                                 self.rho, np.array(self.rows, dtype=np.int64))
+        rows = self.rows
+        return _lbfgs_direction(grad, K_grad, [self.S[r] for r in rows],
+                                [self.Y[r] for r in rows], [self.rho[r] for r in rows],
+                                [self.KY[r] for r in rows], U)
 
 
 def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
