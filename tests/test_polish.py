@@ -73,6 +73,29 @@ def test_kernels_match_numpy(fish_loop):
     assert np.allclose(grad_fast, grad_slow, rtol=1e-9, atol=1e-12 * np.abs(grad_slow).max())
 
 
+def test_compiled_trial_matches_numpy(fish_loop):
+    """A line-search trial: same point, value and gradient on both paths, and both reject a
+    step that turns faces over (the compiled pass stops at the first one)."""
+    from meshlab_arap_sphere.core import kernels
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    V, F, U = fish_loop
+    U = _unit(U)
+    fast, slow = PolishObjective(V, F), PolishObjective(V, F, use_kernels=False)
+    _, grad = slow(U)
+    for step, feasible in ((1e-3, True), (1.0, False)):
+        direction = -grad / np.abs(grad).max()
+        tf, vf, gf = fast.trial(U, direction, step)
+        ts, vs, gs = slow.trial(U, direction, step)
+        assert np.array_equal(tf, ts)
+        assert np.isfinite(vs) == feasible
+        if feasible:
+            assert vf == pytest.approx(vs, rel=1e-12) and vf == fast(tf)[0]
+            assert np.allclose(gf, gs, rtol=1e-9, atol=1e-12 * np.abs(gs).max())
+        else:
+            assert vf == np.inf and gf is None and gs is None
+
+
 def test_compiled_lbfgs_recursion_matches_numpy():
     """The two-loop recursion of the compiled kernel equals the numpy one, also after the
     ring buffers wrapped around and after a restart."""

@@ -140,6 +140,29 @@ if HAVE_NUMBA:
         for v in range(N):
             z[v] = -z[v]
 
+    @_jit_serial
+    def _polish_trial_numba(U, D, step, F, g00, g01, g11, margin, trial, out):
+        for v in range(U.shape[0]):
+            x, y, z = U[v, 0] + step * D[v, 0], U[v, 1] + step * D[v, 1], U[v, 2] + step * D[v, 2]
+            r = np.sqrt(x * x + y * y + z * z)
+            trial[v, 0], trial[v, 1], trial[v, 2] = x / r, y / r, z / r
+        largest = 0.0
+        for t in range(F.shape[0]):
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(trial, F, t, g00[t], g01[t], g11[t])
+            toward = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
+            if not toward > 0.0:
+                return False                   # a turned face: the trial is rejected here
+            doubled = np.sqrt(nx * nx + ny * ny + nz * nz)
+            largest = max(largest, doubled)
+            out[t, 0] = doubled
+            out[t, 1] = toward
+            out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
+        for t in range(F.shape[0]):
+            if not out[t, 0] > margin * largest:
+                return False
+        return True
+
 def polish_faces(U, F, g00, g01, g11):
     """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
 
@@ -150,6 +173,21 @@ def polish_faces(U, F, g00, g01, g11):
     _polish_faces_numba(U, F, g00, g01, g11, out)
     return out
 
+
+def polish_trial(U, D, step, F, g00, g01, g11, margin):
+    """The trial U + step D projected to the unit sphere, and its per-face geometry if feasible.
+
+    Returns
+    -------
+    trial : (n, 3) float64
+    geometry : (m, 3) float64 or None
+        As :func:`polish_faces`; None when a face of the trial is turned
+        (n_t . c_t <= 0: the pass stops there) or has a doubled area of at
+        most ``margin`` times the largest.
+    """
+    trial, out = np.empty_like(U), np.empty((len(F), 3))
+    feasible = _polish_trial_numba(U, D, float(step), F, g00, g01, g11, float(margin), trial, out)
+    return trial, (out if feasible else None)
 
 def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
                  area_weight):

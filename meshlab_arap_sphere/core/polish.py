@@ -143,11 +143,42 @@ class PolishObjective:
             raise ValueError("the map has a flipped or degenerate face: its polish terms are infinite")
         return parts
 
-    def _evaluate(self, U, gradient, parts=False):
+    def trial(self, U, direction, step):
+        """The point U + step direction projected to the unit sphere, P there and its gradient.
+
+        Parameters
+        ----------
+        U, direction : (n, 3) float64
+        step : float
+
+        Returns
+        -------
+        trial : (n, 3) float64
+        value : float
+            ``inf`` when a face of the trial is flipped or degenerate (the
+            compiled pass stops at the first turned face).
+        grad : (n, 3) float64 or None
+        """
+        if not self.use_kernels:
+            trial = U + step * direction
+            trial /= np.linalg.norm(trial, axis=1)[:, None]
+            return (trial, *self._evaluate(trial, gradient=True))
+        trial, geometry = kernels_polish.polish_trial(
+            np.ascontiguousarray(U, dtype=np.float64),
+            np.ascontiguousarray(direction, dtype=np.float64), step, self.F,
+            self._g00, self._g01, self._g11, POLISH_AREA_MARGIN * DEGENERATE_REL)
+        if geometry is None:
+            return trial, np.inf, None
+        return (trial, *self._evaluate(trial, gradient=True, geometry=geometry))
+
+    def _evaluate(self, U, gradient, parts=False, geometry=None):
         F = self.F
+        checked = geometry is not None          # the trial kernel checked feasibility
         if self.use_kernels:
             U = np.ascontiguousarray(U, dtype=np.float64)
-            doubled, toward, frob = kernels_polish.polish_faces(U, F, self._g00, self._g01, self._g11).T
+            if geometry is None:
+                geometry = kernels_polish.polish_faces(U, F, self._g00, self._g01, self._g11)
+            doubled, toward, frob = geometry.T
         else:
             u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
             e1, e2 = u1 - u0, u2 - u0
@@ -160,9 +191,11 @@ class PolishObjective:
             j0 = e1 * self._g00[:, None]
             j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
             frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
-        largest = doubled.max() if len(doubled) else 0.0
-        if not (np.all(toward > 0) and np.all(doubled > POLISH_AREA_MARGIN * DEGENERATE_REL * largest)):
-            return np.inf, None
+        if not checked:
+            largest = doubled.max() if len(doubled) else 0.0
+            if not (np.all(toward > 0)
+                    and np.all(doubled > POLISH_AREA_MARGIN * DEGENERATE_REL * largest)):
+                return np.inf, None
         if self.use_kernels:
             total_image = 0.5 * doubled.sum()
             scale = np.sqrt(self.total_area / total_image)
@@ -408,9 +441,7 @@ def _armijo(objective, U, direction, value, slope, t):
     """Backtracking on the sphere: (trial, value, gradient) of the first sufficient
     decrease (infeasible trials have value inf), or None after _BACKTRACKS halvings."""
     for _ in range(_BACKTRACKS):
-        trial = U + t * direction
-        trial /= np.linalg.norm(trial, axis=1)[:, None]
-        new_value, new_grad = objective(trial)
+        trial, new_value, new_grad = objective.trial(U, direction, t)
         if new_value <= value + 1e-4 * t * slope:
             return trial, new_value, new_grad
         t *= 0.5
