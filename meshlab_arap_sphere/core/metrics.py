@@ -28,13 +28,16 @@ from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, edg
 #: a face is 'collapsed' when its sphere area is under this fraction of its
 #: mesh area (after area matching).
 COLLAPSE_RATIO = 0.01
+#: faces with |s2| / s1 under this get their singular values from LAPACK (see
+#: :func:`per_face_singular_values`), the others in closed form
+_CLOSED_FORM_MIN_RATIO = 1e-6
 
 
 # --------------------------------------------------------------------------
 # per-face geometry
 # --------------------------------------------------------------------------
-def _flatten(edge1, edge2, doubled_area, side=None):
-    """Flatten triangles into their own plane.
+def _flat_edges(edge1, edge2, doubled_area, side=None):
+    """Flatten triangles into their own plane: edge1 = (l1, 0), edge2 = (x2, y2).
 
     Parameters
     ----------
@@ -45,8 +48,7 @@ def _flatten(edge1, edge2, doubled_area, side=None):
 
     Returns
     -------
-    (m, 2, 2) float64
-        Columns are the two edges in 2D: edge1 = (l1, 0), edge2 = (x2, y2).
+    l1, x2, y2 : (m,) float64 each
     """
     length1 = np.linalg.norm(edge1, axis=1)
     safe_length1 = np.maximum(length1, 1e-300)
@@ -54,11 +56,7 @@ def _flatten(edge1, edge2, doubled_area, side=None):
     y2 = doubled_area / safe_length1
     if side is not None:
         y2 = y2 * side
-    flat = np.zeros((len(edge1), 2, 2))
-    flat[:, 0, 0] = length1
-    flat[:, 0, 1] = x2
-    flat[:, 1, 1] = y2
-    return flat
+    return length1, x2, y2
 
 
 def map_degree(U, F):
@@ -120,14 +118,29 @@ def per_face_singular_values(V, F, U):
     side = np.sign(face_orientation(U, F))
     side[side == 0] = 1.0
     valid = mesh_area2 > SOURCE_DEGENERATE_REL * mesh_area2.max()
-    mesh_flat = _flatten(e1[valid], e2[valid], mesh_area2[valid])
-    map_flat = _flatten(f1[valid], f2[valid], map_area2[valid], side[valid])
-    jacobian = np.einsum("nij,njk->nik", map_flat, np.linalg.inv(mesh_flat))
-    singular = np.linalg.svd(jacobian, compute_uv=False)
+    l1, x2, y2 = _flat_edges(e1[valid], e2[valid], mesh_area2[valid])
+    m1, m2, n2 = _flat_edges(f1[valid], f2[valid], map_area2[valid], side[valid])
+    # J = [[m1, m2], [0, n2]] [[l1, x2], [0, y2]]^{-1} = [[a, b], [0, d]]: closed-form
+    # singular values (s1 = (|(a+d, b)| + |(a-d, b)|) / 2, |s2| = |det| / s1), no batched SVD
+    a, d = m1 / l1, n2 / y2
+    b = (m2 - a * x2) / y2
+    largest = 0.5 * (np.hypot(a + d, b) + np.hypot(a - d, b))
+    smallest = np.divide(a * d, largest, out=np.zeros_like(largest), where=largest > 0)
+    # nearly collapsed map faces (|s2| << s1) go through LAPACK's SVD as the checker does:
+    # their 1 / (s1 s2) terms dominate D_area and D_angle, and agree with it only so
+    thin = ~(np.abs(smallest) > _CLOSED_FORM_MIN_RATIO * largest)
+    if np.any(thin):
+        map_flat, mesh_flat = np.zeros((2, int(thin.sum()), 2, 2))
+        map_flat[:, 0, 0], map_flat[:, 0, 1], map_flat[:, 1, 1] = m1[thin], m2[thin], n2[thin]
+        mesh_flat[:, 0, 0], mesh_flat[:, 0, 1], mesh_flat[:, 1, 1] = l1[thin], x2[thin], y2[thin]
+        J = np.einsum("nij,njk->nik", map_flat, np.linalg.inv(mesh_flat))
+        singular = np.linalg.svd(J, compute_uv=False)
+        largest[thin] = singular[:, 0]
+        smallest[thin] = singular[:, 1] * np.sign(np.linalg.det(J))
     s1 = np.full(len(F), np.nan)
     s2 = np.full(len(F), np.nan)
-    s1[valid] = singular[:, 0]
-    s2[valid] = singular[:, 1] * np.sign(np.linalg.det(jacobian))
+    s1[valid] = largest
+    s2[valid] = smallest
     weights = np.zeros(len(F))
     weights[valid] = mesh_area2[valid] / mesh_area2[valid].sum()
     return s1, s2, weights
@@ -347,6 +360,18 @@ def map_report(V, F, U, certificate=None):
     """
     report = (certify(U, F) if certificate is None else certificate).as_dict()
     report["radius_mean"] = report.pop("radius")
-    report.update(distortion_metrics(V, F, U, area_matched=True))
-    report["raw"] = distortion_metrics(V, F, U, area_matched=False)
+    V_unit, box_size = normalised_mesh(np.asarray(V, float))
+    U = np.asarray(U, float)
+    scale = _map_scale(V_unit, F, U, True)
+    s1, s2, weights = per_face_singular_values(V_unit, F, U * scale)
+    mean_radius = float(np.linalg.norm(U, axis=1).mean())
+    report.update(_distortion_from_singular_values(s1, s2, weights), radius=scale * mean_radius)
+    s1_used, s2_used = s1[weights > 0], np.abs(s2[weights > 0])
+    if np.all((s2_used > _CLOSED_FORM_MIN_RATIO * s1_used) & (s1_used * s2_used > 1e-8)):
+        # no nearly collapsed face: the raw singular values are these times one factor
+        to_raw = 1.0 / (box_size * scale)
+        report["raw"] = dict(_distortion_from_singular_values(to_raw * s1, to_raw * s2, weights),
+                             radius=mean_radius / box_size)
+    else:                   # their terms are rounding noise of the scaled map: measure it anew
+        report["raw"] = distortion_metrics(V, F, U, area_matched=False)
     return report
