@@ -525,22 +525,31 @@ def test_failed_save_leaves_no_file(tmp_path, monkeypatch):
         save_mesh(tmp_path / "out.ply", V, F + 1000)
     assert os.listdir(tmp_path) == []
 
-    # a writer that fails half way: the partial temp file is removed and the old output kept
-    target = tmp_path / "out.ply"
-    save_mesh(target, V, F)
-    before = target.read_bytes()
+    # a writer that fails half way: the partial temp file is removed and the old output kept,
+    # for the numpy writer of plain formats and for pymeshlab's
+    import errno
+
     import meshlab_arap_sphere.mesh.io as meshio
 
-    def broken_writer(ms, tmp, flags):
+    def broken_pymeshlab_writer(ms, tmp, flags):
         with open(tmp, "wb") as fh:
-            fh.write(b"ply\npartial")
+            fh.write(b"solid partial")
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(meshio, "_save_with_pymeshlab", broken_writer)
-    with pytest.raises(errors.MeshInputError, match="disk full"):
-        save_mesh(target, V * 2, F)
-    assert target.read_bytes() == before
-    assert os.listdir(tmp_path) == ["out.ply"]
+    def broken_plain_writer(tmp, V, F):
+        with open(tmp, "wb") as fh:
+            fh.write(b"ply\npartial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(meshio, "_save_with_pymeshlab", broken_pymeshlab_writer)
+    monkeypatch.setattr(meshio, "write_plain", broken_plain_writer)
+    for name, message in (("out.stl", "disk full"), ("out.ply", "No space left")):
+        target = tmp_path / name
+        target.write_bytes(b"the user's old file")
+        with pytest.raises(errors.MeshInputError, match=message):
+            save_mesh(target, V * 2, F)
+        assert target.read_bytes() == b"the user's old file"
+    assert sorted(os.listdir(tmp_path)) == ["out.ply", "out.stl"]
 
 
 def test_atomic_write_text(tmp_path):

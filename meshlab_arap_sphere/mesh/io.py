@@ -1,15 +1,17 @@
-"""Reading and writing meshes with pymeshlab (the only I/O module).
+"""Reading and writing meshes: plain files with numpy (:mod:`.plainfiles`), the rest with pymeshlab.
 
-Precision kept by :func:`save_mesh` (measured with pymeshlab 2025.7.post1,
-double-precision build):
+Precision kept by :func:`save_mesh`:
 
 ======  =========================================================
 .ply    binary little endian, ``double`` x/y/z: bit-exact round trip
-.obj    ASCII, 16 decimals after the point: about 1e-16 relative
-.off    ASCII, 16 significant digits: about 1e-16 relative
+.obj    ASCII, 17 significant digits: exact round trip
+.off    ASCII, 17 significant digits: exact round trip
 .stl    binary float32 (about 1e-7 relative); the reader merges and renumbers vertices
 ======  =========================================================
 
+.ply, .obj and .off without per-vertex or per-face quality are written by
+:mod:`.plainfiles` (no pymeshlab import); the others, and PLY with quality,
+by pymeshlab (measured with pymeshlab 2025.7.post1, double-precision build).
 Faces come back identical for .ply, .obj and .off.
 
 pymeshlab quirks handled here
@@ -44,6 +46,7 @@ import numpy as np
 
 from ..errors import ArapSphereError, MeshInputError, SphereMismatchError
 from .filetext import declared_counts, has_wrapped_numbers, read_wrapped_obj
+from .plainfiles import PLAIN_FORMATS, read_plain, write_plain
 
 __all__ = ["load_mesh", "save_mesh", "atomic_output", "atomic_write_text", "atomic_write_bytes",
            "write_json", "jsonable", "OutputSet", "reset_after_failure", "SAVE_FORMATS",
@@ -133,6 +136,13 @@ def load_mesh(path):
         raise MeshInputError(f"{name}: the file is empty")
 
     ext = os.path.splitext(path)[1].lower()
+    plain = read_plain(path)
+    if plain is not None:
+        V, F = plain
+        if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
+            raise MeshInputError(
+                f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}")
+        return V, F
     if ext == ".obj" and has_wrapped_numbers(path):
         V, F = read_wrapped_obj(path, name)
         if len(V) == 0:
@@ -283,8 +293,6 @@ def save_mesh(path, V, F, *, vertex_quality=None, face_quality=None) -> None:
         Unsupported extension, missing output directory, bad array shapes, or
         pymeshlab failed to write.  No file (partial or temporary) is left.
     """
-    import pymeshlab
-
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     if ext not in SAVE_FORMATS:
@@ -300,6 +308,15 @@ def save_mesh(path, V, F, *, vertex_quality=None, face_quality=None) -> None:
         raise MeshInputError(f"cannot save: V has shape {V.shape} and F {F.shape}; expected (n, 3) and (m, 3)")
     if len(F) and (F.min() < 0 or F.max() >= len(V)):
         raise MeshInputError(f"cannot save: face indices span [{F.min()}, {F.max()}] but there are {len(V)} vertices")
+
+    if ext in PLAIN_FORMATS and vertex_quality is None and face_quality is None:
+        try:
+            with atomic_output(path, suffix=ext) as tmp:
+                write_plain(tmp, V, F)
+        except OSError as exc:
+            raise MeshInputError(f"{os.path.basename(path)}: cannot write ({exc.strerror})") from None
+        return
+    import pymeshlab
 
     mesh_kwargs = {}
     if vertex_quality is not None:
