@@ -117,7 +117,7 @@ def test_compiled_lbfgs_recursion_matches_numpy():
             rho = 1.0 / abs(np.sum(s * y))
             fast.push(s, y, ky, rho)
             slow.push(s, y, ky, rho)
-        assert len(fast.rows) == min(count, _MEMORY)
+        assert len(fast.rows) == min(count, _MEMORY) and len(set(fast.rows)) == len(fast.rows)
         a, b = fast.direction(grad, K_grad, U), slow.direction(grad, K_grad, U)
         assert np.allclose(a, b, rtol=1e-10, atol=1e-12 * np.abs(b).max())
         if count == 0:           # no pairs: minus the tangent part of K^{-1} grad

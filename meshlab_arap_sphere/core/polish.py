@@ -356,10 +356,13 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             break
         trial, new_value, new_grad = found
         new_K_grad = solve(new_grad)
-        s, y = trial - U, new_grad - grad
+        s, y, ky = pairs.spare()
+        np.subtract(trial, U, out=s)
+        np.subtract(new_grad, grad, out=y)
         sy = _dot(s, y)
         if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
-            pairs.push(s, y, new_K_grad - K_grad, 1.0 / sy)
+            np.subtract(new_K_grad, K_grad, out=ky)
+            pairs.keep_spare(1.0 / sy)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
@@ -388,22 +391,41 @@ def _tangent(Z, U):
 class _Pairs:
     """The last ``memory`` L-BFGS pairs s, y, K^{-1} y and 1 / (y . s), in ring buffers.
 
-    ``S, Y, KY`` : (memory, n, 3) float64; ``rows`` the rows in use, oldest first.
+    ``S, Y, KY`` : (memory + 1, n, 3) float64; ``rows`` the rows in use, oldest
+    first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
     """
 
     def __init__(self, n, memory=_MEMORY, compiled=True):
-        self.S, self.Y, self.KY = (np.empty((memory, n, 3)) for _ in range(3))
-        self.rho = np.empty(memory)
+        self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3)) for _ in range(3))
+        self.rho = np.empty(memory + 1)
+        self.memory = memory
         self.rows = []
         self.compiled = compiled and kernels.HAVE_NUMBA
 
     def clear(self):
         self.rows = []
 
-    def push(self, s, y, ky, rho):
-        row = self.rows.pop(0) if len(self.rows) == len(self.rho) else len(self.rows)
-        self.S[row], self.Y[row], self.KY[row], self.rho[row] = s, y, ky, rho
+    def _spare_row(self):
+        return min(set(range(self.memory + 1)) - set(self.rows))
+
+    def spare(self):
+        """Views (s, y, ky), (n, 3) each, of the row the next pair is written into."""
+        row = self._spare_row()
+        return self.S[row], self.Y[row], self.KY[row]
+
+    def keep_spare(self, rho):
+        """Keep the pair written into :meth:`spare`'s row, dropping the oldest beyond ``memory``."""
+        row = self._spare_row()
+        self.rho[row] = rho
         self.rows.append(row)
+        if len(self.rows) > self.memory:
+            del self.rows[0]
+
+    def push(self, s, y, ky, rho):
+        """Keep the pair (s, y, ky, rho), copied."""
+        S, Y, KY = self.spare()
+        S[...], Y[...], KY[...] = s, y, ky
+        self.keep_spare(rho)
 
     def direction(self, grad, K_grad, U):
         """-H grad, (n, 3) float64 (see :func:`_lbfgs_direction`)."""

@@ -169,7 +169,11 @@ def load_mesh(path):
         V = np.array(mesh.vertex_matrix(), dtype=np.float64, order="C")
         F = np.array(mesh.face_matrix(), dtype=np.int64, order="C")
         n_polygons = None
-        if len(F):
+        declared_v, declared_f = declared_counts(path, ext)
+        # a PLY of tristrips alone holds triangles only (polygonal_face_list costs 0.3 s
+        # at 270k faces); plain files with faces were read by read_plain already
+        no_polygons = ext == ".ply" and declared_f is None and _ply_has_tristrips(path)
+        if len(F) and not no_polygons:
             polygons = mesh.polygonal_face_list()
             n_polygons = len(polygons)
     finally:
@@ -189,7 +193,6 @@ def load_mesh(path):
         raise MeshInputError(
             f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}: "
             "the coordinates could not be read")
-    declared_v, declared_f = declared_counts(path, ext)
     if declared_v is not None and declared_v != len(V):
         raise MeshInputError(
             f"{name}: the file declares {declared_v} vertices but {len(V)} could be read "
@@ -199,6 +202,17 @@ def load_mesh(path):
             f"{name}: the file declares {declared_f} faces but {len(F)} triangles could be read "
             "(a face refers to a missing vertex?)")
     return V, F
+
+
+def _ply_has_tristrips(path):
+    """Whether a PLY header declares a tristrips element (and so triangles only)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+    except OSError:
+        return False
+    end = head.find(b"end_header")
+    return end >= 0 and re.search(rb"^element\s+tristrips\s", head[:end], re.M) is not None
 
 
 def load_sphere_for(V, F, sphere_path):

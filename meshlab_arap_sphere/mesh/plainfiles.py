@@ -210,11 +210,11 @@ def write_plain(path, V, F):
         body = np.ascontiguousarray(V, dtype="<f8").tobytes() + faces.tobytes()
         payload = header + body
     elif ext == ".obj":
-        payload = ("# meshlab-arap-sphere\n" + _lines("v %r %r %r\n", V.tolist())
-                   + _lines("f %d %d %d\n", (F + 1).tolist())).encode("ascii")
+        payload = ("# meshlab-arap-sphere\n" + _lines("v %.17g %.17g %.17g\n", V)
+                   + _lines("f %d %d %d\n", F + 1)).encode("ascii")
     elif ext == ".off":
-        payload = (f"OFF\n{len(V)} {len(F)} 0\n" + _lines("%r %r %r\n", V.tolist())
-                   + _lines("3 %d %d %d\n", F.tolist())).encode("ascii")
+        payload = (f"OFF\n{len(V)} {len(F)} 0\n" + _lines("%.17g %.17g %.17g\n", V)
+                   + _lines("3 %d %d %d\n", F)).encode("ascii")
     else:
         raise ValueError(f"not a plain format: {ext}")
     with open(path, "wb") as fh:
@@ -222,5 +222,5 @@ def write_plain(path, V, F):
 
 
 def _lines(line_format, rows):
-    """``line_format`` filled with every row, in one formatting call."""
-    return (line_format * len(rows)) % tuple(value for row in rows for value in row)
+    """``line_format`` filled with every row of the (k, 3) array ``rows``, in one formatting call."""
+    return (line_format * len(rows)) % tuple(rows.ravel().tolist())
