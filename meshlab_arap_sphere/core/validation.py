@@ -125,7 +125,9 @@ def signed_volume(V, F):
     F = np.asarray(F, dtype=np.int64)
     if len(F) == 0:
         return 0.0
-    centre = V[np.unique(F)].mean(axis=0)
+    referenced = np.zeros(len(V), dtype=bool)
+    referenced[F.reshape(-1)] = True                 # a mask, not np.unique: no sort
+    centre = V[referenced].mean(axis=0)
     a, b, c = (V[F[:, k]] - centre for k in range(3))
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
@@ -191,7 +193,7 @@ def face_components(F, n_vertices):
     return len(used), face_labels.reshape(-1).astype(np.int64)
 
 
-def vertex_fan_counts(F, n_vertices):
+def vertex_fan_counts(F, n_vertices, edge_of_halfedge=None):
     """Number of corner fans around every vertex.
 
     Two corners of the same vertex are in the same fan when their faces share
@@ -200,6 +202,8 @@ def vertex_fan_counts(F, n_vertices):
     unreferenced vertices have zero.
 
     F : (m, 3) int64.
+    edge_of_halfedge : (3m,) int64, optional
+        As :func:`_edge_table` returns it, when already computed.
 
     Returns
     -------
@@ -211,7 +215,8 @@ def vertex_fan_counts(F, n_vertices):
     tails, heads = _half_edges(F)
     corner_of_tail = np.arange(3 * m)                       # corner (f, k) at tail of half-edge (f, k)
     corner_of_head = (corner_of_tail + m) % (3 * m)         # corner (f, k+1) at its head
-    _, edge_of_halfedge, _ = _edge_table(F, n_vertices)
+    if edge_of_halfedge is None:
+        _, edge_of_halfedge, _ = _edge_table(F, n_vertices)
     # corner at the lower / higher endpoint of the undirected edge, per half-edge
     tail_is_lo = tails < heads
     corner_at_lo = np.where(tail_is_lo, corner_of_tail, corner_of_head)
@@ -381,8 +386,8 @@ def check_mesh(V, F) -> MeshFacts:
     if n == 0 or m == 0:
         raise EmptyMeshError(f"mesh is empty: {n} vertices and {m} faces")
     _check_indices(V, F)
-    edges, _, valence = _edge_table(F, n)
-    _check_closed_manifold(F, n, edges, valence)
+    edges, edge_of_halfedge, valence = _edge_table(F, n)
+    _check_closed_manifold(F, n, edges, valence, edge_of_halfedge)
 
     chi = int(n - len(edges) + m)
     if chi != 2:
@@ -433,7 +438,7 @@ def _check_indices(V, F):
             f"{int((~referenced).sum())} vertices are used by no face (first: vertex {v})")
 
 
-def _check_closed_manifold(F, n, edges, valence):
+def _check_closed_manifold(F, n, edges, valence, edge_of_halfedge):
     """Edge-manifold, closed, connected, vertex-manifold, consistently oriented."""
     if (valence > 2).any():
         e = int(np.argmax(valence > 2))
@@ -453,7 +458,7 @@ def _check_closed_manifold(F, n, edges, valence):
         raise NotConnectedError(
             f"{n_components} connected components (sizes {shown} faces): "
             "only a single connected surface can be mapped to a sphere")
-    fans = vertex_fan_counts(F, n)
+    fans = vertex_fan_counts(F, n, edge_of_halfedge)
     if (fans > 1).any():
         v = int(np.argmax(fans > 1))
         raise NonManifoldVertexError(
@@ -466,10 +471,12 @@ def _check_closed_manifold(F, n, edges, valence):
             f"same direction by both of their faces (first: {repeated_directed[0].tolist()})")
 
 
-def orient_outward(V, F):
+def orient_outward(V, F, volume=None):
     """Flip every face when the signed volume is negative.
 
     V : (n, 3) float64; F : (m, 3) int64, consistently oriented and closed.
+    volume : float, optional
+        ``signed_volume(V, F)`` when already measured (``MeshFacts``).
 
     Returns
     -------
@@ -478,7 +485,7 @@ def orient_outward(V, F):
     flipped : bool
     """
     F = np.asarray(F)
-    if signed_volume(V, F) < 0:
+    if (signed_volume(V, F) if volume is None else volume) < 0:
         return np.ascontiguousarray(F[:, [0, 2, 1]]), True
     return F, False
 
@@ -503,7 +510,7 @@ def validate_mesh(V, F):
     V = _coerce_vertices(V)
     F = _coerce_faces(F)
     facts = check_mesh(V, F)
-    F_out, reoriented = orient_outward(V, F)
+    F_out, reoriented = orient_outward(V, F, facts.signed_volume)
     if reoriented:
         facts = dataclasses.replace(facts, signed_volume=-facts.signed_volume)
     return V, np.ascontiguousarray(F_out, dtype=np.int64), facts, reoriented

@@ -255,7 +255,7 @@ def clean_mesh(V, F, options=None):
         _refuse_unfixable(V, F, error)
         original_error = error
     else:
-        F_out, flipped = orient_outward(V, F)
+        F_out, flipped = orient_outward(V, F, facts.signed_volume)
         if flipped:
             report.add("reorient", f"signed volume was negative: flipped all {len(F)} faces", len(F))
         report.facts = _outward_facts(facts, flipped)
