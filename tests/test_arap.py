@@ -48,6 +48,18 @@ def test_reference_tetrahedra_are_isometric_and_on_the_sphere():
     assert np.allclose(volume, np.abs(np.linalg.det(X)) / 6.0)
 
 
+@pytest.mark.parametrize("use_kernels", [True, False])
+@pytest.mark.parametrize("short", [True, False])
+def test_certified_loops_refuse_a_start_with_a_flipped_face(use_kernels, short):
+    V, F = icosphere(3)
+    solver = ArapSphereSolver(V, F, use_kernels=use_kernels)
+    U0 = V.copy()
+    U0[F[0, 0]], U0[F[0, 1]] = V[F[0, 1]], V[F[0, 0]]      # swap two corners: faces turn over
+    with pytest.raises(ValueError, match="flipped or degenerate triangles"):
+        solver.run(U0, short=short)
+    solver.run(V, short=short)                              # the same solver takes a good start
+
+
 def test_icosphere_maps_to_itself():
     V, F = icosphere(3)
     sphere = parametrize(V, F)

@@ -441,12 +441,18 @@ class ArapSphereSolver:
                 break
             paper, total, J, R = self.energies(U, mu, similarity=similarity)
 
-    def start_barrier(self, U):
-        """Barrier weight mu of the first stage; ValueError if ``U`` is not bijective."""
+    def require_bijective(self, U):
+        """ValueError if a det J_t of ``U`` is not positive (certified mode's start)."""
+        if self._terms is kernels and not kernels.has_bad_face(U, self.F, self.G):
+            return                                  # one compiled pass, no (m, 3, 3) arrays
         det0 = det3(self.jacobians(U))
         if np.any(det0 <= 0):
             raise ValueError(f"start map has {int(np.sum(det0 <= 0))} flipped or "
                              "degenerate triangles; certified mode needs a bijective start")
+
+    def start_barrier(self, U):
+        """Barrier weight mu of the first stage; ValueError if ``U`` is not bijective."""
+        self.require_bijective(U)
         paper0, _, J0, _ = self.energies(U)
         C0 = cofactor3(J0)
         barrier0 = float(np.dot(self.volume, np.einsum("mij,mij->m", C0, C0)

@@ -361,7 +361,7 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
         trial stops at its first bad face (bunny_hr: 13 of the finest level's
         16 trials were rejected, 17 ms each with their rotations).
     """
-    if infeasible_fast and mu != 0.0 and _has_bad_face_numba(U, F, G):
+    if infeasible_fast and mu != 0.0 and has_bad_face(U, F, G):
         return np.inf, np.inf, None, None
     m = len(F)
     J = np.empty((m, 3, 3))
@@ -421,6 +421,15 @@ def radius_energy(D, F, shape, R, radius):
     :func:`meshlab_arap_sphere.core.tetrahedra.triangle_layouts`.
     """
     return float(_radius_energy_numba(D, F, shape, R, float(radius)))
+
+
+def has_bad_face(U, F, G):
+    """Whether some det J_t (J_t = U_t G_t) is at most 1e-14 ||J_t||^3 (flipped or degenerate): bool.
+
+    Stops at the first such face (numba only).
+    """
+    return bool(_has_bad_face_numba(np.ascontiguousarray(U, dtype=np.float64),
+                                    np.ascontiguousarray(F, dtype=np.int64), G))
 
 
 def negative_det_count(U, F):

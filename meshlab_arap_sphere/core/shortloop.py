@@ -62,7 +62,7 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
         ``total_energy``, ``radius``, ``mu``, ``step`` (-1 for an accelerated step).
     """
     U = solver.project(np.asarray(U0, dtype=np.float64))
-    solver.start_barrier(U)                        # refuses a start that is not bijective
+    solver.require_bijective(U)
     r_new = solver.optimal_radius(U)
     if abs(r_new - solver.radius) > 1e-4 * solver.radius:
         U = U * (r_new / solver.radius)
