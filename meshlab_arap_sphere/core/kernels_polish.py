@@ -12,8 +12,6 @@ from .kernels import HAVE_NUMBA
 if HAVE_NUMBA:
     from numba import njit
 
-    from .kernels import scatter_corners
-
     _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
 
     @njit(cache=True, inline="always")
@@ -73,7 +71,9 @@ if HAVE_NUMBA:
         return value, rig_sum, ang_sum, area_sum, d_scale
 
     @_jit_serial
-    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M):
+    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, B):
+        # corner gradients scattered straight into B (serial), then projected to the tangent planes
+        B[:] = 0.0
         for t in range(F.shape[0]):
             a, b, c = g00[t], g01[t], g11[t]
             (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
@@ -83,7 +83,7 @@ if HAVE_NUMBA:
             sx, sy, sz = cx / cn, cy / cn, cz / cn
             toward = nx * sx + ny * sy + nz * sz
             f2 = 2.0 * d_frob[t]
-            ka, kt = k_area[t], k_tow[t]
+            ka, kt = k_area[t] + k_area_shift, k_tow[t]
             # d/de1 and d/de2 of frob, image area and area along the centroid
             x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
             x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
@@ -93,9 +93,21 @@ if HAVE_NUMBA:
             y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
             w = kt / cn
             z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
-            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2
-            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = z0 + x0, z1 + x1, z2 + x2
-            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = z0 + y0, z1 + y1, z2 + y2
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            B[i, 0] += z0 - x0 - y0
+            B[i, 1] += z1 - x1 - y1
+            B[i, 2] += z2 - x2 - y2
+            B[j, 0] += z0 + x0
+            B[j, 1] += z1 + x1
+            B[j, 2] += z2 + x2
+            B[k, 0] += z0 + y0
+            B[k, 1] += z1 + y1
+            B[k, 2] += z2 + y2
+        for v in range(U.shape[0]):
+            d = B[v, 0] * U[v, 0] + B[v, 1] * U[v, 1] + B[v, 2] * U[v, 2]
+            B[v, 0] -= U[v, 0] * d
+            B[v, 1] -= U[v, 1] * d
+            B[v, 2] -= U[v, 2] * d
 
 
     #: reassociation lets the dot products vectorise (no nnan/ninf assumptions)
@@ -208,11 +220,12 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
     return sums, d_frob, k_area, k_tow
 
 
-def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_tow):
-    """Vertex gradient (n, 3) of the polish objective from its per-face partials."""
-    M = np.empty((len(F), 3, 3))
-    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_tow, M)
-    return scatter_corners(F, M, len(U))
+def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow):
+    """Vertex gradient (n, 3) of the polish objective from its per-face partials, projected to
+    the tangent planes at U (unit vectors); ``k_area_shift`` is added to every ``k_area``."""
+    B = np.empty_like(U)
+    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, float(k_area_shift), k_tow, B)
+    return B
 
 
 def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):

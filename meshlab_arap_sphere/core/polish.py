@@ -208,10 +208,9 @@ class PolishObjective:
                         "objective": value}
             if not gradient:
                 return value, None
-            k_area += 0.5 * d_scale * (-0.5 * scale / total_image)
-            grad = kernels_polish.polish_gradient(U, F, self._g00, self._g01, self._g11,
-                                           d_frob, k_area, k_tow)
-            grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
+            grad = kernels_polish.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
+                                                  k_area, 0.5 * d_scale * (-0.5 * scale / total_image),
+                                                  k_tow)
             return value, grad
         image_area = 0.5 * doubled
         total_image = image_area.sum()
