@@ -14,7 +14,7 @@ import pytest
 import bad_inputs
 from conftest import HARD, HUMAN, REPO, data_mesh, icosphere
 from meshlab_arap_sphere.core import progressive as progressive_module
-from meshlab_arap_sphere.core.decimate import decimate, level_mesh, tetrahedron_embedding
+from meshlab_arap_sphere.core.decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
 from meshlab_arap_sphere.core.faces import bad_faces
 from meshlab_arap_sphere.core.metrics import certify, distortion_metrics
 from meshlab_arap_sphere.core.orient import orient_det_float, orient_sign
@@ -195,6 +195,16 @@ def test_every_level_is_a_closed_genus0_manifold(human):
         assert len(verts) == H.level_size(level)
         facts = check_mesh(V[verts], faces)            # closed, manifold, genus 0, no zero area
         assert facts.signed_volume > 0                 # and still outward oriented
+    # the one sweep from fine to coarse gives every level's faces, in the same order, as
+    # building each level from the input (any subset of levels, in any order asked)
+    rng = np.random.default_rng(0)
+    for levels in (range(H.rounds + 1), rng.choice(H.rounds + 1, size=5, replace=False)):
+        swept = level_faces(H, F, levels)
+        assert sorted(swept) == sorted(set(int(level) for level in levels))
+        for level, faces in swept.items():
+            direct = level_faces(H, F, [level])[level]
+            assert np.array_equal(faces, direct)
+            assert np.array_equal(level_mesh(H, F, level, faces)[1], level_mesh(H, F, level)[1])
     for r in range(H.rounds):                          # each round an independent set
         removed = set(H.order[H.round_ptr[r]:H.round_ptr[r + 1]].tolist())
         for k in range(H.round_ptr[r], H.round_ptr[r + 1]):

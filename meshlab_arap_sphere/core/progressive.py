@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import InitialMapError
 from ..options import MappingOptions
 from .arap import ArapSphereSolver
-from .decimate import decimate, level_mesh, tetrahedron_embedding
+from .decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
 from .faces import bad_faces, doubled_areas
 from .metrics import certify
 from .placement import PLACEMENT_FAILED, place_vertices
@@ -196,16 +196,25 @@ def _refine(V, F, H, U, s, optimise_finest, callback, log, info):
     """Undo the rounds, optimising the scheduled levels; returns the radius ratio."""
     scheduled = set(optimisation_schedule(H, s["growth"], s["small"]))
     info["scheduled_sizes"] = sorted(H.level_size(r) for r in scheduled)
+
+    def optimised(rnd):
+        return (rnd > 0 or optimise_finest) and (H.level_size(rnd) <= s["small"] or rnd in scheduled)
+
+    t = time.perf_counter()
+    needed = [rnd for rnd in range(H.rounds) if optimised(rnd) or s["debug"]]
+    faces_of = level_faces(H, F, needed + [H.rounds])
+    info["level_mesh_s"] += time.perf_counter() - t
     radius_ratio = None
-    area_ref = float(doubled_areas(U[H.base_vertices], level_mesh(H, F, H.rounds)[1]).max())
+    base_faces = level_mesh(H, F, H.rounds, faces_of[H.rounds])[1]
+    area_ref = float(doubled_areas(U[H.base_vertices], base_faces).max())
     for rnd in range(H.rounds - 1, -1, -1):
         _place_round(U, V, H, rnd, s["beta"], area_ref, info)
-        size = H.level_size(rnd)
-        optimise = (rnd > 0 or optimise_finest) and (size <= s["small"] or rnd in scheduled)
+        optimise = optimised(rnd)
         if not (optimise or s["debug"]):
             continue            # the area reference stays the coarser (larger) level's: stricter
+        size = H.level_size(rnd)
         t = time.perf_counter()
-        verts, faces = level_mesh(H, F, rnd)
+        verts, faces = level_mesh(H, F, rnd, faces_of.pop(rnd))
         info["level_mesh_s"] += time.perf_counter() - t
         Ul = U[verts]
         if optimise:
