@@ -156,10 +156,6 @@ class ArapSphereSolver:
         self.weights = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
-    def is_bijective_start(self, U0):
-        """Whether certified mode accepts ``U0`` (every det J_t > 0 once projected)."""
-        return bool(np.all(det3(self.jacobians(self.project(np.asarray(U0, float)))) > 0))
-
     # -- geometry that depends on the radius ---------------------------------
     def set_radius(self, radius):
         """Rebuild reference tetrahedra and K (Eq. 10) for ``radius``."""
