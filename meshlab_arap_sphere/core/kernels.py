@@ -38,10 +38,10 @@ except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
 
 _POLAR_ITERATIONS = 40
-#: the Newton step that moved the iterate by less than this is the last: convergence is
-#: quadratic there, so the returned iterate is within about its square of the rotation
-#: (1e-13 took one more step for nothing: 10 % of an evaluation on igea, R within 4e-15)
-_POLAR_TOL = 1e-7
+#: stop when a Newton step moved the iterate by less than this (measured and not kept:
+#: 1e-7, one step fewer, 10 % of an evaluation, changed the certified loop's course on
+#: sliver meshes: dirty Y.off 206 -> 178 iterations to a worse map)
+_POLAR_TOL = 1e-13
 
 #: the loop's kernels run serially unless MESHLAB_ARAP_SPHERE_PARALLEL=1: on 2 cores shared
 #: with other jobs every parallel region waited for its second thread (fish, 1886 faces:

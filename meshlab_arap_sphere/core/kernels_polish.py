@@ -110,8 +110,9 @@ if HAVE_NUMBA:
             B[v, 2] -= U[v, 2] * d
 
 
-    #: reassociation lets the dot products vectorise (no nnan/ninf assumptions)
-    @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+    #: no fastmath: reassociated dot products (1.6x faster again) changed the polish's
+    #: course on sliver meshes (dirty Y.off: D_rigidity 1.61 -> 4.53 after 2000 iterations)
+    @njit(cache=True, nogil=True)
     def _lbfgs_two_loop_numba(grad, K_grad, U, S, Y, KY, rho, order, z):
         # flat (3n,) vectors and (memory, 3n) pairs: contiguous loops that vectorise
         N, k = grad.shape[0], order.shape[0]
