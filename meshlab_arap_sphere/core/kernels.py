@@ -70,6 +70,21 @@ if HAVE_NUMBA:
         return c0, c1, c2, c3, c4, c5, c6, c7, c8, a0 * c0 + a1 * c1 + a2 * c2
 
     @njit(cache=True, inline="always")
+    def _jacobian3(U, F, G, t):
+        """Row-major entries of J_t = U_t G_t, U_t = [u_i u_j u_k] (columns)."""
+        i, j, k = F[t, 0], F[t, 1], F[t, 2]
+        g = G[t]
+        return (U[i, 0] * g[0, 0] + U[j, 0] * g[1, 0] + U[k, 0] * g[2, 0],
+                U[i, 0] * g[0, 1] + U[j, 0] * g[1, 1] + U[k, 0] * g[2, 1],
+                U[i, 0] * g[0, 2] + U[j, 0] * g[1, 2] + U[k, 0] * g[2, 2],
+                U[i, 1] * g[0, 0] + U[j, 1] * g[1, 0] + U[k, 1] * g[2, 0],
+                U[i, 1] * g[0, 1] + U[j, 1] * g[1, 1] + U[k, 1] * g[2, 1],
+                U[i, 1] * g[0, 2] + U[j, 1] * g[1, 2] + U[k, 1] * g[2, 2],
+                U[i, 2] * g[0, 0] + U[j, 2] * g[1, 0] + U[k, 2] * g[2, 0],
+                U[i, 2] * g[0, 1] + U[j, 2] * g[1, 1] + U[k, 2] * g[2, 1],
+                U[i, 2] * g[0, 2] + U[j, 2] * g[1, 2] + U[k, 2] * g[2, 2])
+
+    @njit(cache=True, inline="always")
     def _polar3(a0, a1, a2, a3, a4, a5, a6, a7, a8):
         """Rotation factor of a 3x3 matrix with positive determinant (row-major entries).
 
@@ -121,18 +136,7 @@ if HAVE_NUMBA:
         barrier = 0.0
         nbad = 0
         for t in prange(m):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            # J = U_t G_t, U_t = [u_i u_j u_k] (columns)
-            g = G[t]
-            j0 = U[i, 0] * g[0, 0] + U[j, 0] * g[1, 0] + U[k, 0] * g[2, 0]
-            j1 = U[i, 0] * g[0, 1] + U[j, 0] * g[1, 1] + U[k, 0] * g[2, 1]
-            j2 = U[i, 0] * g[0, 2] + U[j, 0] * g[1, 2] + U[k, 0] * g[2, 2]
-            j3 = U[i, 1] * g[0, 0] + U[j, 1] * g[1, 0] + U[k, 1] * g[2, 0]
-            j4 = U[i, 1] * g[0, 1] + U[j, 1] * g[1, 1] + U[k, 1] * g[2, 1]
-            j5 = U[i, 1] * g[0, 2] + U[j, 1] * g[1, 2] + U[k, 1] * g[2, 2]
-            j6 = U[i, 2] * g[0, 0] + U[j, 2] * g[1, 0] + U[k, 2] * g[2, 0]
-            j7 = U[i, 2] * g[0, 1] + U[j, 2] * g[1, 1] + U[k, 2] * g[2, 1]
-            j8 = U[i, 2] * g[0, 2] + U[j, 2] * g[1, 2] + U[k, 2] * g[2, 2]
+            j0, j1, j2, j3, j4, j5, j6, j7, j8 = _jacobian3(U, F, G, t)
             J[t, 0, 0] = j0
             J[t, 0, 1] = j1
             J[t, 0, 2] = j2
@@ -181,19 +185,8 @@ if HAVE_NUMBA:
     def _has_bad_face_numba(U, F, G):
         # serial with an early exit: a rejected line-search trial stops at its first bad face
         for t in range(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            g = G[t]
-            j0 = U[i, 0] * g[0, 0] + U[j, 0] * g[1, 0] + U[k, 0] * g[2, 0]
-            j1 = U[i, 0] * g[0, 1] + U[j, 0] * g[1, 1] + U[k, 0] * g[2, 1]
-            j2 = U[i, 0] * g[0, 2] + U[j, 0] * g[1, 2] + U[k, 0] * g[2, 2]
-            j3 = U[i, 1] * g[0, 0] + U[j, 1] * g[1, 0] + U[k, 1] * g[2, 0]
-            j4 = U[i, 1] * g[0, 1] + U[j, 1] * g[1, 1] + U[k, 1] * g[2, 1]
-            j5 = U[i, 1] * g[0, 2] + U[j, 1] * g[1, 2] + U[k, 1] * g[2, 2]
-            j6 = U[i, 2] * g[0, 0] + U[j, 2] * g[1, 0] + U[k, 2] * g[2, 0]
-            j7 = U[i, 2] * g[0, 1] + U[j, 2] * g[1, 1] + U[k, 2] * g[2, 1]
-            j8 = U[i, 2] * g[0, 2] + U[j, 2] * g[1, 2] + U[k, 2] * g[2, 2]
-            det = (j0 * (j4 * j8 - j5 * j7) + j1 * (j5 * j6 - j3 * j8)
-                   + j2 * (j3 * j7 - j4 * j6))
+            j0, j1, j2, j3, j4, j5, j6, j7, j8 = _jacobian3(U, F, G, t)
+            det = _cofactors3(j0, j1, j2, j3, j4, j5, j6, j7, j8)[9]
             n2 = j0 * j0 + j1 * j1 + j2 * j2 + j3 * j3 + j4 * j4 + j5 * j5 + j6 * j6 + j7 * j7 + j8 * j8
             if not (det > 1e-14 * max((n2 / 3.0) ** 1.5, 1e-300)):
                 return True
