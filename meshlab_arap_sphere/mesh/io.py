@@ -139,9 +139,7 @@ def load_mesh(path):
     plain = read_plain(path)
     if plain is not None:
         V, F = plain
-        if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
-            raise MeshInputError(
-                f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}")
+        _refuse_coincident(name, V)
         return V, F
     if ext == ".obj" and has_wrapped_numbers(path):
         V, F = read_wrapped_obj(path, name)
@@ -149,9 +147,7 @@ def load_mesh(path):
             raise MeshInputError(f"{name}: the file contains no vertices")
         if len(F) == 0:
             raise MeshInputError(f"{name}: the file contains {len(V)} vertices but no faces (a point cloud?)")
-        if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
-            raise MeshInputError(
-                f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}")
+        _refuse_coincident(name, V)
         return V, F
 
     import pymeshlab
@@ -189,10 +185,8 @@ def load_mesh(path):
             f"{name}: {n_big} faces have more than 3 corners (e.g. quads): only triangle meshes are "
             "accepted; triangulate the mesh first")
 
-    if len(V) > 1 and np.all(np.isfinite(V)) and np.ptp(V, axis=0).max() == 0.0:
-        raise MeshInputError(
-            f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}: "
-            "the coordinates could not be read")
+    if np.all(np.isfinite(V)):
+        _refuse_coincident(name, V, ": the coordinates could not be read")
     if declared_v is not None and declared_v != len(V):
         raise MeshInputError(
             f"{name}: the file declares {declared_v} vertices but {len(V)} could be read "
@@ -202,6 +196,13 @@ def load_mesh(path):
             f"{name}: the file declares {declared_f} faces but {len(F)} triangles could be read "
             "(a face refers to a missing vertex?)")
     return V, F
+
+
+def _refuse_coincident(name, V, why=""):
+    """MeshInputError when all of the (n, 3) vertices ``V`` (n > 1) are at one position."""
+    if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
+        raise MeshInputError(
+            f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}{why}")
 
 
 def _ply_has_tristrips(path):
