@@ -180,8 +180,9 @@ def test_compiled_kernels_match_numpy(load_shared, name):
         pytest.skip("numba not installed")
     V, F = load_mesh(data_mesh(name)) if name == HUMAN else load_shared(name)
     U0, _ = initial_map(V, F, "conformal")
-    fast = ArapSphereSolver(V, F)
+    fast = ArapSphereSolver(V, F, use_kernels=True)
     slow = ArapSphereSolver(V, F, use_kernels=False)
+    assert fast.compiled and not slow.compiled
     U = fast.project(U0)
     for mu, beta in [(0.0, 0.0), (1e-3, 0.0), (1e-3, 0.5), (0.0, 0.5)]:
         pf, tf, Jf, Rf = fast.energies(U, mu, similarity=beta)

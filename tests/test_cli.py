@@ -316,13 +316,21 @@ def test_torus_is_rejected(tmp_path):
 
 
 def test_start_reaches_the_report(tmp_path):
-    """The progressive start (auto) and a global one on request: the report says which was used."""
+    """'auto' (for the small fish the Tutte map, mapped without numba), the progressive start
+    and a global one on request: the report says which was used."""
+    from meshlab_arap_sphere.core.start import auto_start
+
     sample = REPO / "samples" / "fish.obj"
     report = tmp_path / "r.json"
     proc = run_cli("run", sample, "-o", tmp_path / "o.ply", "--report", report)
     assert proc.returncode == 0, proc.stderr
+    facts = json.loads(report.read_text())
+    assert facts["init"]["requested"] == "auto"
+    assert facts["init"]["used"] == auto_start(facts["input"]["faces"]) == "tutte"
+    proc = run_cli("run", sample, "-o", tmp_path / "o.ply", "--init", "progressive", "--report", report)
+    assert proc.returncode == 0, proc.stderr
     init = json.loads(report.read_text())["init"]
-    assert init["used"] == "progressive" and init["requested"] == "auto"
+    assert init["used"] == "progressive" and init["requested"] == "progressive"
     assert init["levels"] > 5 and all(level["seconds"] >= 0 for level in init["optimised"])
     proc = run_cli("run", sample, "-o", tmp_path / "o.ply", "--init", "tutte", "--report", report)
     assert proc.returncode == 0, proc.stderr

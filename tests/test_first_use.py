@@ -217,17 +217,18 @@ def test_usage_errors_are_one_line(argv, hint):
 
 def test_first_run_says_the_kernels_are_compiling(tmp_path, monkeypatch, capsys):
     from meshlab_arap_sphere.cli.common import prepare_kernels
-    from meshlab_arap_sphere.core import kernels, warmup
+    from meshlab_arap_sphere.core import jit, kernels, warmup
 
     if not kernels.HAVE_NUMBA:
         pytest.skip("without numba there is nothing to compile")
     marker = tmp_path / "__pycache__" / "kernels.warm-test"
     marker.parent.mkdir()
     monkeypatch.setattr(warmup, "_marker", lambda: marker)
-    prepare_kernels()
+    monkeypatch.setattr(jit, "_prepared", False)
+    prepare_kernels(now=True)
     assert "compiling the numba kernels" in capsys.readouterr().err
     assert marker.exists()
-    prepare_kernels()
+    prepare_kernels(now=True)
     assert capsys.readouterr().err == ""
 
 

@@ -94,6 +94,7 @@ def test_mobius_balance_centres_without_flipping():
 def test_laplacians_are_symmetric_with_zero_row_sums():
     V, F = icosphere(2)
     for L in (initial.cotan_laplacian(V, F), initial.uniform_laplacian(F, len(V))):
+        L = L.to_scipy()
         assert abs(L - L.T).max() < 1e-12
         assert np.abs(np.asarray(L.sum(axis=1))).max() < 1e-12
     # Dirichlet energy of the identity of the unit sphere ~ its area 4 pi

@@ -28,6 +28,7 @@ from conftest import (CAT, HUMAN, REPO, assert_bijective_files, data_mesh, icosp
 from conftest import run_cli as conftest_run_cli
 from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.apps import pipeline
+from meshlab_arap_sphere.core.start import auto_start
 
 FISH = REPO / "samples" / "fish.obj"
 
@@ -355,7 +356,7 @@ def test_fish_report_contents(fish_run):
     assert isinstance(report["cleaning"]["changed"], bool) and isinstance(report["cleaning"]["steps"], list)
     assert report["options"]["init"] == "auto"
     assert report["init"]["requested"] == "auto"
-    assert report["init"]["used"] == "progressive" and report["init"]["levels"] > 5
+    assert report["init"]["used"] == auto_start(report["input"]["faces"])
     assert _finite(report["radius"]) and report["radius"] > 0
     assert isinstance(report["iterations"], int) and report["iterations"] >= 0
     history = report["energy_history"]

@@ -65,7 +65,7 @@ def test_kernels_match_numpy(fish_loop):
         pytest.skip("numba not installed")
     V, F, U = fish_loop
     U = _unit(U)
-    fast, slow = PolishObjective(V, F), PolishObjective(V, F, use_kernels=False)
+    fast, slow = PolishObjective(V, F, use_kernels=True), PolishObjective(V, F, use_kernels=False)
     assert fast.use_kernels and not slow.use_kernels
     value_fast, grad_fast = fast(U)
     value_slow, grad_slow = slow(U)
@@ -81,7 +81,7 @@ def test_compiled_trial_matches_numpy(fish_loop):
         pytest.skip("numba not installed")
     V, F, U = fish_loop
     U = _unit(U)
-    fast, slow = PolishObjective(V, F), PolishObjective(V, F, use_kernels=False)
+    fast, slow = PolishObjective(V, F, use_kernels=True), PolishObjective(V, F, use_kernels=False)
     _, grad = slow(U)
     for step, feasible in ((1e-3, True), (1.0, False)):
         direction = -grad / np.abs(grad).max()
@@ -100,14 +100,14 @@ def test_compiled_lbfgs_recursion_matches_numpy():
     """The two-loop recursion of the compiled kernel equals the numpy one, also after the
     ring buffers wrapped around and after a restart."""
     from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core import kernels_polish
     from meshlab_arap_sphere.core.polish import _MEMORY, _Pairs
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(3)
     n = 500
     U = _unit(rng.normal(size=(n, 3)))
-    fast, slow = _Pairs(n, compiled=True), _Pairs(n, compiled=False)
-    assert fast.compiled and not slow.compiled
+    fast, slow = _Pairs(n, kernels=kernels_polish), _Pairs(n)
     grad, K_grad = rng.normal(size=(2, n, 3))
     for count in (0, 3, _MEMORY + 4):
         for pairs in (fast, slow):

@@ -66,7 +66,7 @@ def cmd_batch(args, log):
         options=given_options(args, MappingOptions),
         cleaning=given_options(args, CleaningOptions))
     check_settings(settings)
-    prepare_kernels()                 # once here, not in every worker at the same time
+    prepare_kernels(now=True)         # once here, not in every worker at the same time
     outcome = run_batch(settings, log)
     print(f"{outcome.total} inputs: {outcome.counts['ok']} ok ({outcome.resumed} already done), "
           f"{outcome.counts['rejected']} rejected, {outcome.counts['failed']} failed, "

@@ -45,14 +45,27 @@ def make_log(verbose):
     return log
 
 
-def prepare_kernels():
-    """Compile the numba kernels if this is the first run after installing, and say so."""
+def _compile_kernels_if_needed():
     from ..core.warmup import kernels_ready, warm_up
 
     if not kernels_ready():
         print("compiling the numba kernels (first run after installing only, about 20 s)",
               file=sys.stderr, flush=True)
         warm_up()
+
+
+def prepare_kernels(now=False):
+    """Compile the numba kernels if this is the first run after installing, and say so.
+
+    That happens before the first mesh that uses them is mapped (small meshes are
+    mapped without numba, :mod:`..core.jit`); ``now``: here (before a batch starts its
+    workers, so that they do not all compile at once).
+    """
+    from ..core import jit
+
+    jit.on_first_compiled_use(_compile_kernels_if_needed)
+    if now:
+        jit.prepare()
 
 
 # --------------------------------------------------------------------------

@@ -39,13 +39,13 @@ import dataclasses
 import time
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..options import MappingOptions
-from . import kernels, kernels_numpy
+from . import jit, kernels_numpy
 from .bounded import minimize_bounded
 from .linalg3 import cofactor3, det3, inverse3
 from .linsolve import SPDSolver, preconditioned_cg
+from .sparse import CsrMatrix, csr_pattern
 from .shortloop import iterate_accelerated
 from .tetrahedra import reference_tetrahedra, triangle_layouts
 
@@ -109,9 +109,10 @@ class ArapSphereSolver:
         Start radius; default r0 = sqrt(sum A_t / 4 pi) (paper Sec. 6.2).
     backend : {'auto', 'cholespy', 'scipy'}
         Sparse Cholesky backend.
-    use_kernels : bool
-        Use the compiled per-triangle kernels of :mod:`.kernels` when numba
-        is installed (False: the vectorised numpy code, same results).
+    use_kernels : bool or None
+        Use the compiled kernels of :mod:`.kernels` (True, when numba is
+        installed) or the vectorised numpy code (False; same results to
+        rounding); None: as :func:`.jit.compiled_for` decides by the size.
 
     Examples
     --------
@@ -120,14 +121,15 @@ class ArapSphereSolver:
     >>> U, r = result.U, result.radius
     """
 
-    def __init__(self, V, F, radius=None, backend="auto", use_kernels=True):
+    def __init__(self, V, F, radius=None, backend="auto", use_kernels=None):
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self.n = len(self.V)
         self.m = len(self.F)
         self.backend = backend
-        self.use_kernels = use_kernels
-        self._terms = kernels if (kernels.HAVE_NUMBA and use_kernels) else kernels_numpy
+        compiled = jit.compiled_module("kernels", self.m, use_kernels)
+        self.compiled = self.use_kernels = compiled is not None
+        self._terms = compiled or kernels_numpy
         a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
@@ -138,15 +140,9 @@ class ArapSphereSolver:
         # preconditioner (conjugate gradients) instead of refactoring.
         ii = np.repeat(self.F, 3, axis=1).reshape(-1)
         jj = np.tile(self.F, (1, 3)).reshape(-1)
-        pattern = sp.csr_matrix((np.arange(1, len(ii) + 1, dtype=np.float64), (ii, jj)),
-                                shape=(self.n, self.n))
-        pattern.sum_duplicates()
-        pattern.sort_indices()
-        key = ii * self.n + jj
-        csr_keys = (np.repeat(np.arange(self.n), np.diff(pattern.indptr)) * self.n
-                    + pattern.indices)
-        self._slot = np.searchsorted(csr_keys, key)
-        self._indptr, self._indices = pattern.indptr, pattern.indices
+        pattern = self._terms.csr_pattern if self.compiled else csr_pattern
+        self._indices, self._indptr, self._slot = pattern(ii, jj, self.n)
+        self._rows = np.repeat(np.arange(self.n), np.diff(self._indptr))
         self.factorizations = 0
         self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
         self.refactor_budget = 40       # measured: factorization / back-solve = 38 (30k), 66 (134k)
@@ -175,7 +171,8 @@ class ArapSphereSolver:
         wv = self.volume if weights is None else self.volume * weights
         data = np.bincount(self._slot, weights=self._GG * np.repeat(wv, 9),
                            minlength=len(self._indices))
-        self.K = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
+        self.K = CsrMatrix(data, self._indices, self._indptr, rows=self._rows,
+                           matmul=self._terms.csr_matmul if self.compiled else None)
         self._precond_exact = False
 
     def _update_weights(self, w):
@@ -439,7 +436,7 @@ class ArapSphereSolver:
 
     def require_bijective(self, U):
         """ValueError if a det J_t of ``U`` is not positive (certified mode's start)."""
-        if self._terms is kernels and not kernels.has_bad_face(U, self.F, self.G):
+        if self.compiled and not self._terms.has_bad_face(U, self.F, self.G):
             return                                  # one compiled pass, no (m, 3, 3) arrays
         det0 = det3(self.jacobians(U))
         if np.any(det0 <= 0):

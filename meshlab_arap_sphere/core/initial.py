@@ -26,7 +26,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import InitialMapError
 from .charts import (inverse_stereographic, inverse_stereographic_from_south, rotation_to_north,
@@ -34,6 +33,7 @@ from .charts import (inverse_stereographic, inverse_stereographic_from_south, ro
 from .faces import defect_counts, degenerate_faces, face_orientation, flipped_count, flipped_faces
 from .laplacians import cotan_laplacian, uniform_laplacian
 from .linsolve import SPDSolver as _SPDSolver
+from .sparse import csr_from_triplets, triplets_of
 
 METHODS = ("conformal", "tutte", "harmonic")
 #: the method ``init='auto'`` and the plugin's initial-map filter use
@@ -174,7 +174,7 @@ def _solve_disk(L, boundary, boundary_xy):
 
     Parameters
     ----------
-    L : (n, n) sparse float64
+    L : (n, n) float64 :class:`.sparse.CsrMatrix` or scipy.sparse matrix
         Laplacian (PSD); its interior block must be positive definite.
     boundary : (k,) int64
     boundary_xy : (k, 2) float64
@@ -184,13 +184,21 @@ def _solve_disk(L, boundary, boundary_xy):
     (n, 2) float64
     """
     n = L.shape[0]
-    interior = np.setdiff1d(np.arange(n), boundary)
-    L = sp.csr_matrix(L)
-    L_ii = L[interior][:, interior]
-    L_ib = L[interior][:, boundary]
+    rows, cols, values = triplets_of(L)
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[boundary] = True
+    interior = np.flatnonzero(~on_boundary)
+    local = np.full(n, -1, dtype=np.int64)
+    local[interior] = np.arange(len(interior))
     xy = np.zeros((n, 2))
     xy[boundary] = boundary_xy
-    xy[interior] = _SPDSolver(L_ii).solve(-(L_ib @ boundary_xy))
+    inner_row = ~on_boundary[rows]
+    block = inner_row & ~on_boundary[cols]                     # L_ii
+    L_ii = csr_from_triplets(local[rows[block]], local[cols[block]], values[block], len(interior))
+    mixed = inner_row & on_boundary[cols]                      # -L_ib @ boundary_xy
+    rhs = np.stack([np.bincount(local[rows[mixed]], weights=-values[mixed] * xy[cols[mixed], c],
+                                minlength=len(interior)) for c in range(2)], axis=1)
+    xy[interior] = _SPDSolver(L_ii).solve(rhs)
     return xy
 
 
@@ -304,7 +312,9 @@ def _south_pole_correction(U, F, L, face):
 
 
 def _clamped(L):
-    """Laplacian L (n, n) with its negative edge weights set to zero."""
+    """Laplacian L (n, n) scipy.sparse with its negative edge weights set to zero."""
+    import scipy.sparse as sp
+
     W = -(L - sp.diags(L.diagonal())).tocsr()
     W.data = np.maximum(W.data, 0.0)
     return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
@@ -383,7 +393,9 @@ def harmonic_map(V, F, iterations=40, *, time_step=0.05, start=None, return_hist
     else:
         U = np.asarray(start, float)
         U = U / np.linalg.norm(U, axis=1)[:, None]
-    L = cotan_laplacian(V, F)
+    import scipy.sparse as sp
+
+    L = cotan_laplacian(V, F).to_scipy()
     mass = sp.diags(4.0 * np.pi * weights)  # lumped mass of the mesh scaled to area 4 pi
     flips = int(np.sum(flipped_faces(U, F)))
     degenerate = degenerate_faces(U, F)

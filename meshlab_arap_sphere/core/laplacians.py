@@ -1,12 +1,21 @@
-"""Graph and cotangent Laplacians of a triangle mesh (scipy.sparse)."""
+"""Graph and cotangent Laplacians of a triangle mesh (:class:`.sparse.CsrMatrix`)."""
 import numpy as np
-import scipy.sparse as sp
+
+from .sparse import csr_from_triplets
 
 
 def unique_edges(F):
     """Unique undirected edges (k, 2) int64 of the triangles F (m, 3)."""
     all_edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     return np.unique(np.sort(all_edges, axis=1), axis=0)
+
+
+def _with_diagonal(rows, cols, off_diagonal, n):
+    """The (n, n) matrix of the off-diagonal entries with each row summing to 0."""
+    diagonal = -np.bincount(rows, weights=off_diagonal, minlength=n)
+    vertices = np.arange(n)
+    return csr_from_triplets(np.concatenate([rows, vertices]), np.concatenate([cols, vertices]),
+                             np.concatenate([off_diagonal, diagonal]), n)
 
 
 def uniform_laplacian(F, n):
@@ -20,13 +29,12 @@ def uniform_laplacian(F, n):
 
     Returns
     -------
-    (n, n) scipy.sparse.csr_matrix, float64
+    (n, n) :class:`~meshlab_arap_sphere.core.sparse.CsrMatrix`, float64
+        (``.to_scipy()`` for slicing.)
     """
     edges = unique_edges(F)
     i, j = edges[:, 0], edges[:, 1]
-    ones = np.ones(len(edges))
-    A = sp.coo_matrix((np.r_[ones, ones], (np.r_[i, j], np.r_[j, i])), shape=(n, n)).tocsr()
-    return sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A
+    return _with_diagonal(np.r_[i, j], np.r_[j, i], -np.ones(2 * len(edges)), n)
 
 
 def cotan_laplacian(V, F):
@@ -39,7 +47,7 @@ def cotan_laplacian(V, F):
 
     Returns
     -------
-    (n, n) scipy.sparse.csr_matrix, float64
+    (n, n) :class:`~meshlab_arap_sphere.core.sparse.CsrMatrix`, float64
         ``L_ij = -(cot a_ij + cot b_ij) / 2`` off the diagonal, rows sum to 0;
         ``u^T L u / 2`` is the Dirichlet energy of the piecewise linear ``u``.
     """
@@ -52,6 +60,4 @@ def cotan_laplacian(V, F):
         rows += [i, j]
         cols += [j, i]
         vals += [-0.5 * cot, -0.5 * cot]
-    W = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n, n)).tocsr()
-    return (sp.diags(-np.asarray(W.sum(axis=1)).ravel()) + W).tocsr()
+    return _with_diagonal(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), n)

@@ -7,7 +7,8 @@ every iteration.  cholespy (a supernodal sparse Cholesky with wheels) is used
 when it is installed; scipy's SuperLU is the fallback.
 """
 import numpy as np
-import scipy.sparse as sp
+
+from .sparse import triplets_of
 
 
 class SPDSolver:
@@ -15,14 +16,14 @@ class SPDSolver:
 
     Parameters
     ----------
-    K : (n, n) scipy.sparse matrix, float64
+    K : (n, n) :class:`.sparse.CsrMatrix` or scipy.sparse matrix, float64
         Symmetric positive definite.
     backend : {'auto', 'cholespy', 'scipy'}
         'auto' uses cholespy when importable, else scipy.
     """
 
     def __init__(self, K, backend="auto"):
-        K = sp.coo_matrix(K, dtype=np.float64)
+        rows, cols, values = triplets_of(K)
         self.n = K.shape[0]
         self.backend = None
         if backend in ("auto", "cholespy"):
@@ -34,16 +35,18 @@ class SPDSolver:
             else:
                 self._solver = CholeskySolverD(
                     self.n,
-                    np.ascontiguousarray(K.row, dtype=np.int32),
-                    np.ascontiguousarray(K.col, dtype=np.int32),
-                    np.ascontiguousarray(K.data, dtype=np.float64),
+                    np.ascontiguousarray(rows, dtype=np.int32),
+                    np.ascontiguousarray(cols, dtype=np.int32),
+                    np.ascontiguousarray(values, dtype=np.float64),
                     MatrixType.COO,
                 )
                 self.backend = "cholespy"
         if self.backend is None:
+            import scipy.sparse as sp
             from scipy.sparse.linalg import splu
 
-            self._lu = splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            K = sp.csc_matrix((values, (rows, cols)), shape=(self.n, self.n))
+            self._lu = splu(K, permc_spec="MMD_AT_PLUS_A")
             self.backend = "scipy"
 
     def solve(self, B):
@@ -71,7 +74,7 @@ def preconditioned_cg(K, B, precondition, x0=None, rtol=1e-2, max_iterations=30)
 
     Parameters
     ----------
-    K : (n, n) scipy.sparse matrix, float64, SPD
+    K : (n, n) float64 SPD, anything with ``K @ X`` (:class:`.sparse.CsrMatrix`, scipy.sparse)
     B : (n, k) float64
     precondition : callable((n, k) float64) -> (n, k) float64
         Applies an approximation of K^{-1} (e.g. a factorization of an earlier K).

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import CertificationError, InitialMapError
 from ..options import MappingOptions
-from . import shortloop
+from . import jit, shortloop
 from .arap import ArapSphereSolver
 from .metrics import certify, map_report, per_face_rigidity
 from .polish import PolishObjective, polish_map
@@ -174,6 +174,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     timings = {"validate": time.perf_counter() - t}
     if reoriented:
         log("input faces point inward: reversed their orientation")
+    if jit.compiled_for(len(F)):
+        jit.prepare()                   # compile once after installing, before the clocks start
 
     U0, init_info = start_stage(V, F, options, log, timings)
     loop = solve_stage(V, F, U0, init_info, options, log, timings)
@@ -361,10 +363,15 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         return loop, polished
     t = time.perf_counter()
     method = global_start_method(options.init)
+    if loop.init.get("used") == method:
+        method = "progressive"          # the first start was that global map ('auto', small mesh)
     log(f"the polish stopped at its cap ({info['iterations']} iterations): trying the "
         f"{method} start with the full certified loop")
     try:
-        U0, second_info = start_map(V, F, method)
+        if method == "progressive":
+            U0, second_info = start_stage(V, F, dataclasses.replace(options, init=method), log)
+        else:
+            U0, second_info = start_map(V, F, method)
     except InitialMapError as exc:
         loop.init["second_start"] = {"used": None, "kept": False, "reason": str(exc)}
         timings["second_start"] = time.perf_counter() - t

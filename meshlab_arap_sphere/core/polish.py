@@ -39,10 +39,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..options import MappingOptions
-from . import kernels, kernels_polish
+from . import jit
 from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .metrics import normalised_mesh
 
@@ -73,16 +72,19 @@ class PolishObjective:
         Triangles, outward oriented.
     angle_weight, area_weight : float
         w_angle and w_area of the module docstring.
-    use_kernels : bool
-        Use the compiled kernels when numba is installed (the numpy path
-        gives the same results to rounding; tested).
+    use_kernels : bool or None
+        Use the compiled kernels (True, when numba is installed) or numpy
+        (False; the same results to rounding, tested); None: as
+        :func:`.jit.compiled_for` decides by the size.
     """
 
     def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
-                 use_kernels=True):
-        self.use_kernels = bool(use_kernels and kernels.HAVE_NUMBA)
+                 use_kernels=None):
+        self.kernels = jit.compiled_module("kernels_polish", len(F), use_kernels)
+        self.use_kernels = self.kernels is not None
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
         self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self._corners = tuple(np.ascontiguousarray(self.F[:, k]) for k in range(3))
         self.n, self.m = len(V_unit), len(self.F)
         self.angle_weight = float(angle_weight)
         self.area_weight = float(area_weight)
@@ -103,7 +105,6 @@ class PolishObjective:
         self.reference_area = np.where(used, 0.5 * doubled, 1.0)
         self.total_area = float(0.5 * doubled.sum())
         self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
-        self._scatter = None            # numpy path only, built on first use
 
     def feasible(self, U):
         """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
@@ -161,9 +162,9 @@ class PolishObjective:
         """
         if not self.use_kernels:
             trial = U + step * direction
-            trial /= np.linalg.norm(trial, axis=1)[:, None]
+            trial /= np.sqrt((trial * trial).sum(axis=1))[:, None]    # as the compiled trial
             return (trial, *self._evaluate(trial, gradient=True))
-        trial, geometry = kernels_polish.polish_trial(
+        trial, geometry = self.kernels.polish_trial(
             np.ascontiguousarray(U, dtype=np.float64),
             np.ascontiguousarray(direction, dtype=np.float64), step, self.F,
             self._g00, self._g01, self._g11, POLISH_AREA_MARGIN * DEGENERATE_REL)
@@ -177,15 +178,15 @@ class PolishObjective:
         if self.use_kernels:
             U = np.ascontiguousarray(U, dtype=np.float64)
             if geometry is None:
-                geometry = kernels_polish.polish_faces(U, F, self._g00, self._g01, self._g11)
+                geometry = self.kernels.polish_faces(U, F, self._g00, self._g01, self._g11)
             doubled, toward, frob = geometry.T
         else:
-            u0, u1, u2 = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
+            u0, u1, u2 = (U.take(corner, axis=0) for corner in self._corners)
             e1, e2 = u1 - u0, u2 - u0
-            normal = np.cross(e1, e2)
-            doubled = np.linalg.norm(normal, axis=1)
+            normal = _cross(e1, e2)
+            doubled = _row_norms(normal)
             centroid = u0 + u1 + u2
-            centroid_norm = np.linalg.norm(centroid, axis=1)
+            centroid_norm = _row_norms(centroid)
             toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
             # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
             j0 = e1 * self._g00[:, None]
@@ -199,7 +200,7 @@ class PolishObjective:
         if self.use_kernels:
             total_image = 0.5 * doubled.sum()
             scale = np.sqrt(self.total_area / total_image)
-            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = kernels_polish.polish_terms(
+            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = self.kernels.polish_terms(
                 np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
                 np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
                 self.angle_weight, self.area_weight)
@@ -208,9 +209,9 @@ class PolishObjective:
                         "objective": value}
             if not gradient:
                 return value, None
-            grad = kernels_polish.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
-                                                  k_area, 0.5 * d_scale * (-0.5 * scale / total_image),
-                                                  k_tow)
+            grad = self.kernels.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
+                                                k_area, 0.5 * d_scale * (-0.5 * scale / total_image),
+                                                k_tow)
             return value, grad
         image_area = 0.5 * doubled
         total_image = image_area.sum()
@@ -255,22 +256,21 @@ class PolishObjective:
         # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2
         n_hat = normal / doubled[:, None]
         k_area, k_tow = k_area[:, None], k_tow[:, None]
-        g_e1 += k_area * np.cross(e2, n_hat)
-        g_e2 += k_area * np.cross(n_hat, e1)
+        g_e1 += k_area * _cross(e2, n_hat)
+        g_e2 += k_area * _cross(n_hat, e1)
         # toward = n . c^: d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|
         c_hat = centroid / centroid_norm[:, None]
-        g_e1 += k_tow * np.cross(e2, c_hat)
-        g_e2 += k_tow * np.cross(c_hat, e1)
+        g_e1 += k_tow * _cross(e2, c_hat)
+        g_e2 += k_tow * _cross(c_hat, e1)
         g_c = k_tow * (normal - c_hat * toward[:, None]) / centroid_norm[:, None]
         corners = np.empty((self.m, 3, 3))
         corners[:, 0] = g_c - g_e1 - g_e2
         corners[:, 1] = g_c + g_e1
         corners[:, 2] = g_c + g_e2
-        if self._scatter is None:       # corner gradients -> vertices, one sparse product
-            self._scatter = sp.csr_matrix(
-                (np.ones(3 * self.m), (self.F.reshape(-1), np.arange(3 * self.m))),
-                shape=(self.n, 3 * self.m))
-        return self._scatter @ corners.reshape(-1, 3)
+        corners = corners.reshape(-1, 3)            # corner gradients -> vertices
+        vertex = self.F.reshape(-1)
+        return np.stack([np.bincount(vertex, weights=corners[:, c], minlength=self.n)
+                         for c in range(3)], axis=1)
 
 
 @dataclass
@@ -294,7 +294,7 @@ class PolishResult:
 
 def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
-               tolerance=DEFAULT_POLISH_TOLERANCE, log=None):
+               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None):
     """Lower P (module docstring) from a certified map, through certified maps only.
 
     Parameters
@@ -313,6 +313,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     tolerance : float
         Stop when P fell by less than ``tolerance * P`` in the last 10 iterations.
     log : callable(str), optional
+    use_kernels : bool or None
+        As :class:`PolishObjective`'s.
 
     Returns
     -------
@@ -323,7 +325,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     t_start = time.perf_counter()
     U0 = np.asarray(U0, dtype=np.float64)
     radius = float(np.linalg.norm(U0, axis=1).mean())
-    objective = PolishObjective(V, F, angle_weight, area_weight)
+    objective = PolishObjective(V, F, angle_weight, area_weight, use_kernels=use_kernels)
     U = U0 / np.linalg.norm(U0, axis=1)[:, None]
     value, grad = objective(U)
     if not np.isfinite(value):
@@ -336,7 +338,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the
     # same combination of the pairs' K^{-1} y = K^{-1} grad_new - K^{-1} grad_old:
     # one back-solve per iteration (of the new gradient) instead of two.
-    pairs = _Pairs(len(U), compiled=objective.use_kernels)
+    pairs = _Pairs(len(U), kernels=objective.kernels)
     K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, "iteration cap", 0
@@ -375,6 +377,25 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                         stop_reason=reason)
 
 
+def _row_norms(X):
+    """(k,) float64 Euclidean norms of the rows of X (k, 3) (2x faster than np.linalg.norm)."""
+    return np.sqrt(np.einsum("ij,ij->i", X, X))
+
+
+def _cross(a, b):
+    """Row-wise a x b of (k, 3) float64 arrays (1.6x faster than np.cross at k = 2k)."""
+    a0, a1, a2 = a.T
+    b0, b1, b2 = b.T
+    out = np.empty_like(a)
+    np.multiply(a1, b2, out=out[:, 0])
+    out[:, 0] -= a2 * b1
+    np.multiply(a2, b0, out=out[:, 1])
+    out[:, 1] -= a0 * b2
+    np.multiply(a0, b1, out=out[:, 2])
+    out[:, 2] -= a1 * b0
+    return out
+
+
 def _dot(a, b):
     """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
     the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
@@ -394,12 +415,12 @@ class _Pairs:
     first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
     """
 
-    def __init__(self, n, memory=_MEMORY, compiled=True):
+    def __init__(self, n, memory=_MEMORY, kernels=None):
         self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3)) for _ in range(3))
         self.rho = np.empty(memory + 1)
         self.memory = memory
         self.rows = []
-        self.compiled = compiled and kernels.HAVE_NUMBA
+        self.kernels = kernels
 
     def clear(self):
         self.rows = []
@@ -428,8 +449,8 @@ class _Pairs:
 
     def direction(self, grad, K_grad, U):
         """-H grad, (n, 3) float64 (see :func:`_lbfgs_direction`)."""
-        if self.compiled:
-            return kernels_polish.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
+        if self.kernels is not None:
+            return self.kernels.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
                                                  self.rho, np.array(self.rows, dtype=np.int64))
         rows = self.rows
         return _lbfgs_direction(grad, K_grad, [self.S[r] for r in rows],

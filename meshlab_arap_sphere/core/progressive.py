@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import InitialMapError
 from ..options import MappingOptions
+from . import jit
 from .arap import ArapSphereSolver
 from .decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
 from .faces import bad_faces, doubled_areas
@@ -113,7 +114,10 @@ def _level_radius(Vl, faces, radius_ratio):
 def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
     """Optimise one level's certified map; returns (Ul unit vectors, radius_ratio, record)."""
     t, c = time.perf_counter(), time.process_time()
-    solver = ArapSphereSolver(Vl, faces, radius=_level_radius(Vl, faces, radius_ratio))
+    # the levels are small, but the progressive start runs for the meshes that are mapped
+    # compiled (jit.COMPILED_MIN_FACES), so numba's start-up is paid already
+    solver = ArapSphereSolver(Vl, faces, radius=_level_radius(Vl, faces, radius_ratio),
+                              use_kernels=True)
     its = pits = 0
     if s["optimiser"] in ("arap", "both"):
         try:
@@ -130,7 +134,7 @@ def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
         polished = polish_map(Vl, faces, Ul, solve=solver.preconditioner_solve(),
                               angle_weight=s["polish_angle_weight"],
                               area_weight=s["polish_area_weight"],
-                              max_iterations=s["polish_iterations"])
+                              max_iterations=s["polish_iterations"], use_kernels=True)
         Ul = polished.U / np.linalg.norm(polished.U, axis=1)[:, None]
         pits = int(polished.iterations)
     record = {"vertices": int(len(Vl)), "iterations": its, "polish_iterations": pits,
@@ -294,6 +298,7 @@ def progressive_start(V, F, *, optimiser="polish", growth=4.0, small=300, iterat
         a level's loop refused its start, a level was not certified (debug), or
         the final map has a bad face.
     """
+    jit.prepare()
     log, t_all = log or _noop, time.perf_counter()
     s = _settings(growth, small, iterations, small_iterations, beta, optimiser,
                   polish_iterations, polish_angle_weight, polish_area_weight, tolerance,

@@ -48,7 +48,7 @@ def repair_flips(F, U, *, max_rounds=12, first_rings=1):
             "rounds": 0, "freed_vertices": 0}
     if not bad.any():
         return U, info
-    L = uniform_laplacian(F, n).tocsr()           # Tutte weights: D - A
+    L = uniform_laplacian(F, n).to_scipy()        # Tutte weights: D - A
     A = (L != 0).astype(np.float64)               # adjacency (+ diagonal) for ring growth
     free = np.zeros(n, dtype=bool)
     free[F[bad].reshape(-1)] = True

@@ -1,6 +1,7 @@
 """The start of the chain: a bijective sphere map to begin the ARAP loop from.
 
-``init='progressive'`` (and ``'auto'``) is the coarse-to-fine start of
+``init='progressive'`` (and ``'auto'`` for the meshes mapped with the compiled
+kernels, :mod:`.jit`) is the coarse-to-fine start of
 :mod:`.progressive`: the mesh decimated to a tetrahedron by half-edge
 collapses, the collapses undone one independent set at a time with every
 re-inserted vertex strictly inside the kernel of its ring on the sphere, and
@@ -8,7 +9,11 @@ the levels optimised on the way, so that no triangle is ever squeezed
 towards floating-point resolution; every level is a certified map.  The
 global maps of the whole fine mesh (:mod:`.initial`: conformal, Tutte,
 harmonic) crush long thin parts (arms, tails, wings, embossed text) below
-floating-point resolution, so they are offered on request and as fallbacks.
+floating-point resolution, so they are offered on request and as fallbacks,
+and for ``'auto'`` on the small meshes mapped without numba (under
+``jit.COMPILED_MIN_FACES`` faces): there the Tutte map is tried first and
+kept only when no triangle is crushed (:data:`SMALL_START_MIN_AREA`), else the
+progressive start is used.
 
 Whatever is asked for, a valid mesh never ends without a start: when the
 requested start fails, the others are tried in turn, and the report's
@@ -16,14 +21,22 @@ requested start fails, the others are tried in turn, and the report's
 """
 import time
 
+import numpy as np
+
 from ..errors import HierarchyError, InitialMapError
 from ..options import MappingOptions
+from . import jit
+from .faces import doubled_areas
 from .initial import DEFAULT_METHOD, initial_map, tutte_map
-from .progressive import progressive_start
-from .reembed import tutte_reembed
 
-#: 'auto' means this start
+#: 'auto' means this start (for the meshes mapped with the compiled kernels)
 AUTO_START = "progressive"
+#: and this one for the small meshes mapped with numpy (one sparse solve)
+SMALL_AUTO_START = "tutte"
+#: a global start of a small mesh is kept by 'auto' when its smallest triangle has at least
+#: this fraction of its share of the sphere's area (4 pi / m); under it the progressive
+#: start is used (the fish's Tutte start has 5e-10 and gives the progressive start's map)
+SMALL_START_MIN_AREA = 1e-12
 #: polish iterations on each optimised level of the progressive start (converged levels
 #: stop sooner): the thin-limbed human needs 658 finest-level iterations after 300 a
 #: level instead of 1211 after 50, the others the same (docs/results.md)
@@ -58,6 +71,8 @@ def start_map(V, F, method):
     try:
         return initial_map(V, F, method)
     except InitialMapError as exc:
+        from .reembed import tutte_reembed
+
         try:
             U0, fix = tutte_reembed(tutte_map(V, F), F)
         except HierarchyError as again:
@@ -68,6 +83,8 @@ def start_map(V, F, method):
 
 
 def _progressive(V, F, options, log):
+    from .progressive import progressive_start
+
     U0, info = progressive_start(V, F, polish_angle_weight=options.polish_angle_weight,
                                  polish_area_weight=options.polish_area_weight,
                                  polish_iterations=LEVEL_POLISH_ITERATIONS, log=log)
@@ -79,11 +96,28 @@ def global_start_method(init):
     return init if init not in ("auto", "progressive") else DEFAULT_METHOD
 
 
-def start_order(init):
-    """The starts tried, in order, for an ``init`` option value."""
-    requested = AUTO_START if init == "auto" else init
+def auto_start(n_faces):
+    """The start 'auto' tries first for a mesh of ``n_faces`` faces."""
+    return AUTO_START if jit.compiled_for(n_faces) else SMALL_AUTO_START
+
+
+def start_order(init, n_faces=None):
+    """The starts tried, in order, for an ``init`` option value (and the mesh's face count)."""
+    requested = init
+    if init == "auto":
+        requested = AUTO_START if n_faces is None else auto_start(n_faces)
     return [requested] + (["progressive"] if requested != "progressive"
                           else [global_start_method(init)])
+
+
+def _small_start(V, F, method):
+    """'auto''s global start of a small mesh: InitialMapError when a triangle is crushed."""
+    U0, info = start_map(V, F, method)
+    smallest = float(doubled_areas(U0, F).min()) / 2.0 / (4.0 * np.pi / len(F))
+    if smallest < SMALL_START_MIN_AREA:
+        raise InitialMapError(f"its smallest triangle has {smallest:.1e} of its share of the "
+                              f"sphere (under {SMALL_START_MIN_AREA:g}: crushed)")
+    return U0, info
 
 
 def start_stage(V, F, options=None, log=_noop, timings=None):
@@ -117,10 +151,12 @@ def start_stage(V, F, options=None, log=_noop, timings=None):
     timings = {} if timings is None else timings
     t = time.perf_counter()
     failures = []
-    for method in start_order(options.init):
+    for method in start_order(options.init, len(F)):
         try:
             if method == "progressive":
                 U0, info = _progressive(V, F, options, log)
+            elif options.init == "auto" and not failures:
+                U0, info = _small_start(V, F, method)
             else:
                 U0, info = start_map(V, F, method)
         except InitialMapError as exc:

@@ -22,10 +22,9 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .faces import mesh_degenerate_faces
+from .sparse import connected_components
 from ..errors import (
     DegenerateFaceError,
     EmptyMeshError,
@@ -168,10 +167,7 @@ def _edge_table(F, n_vertices):
 def _components(n_nodes, pairs):
     """Connected components of an undirected graph given as (k, 2) node pairs."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    graph = sp.coo_matrix(
-        (np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n_nodes, n_nodes)
-    ).tocsr()
-    return connected_components(graph, directed=False)
+    return connected_components(n_nodes, pairs[:, 0], pairs[:, 1])
 
 
 def face_components(F, n_vertices):

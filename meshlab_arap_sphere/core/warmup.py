@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from . import collapse, kernels, kernels_polish, orient, placement
+from . import collapse, jit, kernels, kernels_polish, orient, placement
 
 #: the modules whose numba functions are cached on disk
 COMPILED = (kernels, kernels_polish, orient, collapse, placement)
@@ -70,7 +70,8 @@ def warm_up():
     if marker is not None and marker.parent.is_dir():
         _clear_cache_files(marker.parent)
     V, F = icosphere(2)
-    parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
+    with jit.forced():
+        parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
     if marker is not None:
         try:
             marker.parent.mkdir(exist_ok=True)
