@@ -53,8 +53,10 @@ DEFAULT_AREA_WEIGHT = MappingOptions().polish_area_weight
 #: decimated to 4000 vertices: the loop leaves D_rigidity 2.13, 400 polish
 #: iterations 0.84, convergence after 795 iterations 0.543)
 DEFAULT_POLISH_ITERATIONS = 2000
-#: the polish stops when P fell by less than this (relative) in 10 iterations
-DEFAULT_POLISH_TOLERANCE = 1e-6
+#: the polish stops when P fell by less than this (relative) in 10 iterations; measured on
+#: the 15 shared meshes against 1e-6: D_rigidity the same to 0.01 %, 10-35 % fewer iterations
+#: where the polish is long (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76)
+DEFAULT_POLISH_TOLERANCE = 1e-5
 _WINDOW = 10
 _MEMORY = 10
 _BACKTRACKS = 40
@@ -85,6 +87,7 @@ class PolishObjective:
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self._corners = tuple(np.ascontiguousarray(self.F[:, k]) for k in range(3))
+        self._corner_slots = None         # numpy gradient's scatter, built on first use
         self.n, self.m = len(V_unit), len(self.F)
         self.angle_weight = float(angle_weight)
         self.area_weight = float(area_weight)
@@ -253,24 +256,23 @@ class PolishObjective:
         # frob = |j0|^2 + |j1|^2 with j0 = e1 g00, j1 = e1 g01 + e2 g11
         g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
         g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
-        # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2
-        n_hat = normal / doubled[:, None]
-        k_area, k_tow = k_area[:, None], k_tow[:, None]
-        g_e1 += k_area * _cross(e2, n_hat)
-        g_e2 += k_area * _cross(n_hat, e1)
-        # toward = n . c^: d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|
+        # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2; toward = n . c^:
+        # d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|; both cross products
+        # are linear in their second factor, so one a = k_area n^ + k_tow c^ serves both
         c_hat = centroid / centroid_norm[:, None]
-        g_e1 += k_tow * _cross(e2, c_hat)
-        g_e2 += k_tow * _cross(c_hat, e1)
-        g_c = k_tow * (normal - c_hat * toward[:, None]) / centroid_norm[:, None]
+        a = k_area[:, None] * (normal / doubled[:, None]) + k_tow[:, None] * c_hat
+        g_e1 += _cross(e2, a)
+        g_e2 += _cross(a, e1)
+        g_c = (k_tow / centroid_norm)[:, None] * (normal - c_hat * toward[:, None])
         corners = np.empty((self.m, 3, 3))
-        corners[:, 0] = g_c - g_e1 - g_e2
-        corners[:, 1] = g_c + g_e1
-        corners[:, 2] = g_c + g_e2
-        corners = corners.reshape(-1, 3)            # corner gradients -> vertices
-        vertex = self.F.reshape(-1)
-        return np.stack([np.bincount(vertex, weights=corners[:, c], minlength=self.n)
-                         for c in range(3)], axis=1)
+        np.subtract(g_c, g_e1, out=corners[:, 0])
+        corners[:, 0] -= g_e2
+        np.add(g_c, g_e1, out=corners[:, 1])
+        np.add(g_c, g_e2, out=corners[:, 2])
+        if self._corner_slots is None:      # (face, corner, coordinate) -> vertex coordinate
+            self._corner_slots = (3 * self.F[:, :, None] + np.arange(3)).reshape(-1)
+        return np.bincount(self._corner_slots, weights=corners.reshape(-1),
+                           minlength=3 * self.n).reshape(self.n, 3)
 
 
 @dataclass
