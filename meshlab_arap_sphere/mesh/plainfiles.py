@@ -73,6 +73,13 @@ def _rows(tokens, width):
 def _read_obj(data):
     vertex_lines, face_lines = [], []
     for line in data.splitlines():
+        head = line[:2]                         # the common lines first, without splitting
+        if head == b"v ":
+            vertex_lines.append(line)
+            continue
+        if head == b"f ":
+            face_lines.append(line)
+            continue
         line = line.strip()
         if not line:
             continue
@@ -89,11 +96,13 @@ def _read_obj(data):
     if len(vertex_tokens) != 4 * len(vertex_lines):
         return None                             # colours or a missing coordinate
     V = _rows(vertex_tokens, 4)[:, 1:].astype(np.float64)
-    face_tokens = b" ".join(face_lines).split()
+    face_blob = b" ".join(face_lines)
+    face_tokens = face_blob.split()
     if len(face_tokens) != 4 * len(face_lines):
         return None                             # polygons or a short face
     corners = _rows(face_tokens, 4)[:, 1:]
-    corners = np.char.partition(corners, b"/")[..., 0]
+    if b"/" in face_blob:
+        corners = np.char.partition(corners, b"/")[..., 0]     # v/vt/vn: the vertex index
     F = corners.astype(np.int64) - 1
     if F.min() < 0:
         return None                             # relative (negative) or zero indices
