@@ -8,11 +8,13 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components as scipy_components
 
-from conftest import CAT, REPO, data_mesh, icosphere
-from meshlab_arap_sphere.core import jit, kernels, start
+from conftest import HUMAN, REPO, data_mesh, icosphere
+from meshlab_arap_sphere.core import jit, kernels, polish, start
 from meshlab_arap_sphere.core.parametrize import parametrize
 from meshlab_arap_sphere.core.sparse import CsrMatrix, connected_components, csr_pattern
 from meshlab_arap_sphere.mesh.io import load_mesh
+
+FISH = REPO / "samples" / "fish.obj"
 
 
 def test_the_size_decides_the_kernels_and_forced_overrides_it():
@@ -39,9 +41,9 @@ sys.exit(code)
 
 
 def test_a_small_mesh_is_mapped_without_numba_scipy_or_pymeshlab(tmp_path):
-    """The whole run on a 3000-face plain PLY imports none of the three (0.45 s, 0.25 s and
-    0.3-0.5 s a process) and still writes a certified map."""
-    mesh, out = data_mesh(CAT), tmp_path / "cat_sphere.ply"
+    """The whole run on the 1886-face fish (a plain OBJ) imports none of the three (0.45 s,
+    0.25 s and 0.3-0.5 s a process) and still writes a certified map."""
+    mesh, out = FISH, tmp_path / "fish_sphere.ply"
     code = _NO_HEAVY_IMPORTS.format(mesh=str(mesh), out=str(out))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300, cwd=REPO)
@@ -55,9 +57,9 @@ def test_a_small_mesh_is_mapped_without_numba_scipy_or_pymeshlab(tmp_path):
 
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
 def test_numpy_and_compiled_paths_give_the_same_map_quality():
-    """The small cat from its Tutte start with numpy, and from the progressive start with the
+    """The fish from its Tutte start with numpy, and from the progressive start with the
     compiled kernels: both certified, the same measures to 1 %."""
-    V, F = load_mesh(data_mesh(CAT))
+    V, F = load_mesh(FISH)
     small = parametrize(V, F)
     with jit.forced():
         compiled = parametrize(V, F)
@@ -69,14 +71,26 @@ def test_numpy_and_compiled_paths_give_the_same_map_quality():
     assert a == pytest.approx(b, rel=1e-2)
 
 
-def test_a_crushed_small_start_falls_back_to_the_progressive_start(monkeypatch):
-    V, F = icosphere(2)
-    V = V * np.array([2.5, 1.0, 0.4])
-    monkeypatch.setattr(start, "SMALL_START_MIN_AREA", 10.0)      # every start is "crushed"
+def test_a_small_start_the_polish_cannot_use_falls_back_to_the_progressive_start(monkeypatch):
+    """The shipped 4000-face woman's Tutte map has a triangle at 1e-11 of the largest (its legs
+    crushed): mapped on the numpy path anyway, 'auto' takes the progressive start instead."""
+    V, F = load_mesh(data_mesh(HUMAN))
+    monkeypatch.setattr(jit, "COMPILED_MIN_FACES", 10 ** 9)
     sphere = parametrize(V, F)
     assert sphere.init["used"] == "progressive"
     assert "crushed" in sphere.init["fallback_reason"]
-    assert sphere.certificate["certified"]
+    assert sphere.certificate["certified"] and sphere.metrics["D_rigidity"] < 1.05
+
+
+def test_a_polish_that_refuses_its_start_gets_a_second_start():
+    """Asked for the Tutte start, whose crushed legs the polish cannot start from, the woman
+    gets the progressive start's map, and the report says what happened to the first."""
+    V, F = load_mesh(data_mesh(HUMAN))
+    sphere = parametrize(V, F, init="tutte")
+    assert sphere.init["used"] == "progressive"
+    assert sphere.init["first_start"]["used"] == "tutte"
+    assert sphere.init["first_start"]["stop_reason"] == polish.REFUSED_START
+    assert sphere.certificate["certified"] and sphere.metrics["D_rigidity"] < 1.05
 
 
 def _random_graph(rng, n, k):

@@ -16,10 +16,10 @@ import contextlib
 import importlib.util
 import os
 
-#: meshes with at least this many faces use the compiled kernels (measured with
-#: scripts/benchmark.py, docs/results.md: the whole run on the 1886-face fish is 0.5 s
-#: with numpy and 0.95 s with numba; the 5856-face spot 1.5 s with numpy and 1.0 s with numba)
-COMPILED_MIN_FACES = 4000
+#: meshes with at least this many faces use the compiled kernels (docs/results.md: the
+#: whole run on the 15 shared meshes decimated to 1500 faces takes 0.2-0.8 s with numpy and
+#: 0.7-1.1 s with numba; at 3800 faces numpy is slower on the hard ones, up to 4 s)
+COMPILED_MIN_FACES = 2500
 
 _forced = False
 _callback = None

@@ -20,7 +20,7 @@ from ..options import MappingOptions
 from . import jit, shortloop
 from .arap import ArapSphereSolver
 from .metrics import certify, map_report, per_face_rigidity
-from .polish import PolishObjective, polish_map
+from .polish import ITERATION_CAP, REFUSED_START, PolishObjective, polish_map
 from .repair import repair_flips
 from .start import global_start_method, start_map, start_stage
 from .validation import orient_outward, validate_mesh
@@ -337,9 +337,12 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None):
 # --------------------------------------------------------------------------
 # stage 3b: a second start when the polish stalls
 
+#: the polish's stop reasons that call for a second start
+SECOND_START_AFTER = (ITERATION_CAP, REFUSED_START)
+
 
 def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
-    """A whole-mesh start and the full certified loop, when the polish stopped at its cap.
+    """Another start and the full certified loop, when the polish stopped at its cap or refused its start.
 
     A polish that has not converged in its iteration cap (slivers of 0.004
     degrees beside huge triangles: its K^{-1} preconditioner is then poor)
@@ -350,6 +353,9 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     the progressive start, 1.59 from the conformal start).  The map with the
     lower polish objective is kept; the report's ``init`` names both, and
     ``timings['second_start']`` holds the seconds of the second attempt.
+    When the first start was that global map ('auto' on a small mesh, or
+    requested), the second start is the progressive one; a polish that
+    refused its start (a triangle under its area limit) is replaced by it.
 
     Returns
     -------
@@ -359,14 +365,14 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     """
     timings = {} if timings is None else timings
     info = polished.info
-    if info is None or options.mode != "certified" or info["stop_reason"] != "iteration cap":
+    if info is None or options.mode != "certified" or info["stop_reason"] not in SECOND_START_AFTER:
         return loop, polished
     t = time.perf_counter()
     method = global_start_method(options.init)
     if loop.init.get("used") == method:
         method = "progressive"          # the first start was that global map ('auto', small mesh)
-    log(f"the polish stopped at its cap ({info['iterations']} iterations): trying the "
-        f"{method} start with the full certified loop")
+    log(f"the polish stopped ({info['stop_reason']}, {info['iterations']} iterations): trying "
+        f"the {method} start with the full certified loop")
     try:
         if method == "progressive":
             U0, second_info = start_stage(V, F, dataclasses.replace(options, init=method), log)

@@ -58,6 +58,9 @@ DEFAULT_POLISH_ITERATIONS = 2000
 #: where the polish is long (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76)
 DEFAULT_POLISH_TOLERANCE = 1e-5
 _WINDOW = 10
+#: the stop reasons after which parametrize tries a second start
+ITERATION_CAP = "iteration cap"
+REFUSED_START = "start has a flipped or degenerate face"
 _MEMORY = 10
 _BACKTRACKS = 40
 
@@ -333,7 +336,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     if not np.isfinite(value):
         return PolishResult(U=U0.copy(), iterations=0, objective=[], converged=False,
                             seconds=time.perf_counter() - t_start,
-                            stop_reason="start has a flipped or degenerate face")
+                            stop_reason=REFUSED_START)
     edge = U[objective.F[:, 1]] - U[objective.F[:, 0]]
     step_cap = 2.0 * float(np.linalg.norm(edge, axis=1).mean())   # per-vertex move per trial
 
@@ -343,7 +346,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     pairs = _Pairs(len(U), kernels=objective.kernels)
     K_grad = solve(grad)
     history = [value]
-    converged, reason, it = False, "iteration cap", 0
+    converged, reason, it = False, ITERATION_CAP, 0
     while it < max_iterations:
         direction = pairs.direction(grad, K_grad, U)
         slope = _dot(grad, direction)

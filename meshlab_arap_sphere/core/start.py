@@ -12,8 +12,11 @@ harmonic) crush long thin parts (arms, tails, wings, embossed text) below
 floating-point resolution, so they are offered on request and as fallbacks,
 and for ``'auto'`` on the small meshes mapped without numba (under
 ``jit.COMPILED_MIN_FACES`` faces): there the Tutte map is tried first and
-kept only when no triangle is crushed (:data:`SMALL_START_MIN_AREA`), else the
-progressive start is used.
+kept only when the polish can start from it (no triangle under the polish's
+area limit; a decimated 4000-face woman's Tutte map has one at 1e-11 of the
+largest), else the progressive start is used.  On the 15 shared meshes
+decimated to 1500 and 3800 faces, the Tutte start and the numpy polish end
+at the progressive start's D_rigidity to 4 digits (docs/results.md).
 
 Whatever is asked for, a valid mesh never ends without a start: when the
 requested start fails, the others are tried in turn, and the report's
@@ -21,22 +24,20 @@ requested start fails, the others are tried in turn, and the report's
 """
 import time
 
-import numpy as np
-
 from ..errors import HierarchyError, InitialMapError
 from ..options import MappingOptions
 from . import jit
-from .faces import doubled_areas
+from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, doubled_areas
 from .initial import DEFAULT_METHOD, initial_map, tutte_map
 
 #: 'auto' means this start (for the meshes mapped with the compiled kernels)
 AUTO_START = "progressive"
 #: and this one for the small meshes mapped with numpy (one sparse solve)
 SMALL_AUTO_START = "tutte"
-#: a global start of a small mesh is kept by 'auto' when its smallest triangle has at least
-#: this fraction of its share of the sphere's area (4 pi / m); under it the progressive
-#: start is used (the fish's Tutte start has 5e-10 and gives the progressive start's map)
-SMALL_START_MIN_AREA = 1e-12
+#: a global start of a small mesh is kept by 'auto' when its smallest triangle has more than
+#: this fraction of the largest one's area: the polish's own limit (the fish's Tutte map
+#: has 3.4e-11 and gives the progressive start's map)
+SMALL_START_MIN_AREA = POLISH_AREA_MARGIN * DEGENERATE_REL
 #: polish iterations on each optimised level of the progressive start (converged levels
 #: stop sooner): the thin-limbed human needs 658 finest-level iterations after 300 a
 #: level instead of 1211 after 50, the others the same (docs/results.md)
@@ -111,12 +112,13 @@ def start_order(init, n_faces=None):
 
 
 def _small_start(V, F, method):
-    """'auto''s global start of a small mesh: InitialMapError when a triangle is crushed."""
+    """'auto''s global start of a small mesh: InitialMapError when the polish could not start from it."""
     U0, info = start_map(V, F, method)
-    smallest = float(doubled_areas(U0, F).min()) / 2.0 / (4.0 * np.pi / len(F))
-    if smallest < SMALL_START_MIN_AREA:
-        raise InitialMapError(f"its smallest triangle has {smallest:.1e} of its share of the "
-                              f"sphere (under {SMALL_START_MIN_AREA:g}: crushed)")
+    doubled = doubled_areas(U0, F)
+    smallest = float(doubled.min() / doubled.max())
+    if not smallest > SMALL_START_MIN_AREA:
+        raise InitialMapError(f"its smallest triangle has {smallest:.1e} of the largest one's area "
+                              f"(the polish needs more than {SMALL_START_MIN_AREA:g}: crushed)")
     return U0, info
 
 
