@@ -143,9 +143,9 @@ class MappingOptions(_Options):
     """How a mesh is mapped: start, solver, polish (see :func:`~meshlab_arap_sphere.parametrize`)."""
 
     init: str = option(
-        "auto", "start map: progressive (coarse to fine, every level certified; auto), or the "
-        "conformal, tutte or harmonic map of the whole mesh; a start that fails falls back to "
-        "the others", choices=INIT_METHODS)
+        "auto", "start map: progressive (coarse to fine, every level certified; auto from 2500 "
+        "faces, the Tutte map under), or the conformal, tutte or harmonic map of the whole mesh; "
+        "a start that fails falls back to the others", choices=INIT_METHODS)
     mode: str = option(
         "certified", "certified: the flip-free loop; paper: the paper's plain loop, then flip repair",
         choices=MODES)

@@ -152,3 +152,11 @@ def test_the_compiled_pattern_and_product_equal_numpys():
     X = np.random.default_rng(4).normal(size=(n, 3))
     assert np.allclose(kernels.csr_matmul(indptr, indices, data, X),
                        CsrMatrix(data, indices, indptr) @ X, rtol=0, atol=1e-12)
+
+
+def test_the_start_option_help_states_the_threshold():
+    """The option's help (command line, plugin) names the face count jit decides by."""
+    from meshlab_arap_sphere.options import MappingOptions
+
+    init = {spec.name: spec for spec in MappingOptions.specs()}["init"]
+    assert f"{jit.COMPILED_MIN_FACES} faces" in init.help

@@ -128,7 +128,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
         holds their defaults, limits and help); keywords replace single
         fields (``parametrize(V, F, polish=False)``):
 
-        * ``init``: the start ('auto' = 'progressive', the coarse-to-fine
+        * ``init``: the start ('auto' = 'progressive' from 2500 faces, the
+          Tutte map under, :mod:`.jit`; 'progressive' is the coarse-to-fine
           start; 'conformal', 'tutte', 'harmonic': global maps of the whole
           mesh); a start that fails falls back to the others
           (:func:`~meshlab_arap_sphere.core.start.start_stage`).
