@@ -134,7 +134,6 @@ def test_csr_matrix_products_and_triplets_match_scipy():
     X = np.random.default_rng(2).normal(size=(n, 3))
     assert np.allclose(K @ X, reference @ X, rtol=0, atol=1e-12)
     assert np.allclose(K @ X[:, 0], reference @ X[:, 0], rtol=0, atol=1e-12)
-    assert np.allclose(K.diagonal(), reference.diagonal())
     assert abs(K.to_scipy() - reference).max() < 1e-12
     r, c, v = K.triplets()
     assert len(set(zip(r.tolist(), c.tolist()))) == len(r)       # no duplicates

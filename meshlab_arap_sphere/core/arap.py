@@ -128,7 +128,7 @@ class ArapSphereSolver:
         self.m = len(self.F)
         self.backend = backend
         compiled = jit.compiled_module("kernels", self.m, use_kernels)
-        self.compiled = self.use_kernels = compiled is not None
+        self.compiled = compiled is not None
         self._terms = compiled or kernels_numpy
         a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)

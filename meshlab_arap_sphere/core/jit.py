@@ -7,8 +7,9 @@ than a 1k-vertex mesh takes to map with numpy.  So meshes under
 and numba is not imported for them; larger meshes (and the levels of the
 progressive start, which runs only for them) use the compiled kernels.  The
 numpy and compiled kernels agree to rounding, and the small meshes' global
-start ends at the progressive start's measures (the shipped cat and the fish:
-the same D_rigidity to 4 digits; tested to 1 %).
+start ends at the progressive start's measures (the fish and the shared
+meshes decimated to 1500 faces: the same D_rigidity to 4 digits; tested on
+the fish to 1 %).
 
 This module imports nothing heavy: deciding must not cost what it saves.
 """

@@ -56,11 +56,6 @@ class CsrMatrix:
         """(rows, cols, values): int64, int64, float64, each (nnz,), no duplicates."""
         return self.rows, self.indices, self.data
 
-    def diagonal(self):
-        """(n,) float64."""
-        on_diagonal = self.rows == self.indices
-        return np.bincount(self.rows[on_diagonal], weights=self.data[on_diagonal], minlength=self.n)
-
 
 def triplets_of(K):
     """(rows, cols, values) of a :class:`CsrMatrix` or a scipy.sparse matrix."""

@@ -72,7 +72,7 @@ def start_map(V, F, method):
     try:
         return initial_map(V, F, method)
     except InitialMapError as exc:
-        from .reembed import tutte_reembed
+        from .reembed import tutte_reembed          # here: it imports scipy.sparse
 
         try:
             U0, fix = tutte_reembed(tutte_map(V, F), F)
@@ -84,7 +84,7 @@ def start_map(V, F, method):
 
 
 def _progressive(V, F, options, log):
-    from .progressive import progressive_start
+    from .progressive import progressive_start      # here: it imports numba
 
     U0, info = progressive_start(V, F, polish_angle_weight=options.polish_angle_weight,
                                  polish_area_weight=options.polish_area_weight,
