@@ -103,6 +103,13 @@ def _base_map(H, F, info, debug):
     return U
 
 
+#: a level's polish stops when its objective fell by less than this (relative) in 10
+#: iterations: looser than the finest mesh's (polish.DEFAULT_POLISH_TOLERANCE), whose polish
+#: finishes the job; measured on the 15 shared meshes against 1e-5: D_rigidity the same to
+#: 4 digits, bunny_hr 3 loop + 43 polish iterations instead of 5 + 54, the others within 10 %
+LEVEL_POLISH_TOLERANCE = 1e-4
+
+
 def _level_radius(Vl, faces, radius_ratio):
     """Solver radius of a level for the propagated ratio (None: the solver's r0)."""
     if radius_ratio is None:
@@ -134,7 +141,8 @@ def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
         polished = polish_map(Vl, faces, Ul, solve=solver.preconditioner_solve(),
                               angle_weight=s["polish_angle_weight"],
                               area_weight=s["polish_area_weight"],
-                              max_iterations=s["polish_iterations"], use_kernels=True)
+                              max_iterations=s["polish_iterations"], use_kernels=True,
+                              tolerance=LEVEL_POLISH_TOLERANCE)
         Ul = polished.U / np.linalg.norm(polished.U, axis=1)[:, None]
         pits = int(polished.iterations)
     record = {"vertices": int(len(Vl)), "iterations": its, "polish_iterations": pits,
