@@ -217,3 +217,51 @@ def test_compiled_kernels_match_numpy(load_shared, name):
     T = rng.integers(0, 500, size=(2000, 3))
     assert faces.flipped_count(P, T) == int(flipped_faces(P, T).sum()) > 0
     assert faces.flipped_count(Uf, F) == int(flipped_faces(Uf, F).sum()) > 0
+
+
+@pytest.fixture(scope="module")
+def spot_progressive():
+    """(V, F, U0, P) of the shipped spot (5856 faces), its progressive start and the polish's P."""
+    from meshlab_arap_sphere.core.polish import PolishObjective
+    from meshlab_arap_sphere.core.start import start_stage
+    from meshlab_arap_sphere.mesh.io import load_mesh
+    from meshlab_arap_sphere.options import MappingOptions
+
+    V, F = load_mesh(str(data_mesh("spot.ply")))
+    U0, _ = start_stage(V, F, MappingOptions(init="progressive"))
+    objective = PolishObjective(V, F)
+    return V, F, U0, lambda U: objective(U / np.linalg.norm(U, axis=1)[:, None], gradient=False)[0]
+
+
+def _short_loop(V, F, U0, handover=None):
+    """(result, P of every iterate after the start) of the short loop."""
+    states = []
+    result = ArapSphereSolver(V, F).run(U0, short=True, handover=handover,
+                                        callback=lambda it, U, *rest: states.append(U))
+    return result, states
+
+
+def test_short_loop_hands_over_before_a_step_that_raises_the_polish_objective(spot_progressive):
+    V, F, U0, P = spot_progressive
+    plain, plain_states = _short_loop(V, F, U0)
+    handed, handed_states = _short_loop(V, F, U0, handover=P)
+    values = [P(U) for U in plain_states]
+    assert plain.iterations >= 2 and values[1] > values[0]     # spot: P 1.2413 -> 1.2782
+    assert handed.iterations == 1                                # the first step is always taken
+    assert np.array_equal(handed.U, plain_states[0])
+    assert certify(handed.U, F).certified
+
+
+@pytest.mark.parametrize("trend, expected", [(+1, 1), (-1, None)])
+def test_short_loop_handover_follows_the_objective_it_is_given(spot_progressive, trend, expected):
+    """A rising objective stops the loop after its first step; a falling one never stops it."""
+    V, F, U0, _ = spot_progressive
+    calls = []
+
+    def counter(_U):
+        calls.append(None)
+        return trend * len(calls)
+
+    plain, _ = _short_loop(V, F, U0)
+    handed, _ = _short_loop(V, F, U0, handover=counter)
+    assert handed.iterations == (plain.iterations if expected is None else expected)

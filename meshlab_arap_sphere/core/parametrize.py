@@ -201,8 +201,9 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
 
     With the polish on (and mode 'certified') the loop is the short one of
     :mod:`.shortloop` (at most min(``max_iterations``, 40) iterations, a stop
-    at a relative decrease of ``tolerance`` raised to at least 1e-3): the
-    polish does the rest faster.  In 'paper' mode the loop can fold faces; they are
+    at a relative decrease of ``tolerance`` raised to at least 1e-3, and,
+    after its first step, before a step that raises the polish's objective):
+    the polish does the rest faster.  In 'paper' mode the loop can fold faces; they are
     repaired locally and the certified loop continues from the repaired map
     (the harmonic re-solve squeezes the repaired region), or, if repair
     fails, the certified loop starts again from ``U0``.
@@ -234,9 +235,11 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
             log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
 
     if options.polish and options.mode == "certified":
+        objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
         result = solver.run(U0, short=True, callback=progress, similarity=options.similarity,
                             max_iterations=min(options.max_iterations, shortloop.MAX_ITERATIONS),
-                            tolerance=max(options.tolerance, shortloop.TOLERANCE))
+                            tolerance=max(options.tolerance, shortloop.TOLERANCE),
+                            handover=lambda U: objective(_unit(U), gradient=False)[0])
     else:
         result = solver.run(U0, mode=options.mode, callback=progress, **loop_options)
     timings["arap"] = time.perf_counter() - t

@@ -20,7 +20,15 @@ input mesh only takes the steps that are cheap and large, then hands over:
   a short line search, and the acceleration restarts;
 * stop when the energy falls by less than ``tolerance`` (relative) in one
   step, when the line search cannot place a step, or after
-  ``max_iterations``.
+  ``max_iterations``;
+* and, given the polish's objective P (``handover``), before a step after
+  the first that raises P: the loop lowers the ARAP energy on tetrahedra, not
+  P, and beyond its first step it can move away from the polish's optimum
+  (bunny_hr: P 1.0466 after one step, 1.0882 after two, 1.1122 after three,
+  and the polish then needs 24, 32 and 36 iterations to the same P).  The
+  first step is always taken: handing over the start itself, whose P is lower
+  still on bunny_hr and igea, cost the polish more (27 and 14 iterations
+  instead of 24 and 7).
 
 Measured on the shared meshes (docs/results.md): 0-7 iterations where the
 full loop took 19-281, and the same final measures after the polish.
@@ -38,7 +46,8 @@ MAX_BACKTRACKS = 5
 
 
 def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance=TOLERANCE,
-                        similarity=0.0, depth=ANDERSON_DEPTH, max_backtracks=MAX_BACKTRACKS):
+                        similarity=0.0, depth=ANDERSON_DEPTH, max_backtracks=MAX_BACKTRACKS,
+                        handover=None):
     """The short loop from the bijective start ``U0``, one state per step.
 
     Parameters
@@ -54,6 +63,10 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
         Relative energy decrease below which the loop stops.
     similarity : float
         ASAP weight beta (0: the paper's energy).
+    handover : callable((n, 3) float64) -> float, optional
+        The objective of the stage that follows (the polish's P, ``inf`` where
+        it cannot start): after the first step the loop stops before a step
+        that raises it (module docstring).
 
     Yields
     ------
@@ -72,6 +85,7 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
     solver.converged = False
     yield _state(0, U, paper, total, solver, mu, 0.0)
     history = _Anderson(depth)
+    handed = None
     for it in range(1, max_iterations + 1):
         P = _metric_step(solver, solve, U, J, R, mu, similarity)
         G = solver.project(P)
@@ -89,6 +103,12 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
                 solver.converged = True
                 return
         U_new, (paper_new, total_new, J, R) = found
+        if handover is not None:
+            handed_new = handover(U_new)
+            if handed is not None and handed_new > handed:
+                solver.converged = True
+                return
+            handed = handed_new
         relative = (total - total_new) / max(abs(total), 1e-300)
         U, paper, total = U_new, paper_new, total_new
         yield _state(it, U, paper, total, solver, mu, alpha)
