@@ -16,6 +16,9 @@ iterations, the measures (area matched) and the certificate.  When
 
 ``--compare REV`` also runs the same meshes with the package of git revision
 REV (checked out in a temporary worktree) and prints before / after.
+Both trees are byte-compiled first (``compileall``), as ``pip install .`` does:
+run from a source tree under PYTHONDONTWRITEBYTECODE=1 (CI's setting), every
+process would otherwise compile the package's modules again (0.07-0.1 s).
 ``--out DIR`` keeps each mesh's ``<stem>.sphere.ply``, ``<stem>.cleaned.ply``
 and report there (``scripts/benchmark_remesh.py DIR`` reads them).
 ``--scaling N1,N2,...`` maps igea resized to those vertex counts (decimated
@@ -27,6 +30,7 @@ $ARAP_SPHERE_MESHES, else ../shared/meshes beside the checkout) or paths.
 This measures; it is not a test.
 """
 import argparse
+import compileall
 import json
 import os
 import pathlib
@@ -76,6 +80,11 @@ def run_once(package_root, mesh, out_dir, extra):
         tail = (err.read().decode("utf-8", "replace").strip().splitlines() or [""])[-1]
     data = json.loads(report.read_text()) if report.exists() and proc.returncode == 0 else None
     return seconds, usage.ru_maxrss / 1024.0, data, tail, (sphere, cleaned)
+
+
+def byte_compile(package_root):
+    """Write the package's bytecode under ``package_root`` as an installation has it."""
+    compileall.compile_dir(str(pathlib.Path(package_root) / "meshlab_arap_sphere"), quiet=1)
 
 
 def measure(package_root, mesh, out_dir, extra, repeat, checker):
@@ -227,6 +236,7 @@ def main(argv=None):
              if args.scaling else [resolve(n, folder) for n in names])
     checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
+    byte_compile(REPO)
     rows = []
     for path in paths:
         rows.append(measure(REPO, path, out_dir, extra, args.repeat, checker))
@@ -235,6 +245,7 @@ def main(argv=None):
     result = {"rows": rows}
     if args.compare:
         tree = worktree(args.compare)
+        byte_compile(tree)
         try:
             before_dir = out_dir / "before"
             before_dir.mkdir(exist_ok=True)
