@@ -15,7 +15,9 @@ iterations, the measures (area matched) and the certificate.  When
 (``DIR/../tools``) it is run on the written files and its D_rigidity is shown.
 
 ``--compare REV`` also runs the same meshes with the package of git revision
-REV (checked out in a temporary worktree) and prints before / after.
+REV (checked out in a temporary worktree) and prints before / after; the
+timed runs of the two alternate, mesh by mesh, so that the machine's drift
+(this 2-core machine's speed moves by up to 30 % within minutes) hits both.
 Both trees are byte-compiled first (``compileall``), as ``pip install .`` does:
 run from a source tree under PYTHONDONTWRITEBYTECODE=1 (CI's setting), every
 process would otherwise compile the package's modules again (0.07-0.1 s).
@@ -87,10 +89,23 @@ def byte_compile(package_root):
     compileall.compile_dir(str(pathlib.Path(package_root) / "meshlab_arap_sphere"), quiet=1)
 
 
-def measure(package_root, mesh, out_dir, extra, repeat, checker):
-    """Median of ``repeat`` timed runs after one untimed run; a result row."""
-    run_once(package_root, mesh, out_dir, extra)                  # loads (or compiles) the kernels
-    runs = [run_once(package_root, mesh, out_dir, extra) for _ in range(repeat)]
+def measure(package_roots, mesh, out_dirs, extra, repeat, checker):
+    """One result row per package root: medians of ``repeat`` timed runs after one untimed run each.
+
+    With several roots (``--compare``) the timed runs alternate between them, so a
+    machine that speeds up or slows down during the measurement affects both alike.
+    """
+    for root, out_dir in zip(package_roots, out_dirs):
+        run_once(root, mesh, out_dir, extra)                    # loads (or compiles) the kernels
+    runs = [[] for _ in package_roots]
+    for _ in range(repeat):
+        for k, (root, out_dir) in enumerate(zip(package_roots, out_dirs)):
+            runs[k].append(run_once(root, mesh, out_dir, extra))
+    return [_row(mesh, r, checker if k == 0 else None) for k, r in enumerate(runs)]
+
+
+def _row(mesh, runs, checker):
+    """The result row of one mesh's timed runs (the median run's report)."""
     seconds = [r[0] for r in runs]
     median = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
     _, peak, report, tail, (sphere, cleaned) = median
@@ -237,23 +252,28 @@ def main(argv=None):
     checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
     byte_compile(REPO)
-    rows = []
-    for path in paths:
-        rows.append(measure(REPO, path, out_dir, extra, args.repeat, checker))
-        print(f"done: {rows[-1]['mesh']} {rows[-1]['seconds']:.2f} s", file=sys.stderr, flush=True)
-    print(table(rows))
-    result = {"rows": rows}
+    roots, dirs, tree = [REPO], [out_dir], None
     if args.compare:
         tree = worktree(args.compare)
         byte_compile(tree)
-        try:
-            before_dir = out_dir / "before"
-            before_dir.mkdir(exist_ok=True)
-            before = [measure(pathlib.Path(tree), p, before_dir, extra, args.repeat, None)
-                      for p in paths]
-        finally:
+        roots.append(pathlib.Path(tree))
+        dirs.append(out_dir / "before")
+        dirs[-1].mkdir(exist_ok=True)
+    rows, before = [], []
+    try:
+        for path in paths:
+            measured = measure(roots, path, dirs, extra, args.repeat, checker)
+            rows.append(measured[0])
+            before.extend(measured[1:])
+            shown = " ".join(f"{r['seconds']:.2f} s" for r in measured)
+            print(f"done: {rows[-1]['mesh']} {shown}", file=sys.stderr, flush=True)
+    finally:
+        if tree is not None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", tree],
                            capture_output=True)
+    print(table(rows))
+    result = {"rows": rows}
+    if args.compare:
         print()
         print(compare_table(before, rows, args.compare))
         result["before"] = before
