@@ -151,20 +151,6 @@ def test_polish_descends_monotonically_and_stays_certified(fish_loop):
     assert np.allclose(np.linalg.norm(result.U, axis=1), np.linalg.norm(U, axis=1).mean())
 
 
-@pytest.mark.parametrize("window", [3, 5, 10])
-def test_polish_stops_on_the_gain_over_its_window(fish_loop, window):
-    """The stop: P fell by less than tolerance * P over the last ``window`` iterations."""
-    V, F, U = fish_loop
-    solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()))
-    result = polish_map(V, F, U, solve=solver.preconditioner_solve(), tolerance=1e-3,
-                        window=window)
-    history = np.array(result.objective)
-    assert result.converged and result.iterations == len(history) - 1 >= window
-    gains = history[:-window] - history[window:]            # gain over each window so far
-    assert gains[-1] < 1e-3 * history[-1]
-    assert np.all(gains[:-1] >= 1e-3 * history[window:-1])  # no earlier stop was due
-
-
 def test_icosphere_is_a_fixed_point():
     V, F = icosphere(3)
     U = 2.5 * V                      # the identity map up to scale: every measure is optimal

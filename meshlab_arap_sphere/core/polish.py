@@ -53,15 +53,11 @@ DEFAULT_AREA_WEIGHT = MappingOptions().polish_area_weight
 #: decimated to 4000 vertices: the loop leaves D_rigidity 2.13, 400 polish
 #: iterations 0.84, convergence after 795 iterations 0.543)
 DEFAULT_POLISH_ITERATIONS = 2000
-#: the polish stops when P fell by less than DEFAULT_POLISH_TOLERANCE (relative) in the last
-#: DEFAULT_POLISH_WINDOW iterations.  Against 1e-6 in 10 iterations (measured on the 15 shared
-#: meshes): D_rigidity the same to 0.01 %, 10-35 % fewer iterations where the polish is long
-#: (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76).  A window of 5 instead of 10
-#: stops where the last 5 iterations gained under 2e-6 each on average; its tail is linear
-#: (about 0.8 a step), so what is left is of the order of that window's gain: bunny_hr 43 -> 36
-#: iterations, igea 12 -> 7, human_woman 533 -> 502, P higher by at most 1e-4 (relative)
+#: the polish stops when P fell by less than this (relative) in 10 iterations; measured on
+#: the 15 shared meshes against 1e-6: D_rigidity the same to 0.01 %, 10-35 % fewer iterations
+#: where the polish is long (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76)
 DEFAULT_POLISH_TOLERANCE = 1e-5
-DEFAULT_POLISH_WINDOW = 5
+_WINDOW = 10
 #: the stop reasons after which parametrize tries a second start
 ITERATION_CAP = "iteration cap"
 REFUSED_START = "start has a flipped or degenerate face"
@@ -303,8 +299,7 @@ class PolishResult:
 
 def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
-               tolerance=DEFAULT_POLISH_TOLERANCE, window=DEFAULT_POLISH_WINDOW, log=None,
-               use_kernels=None):
+               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None):
     """Lower P (module docstring) from a certified map, through certified maps only.
 
     Parameters
@@ -321,8 +316,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     angle_weight, area_weight : float
     max_iterations : int
     tolerance : float
-        Stop when P fell by less than ``tolerance * P`` in the last ``window`` iterations.
-    window : int
+        Stop when P fell by less than ``tolerance * P`` in the last 10 iterations.
     log : callable(str), optional
     use_kernels : bool or None
         As :class:`PolishObjective`'s.
@@ -378,7 +372,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
-        if len(history) > window and history[-window - 1] - value < tolerance * abs(value):
+        if len(history) > _WINDOW and history[-_WINDOW - 1] - value < tolerance * abs(value):
             converged, reason = True, "converged"
             break
     if log is not None:

@@ -103,15 +103,11 @@ def _base_map(H, F, info, debug):
     return U
 
 
-#: a level's polish stops when its objective fell by less than LEVEL_POLISH_TOLERANCE
-#: (relative) in LEVEL_POLISH_WINDOW iterations: looser than the finest mesh's
-#: (polish.DEFAULT_POLISH_TOLERANCE), whose polish finishes the job; measured on the 15
-#: shared meshes against 1e-5: D_rigidity the same to 4 digits, bunny_hr 3 loop + 43 polish
-#: iterations instead of 5 + 54, the others within 10 %.  The finest mesh's shorter window
-#: (5) does not pay here: bunny_hr's level of 6663 vertices stops after 33 iterations instead
-#: of 42, and the finest polish then needs 47 instead of 36
+#: a level's polish stops when its objective fell by less than this (relative) in 10
+#: iterations: looser than the finest mesh's (polish.DEFAULT_POLISH_TOLERANCE), whose polish
+#: finishes the job; measured on the 15 shared meshes against 1e-5: D_rigidity the same to
+#: 4 digits, bunny_hr 3 loop + 43 polish iterations instead of 5 + 54, the others within 10 %
 LEVEL_POLISH_TOLERANCE = 1e-4
-LEVEL_POLISH_WINDOW = 10
 
 
 def _level_radius(Vl, faces, radius_ratio):
@@ -146,7 +142,7 @@ def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
                               angle_weight=s["polish_angle_weight"],
                               area_weight=s["polish_area_weight"],
                               max_iterations=s["polish_iterations"], use_kernels=True,
-                              tolerance=LEVEL_POLISH_TOLERANCE, window=LEVEL_POLISH_WINDOW)
+                              tolerance=LEVEL_POLISH_TOLERANCE)
         Ul = polished.U / np.linalg.norm(polished.U, axis=1)[:, None]
         pits = int(polished.iterations)
     record = {"vertices": int(len(Vl)), "iterations": its, "polish_iterations": pits,
