@@ -25,10 +25,10 @@ input mesh only takes the steps that are cheap and large, then hands over:
   the first that raises P: the loop lowers the ARAP energy on tetrahedra, not
   P, and beyond its first step it can move away from the polish's optimum
   (bunny_hr: P 1.0466 after one step, 1.0882 after two, 1.1122 after three,
-  and the polish then needs 24, 32 and 36 iterations to the same P).  The
+  and the polish then needs 31, 39 and 43 iterations to the same P).  The
   first step is always taken: handing over the start itself, whose P is lower
-  still on bunny_hr and igea, cost the polish more (27 and 14 iterations
-  instead of 24 and 7).
+  still on bunny_hr and igea, cost the polish more there (33 and 19 iterations
+  instead of 31 and 12; spot 24 instead of 27).
 
 Measured on the shared meshes (docs/results.md): 0-7 iterations where the
 full loop took 19-281, and the same final measures after the polish.
