@@ -491,7 +491,8 @@ class ArapSphereSolver:
         short : bool
             The short accelerated loop that hands over to the polish
             (:func:`~meshlab_arap_sphere.core.shortloop.iterate_accelerated`;
-            options ``max_iterations``, ``tolerance``, ``similarity``).
+            options ``max_iterations``, ``tolerance``, ``similarity``,
+            ``handover``).
 
         Returns
         -------

@@ -85,7 +85,7 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
     solver.converged = False
     yield _state(0, U, paper, total, solver, mu, 0.0)
     history = _Anderson(depth)
-    handed = None
+    handover_value = None
     for it in range(1, max_iterations + 1):
         P = _metric_step(solver, solve, U, J, R, mu, similarity)
         G = solver.project(P)
@@ -104,11 +104,11 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
                 return
         U_new, (paper_new, total_new, J, R) = found
         if handover is not None:
-            handed_new = handover(U_new)
-            if handed is not None and handed_new > handed:
+            new_value = handover(U_new)
+            if handover_value is not None and new_value > handover_value:
                 solver.converged = True
                 return
-            handed = handed_new
+            handover_value = new_value
         relative = (total - total_new) / max(abs(total), 1e-300)
         U, paper, total = U_new, paper_new, total_new
         yield _state(it, U, paper, total, solver, mu, alpha)
