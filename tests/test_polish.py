@@ -151,6 +151,16 @@ def test_polish_descends_monotonically_and_stays_certified(fish_loop):
     assert np.allclose(np.linalg.norm(result.U, axis=1), np.linalg.norm(U, axis=1).mean())
 
 
+def test_polish_with_a_given_objective_is_the_same_polish(fish_loop):
+    """parametrize hands the short loop's P to the polish: the same map as building it anew."""
+    V, F, U = fish_loop
+    solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()))
+    built = polish_map(V, F, U, solve=solver.preconditioner_solve(), max_iterations=30)
+    given = polish_map(V, F, U, solve=solver.preconditioner_solve(), max_iterations=30,
+                       objective=PolishObjective(V, F))
+    assert given.iterations == built.iterations and np.array_equal(given.U, built.U)
+
+
 def test_icosphere_is_a_fixed_point():
     V, F = icosphere(3)
     U = 2.5 * V                      # the identity map up to scale: every measure is optimal

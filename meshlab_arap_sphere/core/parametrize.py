@@ -100,6 +100,9 @@ class LoopOutcome:
         What flip repair did.
     init : dict
         The start's info (updated if the solver refused the start).
+    objective : PolishObjective or None
+        The polish's P for this mesh and the options' weights when the loop
+        used it (the short loop's handover); the polish reuses it.
     """
 
     solver: ArapSphereSolver
@@ -107,6 +110,7 @@ class LoopOutcome:
     U: np.ndarray
     repair: dict
     init: dict
+    objective: Optional[PolishObjective] = None
 
 
 def _noop(_message):
@@ -234,6 +238,7 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
         if it % 25 == 0:
             log(f"  iteration {it}: energy {paper:.6g} (with barrier {total:.6g}), radius {radius:.6g}")
 
+    objective = None
     if options.polish and options.mode == "certified":
         objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
         result = solver.run(U0, short=True, callback=progress, similarity=options.similarity,
@@ -272,7 +277,8 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
         result.radius_history = history.radius_history + result.radius_history
         result.iterations += history.iterations
     timings["repair"] = time.perf_counter() - t
-    return LoopOutcome(solver=solver, result=result, U=U, repair=repair_info, init=init_info)
+    return LoopOutcome(solver=solver, result=result, U=U, repair=repair_info, init=init_info,
+                       objective=objective)
 
 
 # --------------------------------------------------------------------------
@@ -322,7 +328,8 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None):
     U_start = loop.U * (solver.radius / np.linalg.norm(loop.U, axis=1)[:, None])
     polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(),
                           angle_weight=options.polish_angle_weight,
-                          area_weight=options.polish_area_weight, log=log)
+                          area_weight=options.polish_area_weight, log=log,
+                          objective=loop.objective)
     outcome.info = {"iterations": polished.iterations, "converged": polished.converged,
                     "stop_reason": polished.stop_reason,
                     "angle_weight": float(options.polish_angle_weight),
@@ -388,9 +395,11 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         return loop, polished
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
+    objective = loop.objective or PolishObjective(V, F, options.polish_angle_weight,
+                                                  options.polish_area_weight)
     second_loop = solve_stage(V, F, U0, second_info, full_loop, log, {})
+    second_loop.objective = objective
     second = polish_stage(V, F, second_loop, options, log, {})
-    objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
     first_value, second_value = (float(objective(_unit(c.U), gradient=False)[0])
                                  for c in (polished, second))
     keep = second_value < first_value

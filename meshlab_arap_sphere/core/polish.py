@@ -299,7 +299,7 @@ class PolishResult:
 
 def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
-               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None):
+               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None, objective=None):
     """Lower P (module docstring) from a certified map, through certified maps only.
 
     Parameters
@@ -320,6 +320,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     log : callable(str), optional
     use_kernels : bool or None
         As :class:`PolishObjective`'s.
+    objective : PolishObjective, optional
+        P of (V, F) with these weights, when the caller has built it already.
 
     Returns
     -------
@@ -330,13 +332,13 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     t_start = time.perf_counter()
     U0 = np.asarray(U0, dtype=np.float64)
     radius = float(np.linalg.norm(U0, axis=1).mean())
-    objective = PolishObjective(V, F, angle_weight, area_weight, use_kernels=use_kernels)
+    if objective is None:
+        objective = PolishObjective(V, F, angle_weight, area_weight, use_kernels=use_kernels)
     U = U0 / np.linalg.norm(U0, axis=1)[:, None]
     value, grad = objective(U)
     if not np.isfinite(value):
         return PolishResult(U=U0.copy(), iterations=0, objective=[], converged=False,
-                            seconds=time.perf_counter() - t_start,
-                            stop_reason=REFUSED_START)
+                            seconds=time.perf_counter() - t_start, stop_reason=REFUSED_START)
     edge = U[objective.F[:, 1]] - U[objective.F[:, 0]]
     step_cap = 2.0 * float(np.linalg.norm(edge, axis=1).mean())   # per-vertex move per trial
 
