@@ -18,6 +18,8 @@ iterations, the measures (area matched) and the certificate.  When
 REV (checked out in a temporary worktree) and prints before / after; the
 timed runs of the two alternate, mesh by mesh, so that the machine's drift
 (this 2-core machine's speed moves by up to 30 % within minutes) hits both.
+The time of a fixed pure-Python loop, before and after the runs, is printed
+under the tables (the machine's state: whole stretches run 2-3x slower).
 Both trees are byte-compiled first (``compileall``), as ``pip install .`` does:
 run from a source tree under PYTHONDONTWRITEBYTECODE=1 (CI's setting), every
 process would otherwise compile the package's modules again (0.07-0.1 s).
@@ -82,6 +84,20 @@ def run_once(package_root, mesh, out_dir, extra):
         tail = (err.read().decode("utf-8", "replace").strip().splitlines() or [""])[-1]
     data = json.loads(report.read_text()) if report.exists() and proc.returncode == 0 else None
     return seconds, usage.ru_maxrss / 1024.0, data, tail, (sphere, cleaned)
+
+
+def machine_speed():
+    """Seconds of a fixed pure-Python loop (median of 3): how fast the machine is right now.
+
+    On a shared machine whole stretches run slower; printing this beside the
+    tables tells a reader which state they were measured in.
+    """
+    def once():
+        t, total = time.perf_counter(), 0
+        for i in range(3_000_000):
+            total += i
+        return time.perf_counter() - t
+    return statistics.median(once() for _ in range(3))
 
 
 def byte_compile(package_root):
@@ -252,6 +268,7 @@ def main(argv=None):
     checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
     byte_compile(REPO)
+    speed_before = machine_speed()
     roots, dirs, tree = [REPO], [out_dir], None
     if args.compare:
         tree = worktree(args.compare)
@@ -271,8 +288,11 @@ def main(argv=None):
         if tree is not None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", tree],
                            capture_output=True)
+    speed = (speed_before, machine_speed())
     print(table(rows))
-    result = {"rows": rows}
+    print(f"\nmachine: a 3M-addition Python loop took {speed[0]:.3f} s before and "
+          f"{speed[1]:.3f} s after the runs")
+    result = {"rows": rows, "machine_loop_seconds": speed}
     if args.compare:
         print()
         print(compare_table(before, rows, args.compare))
