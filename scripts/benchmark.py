@@ -18,8 +18,9 @@ iterations, the measures (area matched) and the certificate.  When
 REV (checked out in a temporary worktree) and prints before / after; the
 timed runs of the two alternate, mesh by mesh, so that the machine's drift
 (this 2-core machine's speed moves by up to 30 % within minutes) hits both.
-The time of a fixed pure-Python loop, before and after the runs, is printed
-under the tables (the machine's state: whole stretches run 2-3x slower).
+The time of a fixed pure-Python loop before each mesh's runs is printed under
+the tables, its range over the session (the machine's state: whole stretches
+run 2-3x slower).
 Both trees are byte-compiled first (``compileall``), as ``pip install .`` does:
 run from a source tree under PYTHONDONTWRITEBYTECODE=1 (CI's setting), every
 process would otherwise compile the package's modules again (0.07-0.1 s).
@@ -268,7 +269,7 @@ def main(argv=None):
     checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
     byte_compile(REPO)
-    speed_before = machine_speed()
+    speeds = []
     roots, dirs, tree = [REPO], [out_dir], None
     if args.compare:
         tree = worktree(args.compare)
@@ -279,6 +280,7 @@ def main(argv=None):
     rows, before = [], []
     try:
         for path in paths:
+            speeds.append(machine_speed())
             measured = measure(roots, path, dirs, extra, args.repeat, checker)
             rows.append(measured[0])
             before.extend(measured[1:])
@@ -288,11 +290,10 @@ def main(argv=None):
         if tree is not None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", tree],
                            capture_output=True)
-    speed = (speed_before, machine_speed())
     print(table(rows))
-    print(f"\nmachine: a 3M-addition Python loop took {speed[0]:.3f} s before and "
-          f"{speed[1]:.3f} s after the runs")
-    result = {"rows": rows, "machine_loop_seconds": speed}
+    print(f"\nmachine: a 3M-addition Python loop took {min(speeds):.3f}-{max(speeds):.3f} s "
+          f"(before each mesh; {statistics.median(speeds):.3f} s median)")
+    result = {"rows": rows, "machine_loop_seconds": speeds}
     if args.compare:
         print()
         print(compare_table(before, rows, args.compare))
