@@ -19,8 +19,9 @@ REV (checked out in a temporary worktree) and prints before / after; the
 timed runs of the two alternate, mesh by mesh, so that the machine's drift
 (this 2-core machine's speed moves by up to 30 % within minutes) hits both.
 The time of a fixed pure-Python loop before each mesh's runs is printed under
-the tables, its range over the session (the machine's state: whole stretches
-run 2-3x slower).
+the tables, its range over the session: a rough sign of the machine's state
+(whole stretches run 1.5-3x slower; it missed one that slowed only the
+numeric runs).
 Both trees are byte-compiled first (``compileall``), as ``pip install .`` does:
 run from a source tree under PYTHONDONTWRITEBYTECODE=1 (CI's setting), every
 process would otherwise compile the package's modules again (0.07-0.1 s).
@@ -90,8 +91,9 @@ def run_once(package_root, mesh, out_dir, extra):
 def machine_speed():
     """Seconds of a fixed pure-Python loop (median of 3): how fast the machine is right now.
 
-    On a shared machine whole stretches run slower; printing this beside the
-    tables tells a reader which state they were measured in.
+    On a shared machine whole stretches run slower; printed beside the tables,
+    it is a rough sign of the state they were measured in (not a correction:
+    a stretch can slow the numeric runs and not this loop).
     """
     def once():
         t, total = time.perf_counter(), 0
