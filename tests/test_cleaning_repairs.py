@@ -6,6 +6,8 @@ from conftest import icosphere
 from meshlab_arap_sphere.core.validation import check_mesh, face_areas
 from meshlab_arap_sphere.mesh.cleaning import clean_mesh
 from meshlab_arap_sphere.mesh.repairs import fill_small_holes
+from meshlab_arap_sphere.errors import OpenBoundaryError
+from meshlab_arap_sphere.options import CleaningOptions
 
 
 def _mesh_with_a_cap():
@@ -53,6 +55,48 @@ def test_small_holes_left_open_are_closed_like_their_neighbours():
     remap = np.full(len(V), -1)
     remap[np.unique(closed)] = np.arange(len(V2))
     check_mesh(V2, remap[closed])                              # closed and consistently oriented
+
+
+def _sphere_with_a_cap_removed(z_cut=0.95):
+    """An icosphere (642 vertices) without the faces above z = z_cut: one 18-edge hole."""
+    V, F = icosphere(3)
+    return V, F[~(V[F][:, :, 2] > z_cut).any(axis=1)]
+
+
+def _compacted(V, F):
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[F]
+
+
+def test_a_large_hole_is_filled_only_within_the_given_limit():
+    V, open_F = _sphere_with_a_cap_removed()
+    F_default, holes = fill_small_holes(V, open_F)
+    assert holes == 0 and len(F_default) == len(open_F)       # 18 edges > the default 8
+    closed, holes = fill_small_holes(V, open_F, max_edges=18)
+    assert holes == 1 and len(closed) == len(open_F) + 16      # an 18-gon takes 16 triangles
+    facts = check_mesh(*_compacted(V, closed))                   # closed, genus 0, no zero area
+    assert facts.signed_volume > 0
+
+
+def test_cleaning_closes_a_hole_that_pymeshlab_leaves_within_the_users_limit(monkeypatch):
+    from meshlab_arap_sphere.mesh import cleaning
+
+    real_filter = cleaning._pymeshlab_filter
+
+    def refusing_to_close(V, F, name, **params):              # as pymeshlab does when its patch
+        if name == "meshing_close_holes":                     # would cross the surface
+            return V, F
+        return real_filter(V, F, name, **params)
+
+    monkeypatch.setattr(cleaning, "_pymeshlab_filter", refusing_to_close)
+    V, open_F = _sphere_with_a_cap_removed()
+    V2, F2, report = clean_mesh(*_compacted(V, open_F))
+    check_mesh(V2, F2)
+    assert "close_holes" in [s["step"] for s in report.steps]
+    with pytest.raises(OpenBoundaryError, match="18 edges"):
+        clean_mesh(*_compacted(V, open_F), CleaningOptions(max_hole_edges=17))
 
 
 def test_shark_cleans_without_losing_a_vertex():

@@ -355,10 +355,10 @@ def _repair_and_close_holes(V, F, options, report):
                                "edges)", "meshing_close_holes",
                                maxholesize=int(max_hole_edges), selected=False,
                                newfaceselected=False, selfintersection=True, refinehole=False)
-        F, n_new = fill_small_holes(V, F)
+        F, n_new = fill_small_holes(V, F, max_edges=max_hole_edges)
         if n_new:
-            report.add("close_holes", f"closed {count_of(n_new, 'small hole')} that pymeshlab's "
-                       "hole filling left (up to 8 edges)", n_new)
+            report.add("close_holes", f"closed {count_of(n_new, 'hole')} that pymeshlab's "
+                       "hole filling left, by least squared diagonals", n_new)
         if len(F) == n_faces:
             break
     return V, F

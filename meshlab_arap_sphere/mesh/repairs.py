@@ -78,12 +78,16 @@ def _flip_cap(V, F, f):
 
 
 def fill_small_holes(V, F, max_edges=8):
-    """Close the small holes pymeshlab's hole filling leaves (up to ``max_edges`` edges).
+    """Close the holes pymeshlab's hole filling leaves, up to ``max_edges`` edges each.
 
     Each hole that is a simple loop is triangulated with the diagonals of least
     total squared length (dynamic programming over the polygon), never with a
-    diagonal that is already a mesh edge or a zero-area face; the faces are
-    oriented like their neighbours.
+    diagonal that is already a mesh edge (or one of an earlier hole's fill) or
+    a zero-area face; the faces are oriented like their neighbours.  Cleaning
+    passes its hole limit (``max_hole_edges``): pymeshlab refuses to fill a
+    hole whose patch would intersect the surface (beetle.obj of
+    common-3d-test-models: one of 11 edges), and such a hole is within the
+    user's limits all the same.
 
     Returns
     -------
@@ -107,6 +111,8 @@ def fill_small_holes(V, F, max_edges=8):
         faces = _triangulate_polygon(V, loop[::-1], existing)  # reversed: against the boundary
         if faces is not None:
             new_faces += faces
+            existing.update((min(a, b), max(a, b)) for face in faces
+                            for a, b in ((face[0], face[1]), (face[1], face[2]), (face[2], face[0])))
             closed += 1
     if not new_faces:
         return F, 0
@@ -129,34 +135,40 @@ def _boundary_loop(edges):
     return None
 
 
+def _diagonal_costs(P, poly, existing):
+    """(k, k) squared lengths of the polygon's diagonals: 0 on its sides, inf on mesh edges."""
+    k = len(poly)
+    cost = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=-1)
+    sides = np.arange(k)
+    cost[sides, (sides + 1) % k] = cost[(sides + 1) % k, sides] = 0.0
+    for i in range(k):
+        for j in range(i + 2, k - (i == 0)):
+            if (min(poly[i], poly[j]), max(poly[i], poly[j])) in existing:
+                cost[i, j] = cost[j, i] = np.inf
+    return cost
+
+
 def _triangulate_polygon(V, poly, existing):
-    """Faces of the least-squared-diagonal triangulation of the polygon ``poly``, or None."""
+    """Faces of the least-squared-diagonal triangulation of the polygon ``poly``, or None.
+
+    O(k^3) work in O(k^2) vectorised steps (a 100-edge hole: about 0.2 s).
+    """
     k = len(poly)
     P = V[poly]
-
-    def diagonal(i, j):
-        if j == i + 1 or (i == 0 and j == k - 1):
-            return 0.0
-        pair = (min(poly[i], poly[j]), max(poly[i], poly[j]))
-        return np.inf if pair in existing else float(np.sum((P[i] - P[j]) ** 2))
-
-    def area(i, j, m):
-        return np.linalg.norm(np.cross(P[j] - P[i], P[m] - P[i]))
-
-    scale = max(area(0, i, i + 1) for i in range(1, k - 1)) or 1.0
+    diagonal = _diagonal_costs(P, poly, existing)
+    fan = np.linalg.norm(np.cross(P[1:-1] - P[0], P[2:] - P[0]), axis=1)
+    scale = float(fan.max()) or 1.0
     cost = np.zeros((k, k))
     split = np.zeros((k, k), dtype=np.int64)
     for width in range(2, k):
         for i in range(k - width):
             j = i + width
-            best, at = np.inf, -1
-            for m in range(i + 1, j):
-                if area(i, m, j) <= 1e-12 * scale:
-                    continue
-                value = cost[i, m] + cost[m, j] + diagonal(i, m) + diagonal(m, j)
-                if value < best:
-                    best, at = value, m
-            cost[i, j], split[i, j] = best, at
+            m = np.arange(i + 1, j)
+            area = np.linalg.norm(np.cross(P[m] - P[i], P[j] - P[i]), axis=1)
+            value = cost[i, m] + cost[m, j] + diagonal[i, m] + diagonal[m, j]
+            value[area <= 1e-12 * scale] = np.inf
+            at = int(np.argmin(value))
+            cost[i, j], split[i, j] = value[at], m[at]
     if not np.isfinite(cost[0, k - 1]):
         return None
     faces, stack = [], [(0, k - 1)]
