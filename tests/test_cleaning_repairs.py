@@ -1,4 +1,6 @@
 """Cleaning repairs that keep the vertices: zero-area caps flipped, small leftover holes closed."""
+import itertools
+
 import numpy as np
 import pytest
 
@@ -97,6 +99,26 @@ def test_cleaning_closes_a_hole_that_pymeshlab_leaves_within_the_users_limit(mon
     assert "close_holes" in [s["step"] for s in report.steps]
     with pytest.raises(OpenBoundaryError, match="18 edges"):
         clean_mesh(*_compacted(V, open_F), CleaningOptions(max_hole_edges=17))
+
+
+def test_two_holes_touching_at_a_vertex_close_without_zero_area_faces():
+    # The vertex is split (its faces form two fans) and the two holes become one
+    # through both copies; pymeshlab's fill of it can have zero-area faces between
+    # the copies (moai.obj with 25 random faces removed; here 56 of the 60 pairs of
+    # faces meeting only at one of the 12 valence-5 vertices did), and the copies
+    # are then merged.
+    V, F = icosphere(2)
+    merged = 0
+    for v in range(12):
+        star = np.where((F == v).any(axis=1))[0]
+        for i, j in itertools.combinations(star, 2):
+            if len(set(F[i]) & set(F[j])) != 1:
+                continue
+            V2, F2, report = clean_mesh(V, np.delete(F, [i, j], axis=0))
+            check_mesh(V2, F2)
+            assert len(V2) >= len(V)
+            merged += "merge_duplicate_vertices" in [s["step"] for s in report.steps]
+    assert merged > 0
 
 
 def test_shark_cleans_without_losing_a_vertex():

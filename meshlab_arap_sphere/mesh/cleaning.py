@@ -361,6 +361,9 @@ def _repair_and_close_holes(V, F, options, report):
                        "hole filling left, by least squared diagonals", n_new)
         if len(F) == n_faces:
             break
+        # Two holes that touch at a vertex were one hole through the two copies of the
+        # split vertex, and its fill has zero-area faces between them: merge the copies.
+        V, F = _drop_unused_and_duplicates(V, F, report)
     return V, F
 
 
