@@ -102,23 +102,33 @@ def test_cleaning_closes_a_hole_that_pymeshlab_leaves_within_the_users_limit(mon
 
 
 def test_two_holes_touching_at_a_vertex_close_without_zero_area_faces():
-    # The vertex is split (its faces form two fans) and the two holes become one
-    # through both copies; pymeshlab's fill of it can have zero-area faces between
-    # the copies (moai.obj with 25 random faces removed; here 56 of the 60 pairs of
-    # faces meeting only at one of the 12 valence-5 vertices did), and the copies
-    # are then merged.
+    # Splitting the vertex first (its faces form two fans) made the two holes one
+    # through both copies, and pymeshlab's fill of it had zero-area faces between
+    # them: 56 of these 60 pairs of faces meeting only at one of the 12 valence-5
+    # vertices failed so (and moai.obj with 25 random faces removed).
     V, F = icosphere(2)
-    merged = 0
+    cases = 0
     for v in range(12):
         star = np.where((F == v).any(axis=1))[0]
         for i, j in itertools.combinations(star, 2):
             if len(set(F[i]) & set(F[j])) != 1:
                 continue
-            V2, F2, report = clean_mesh(V, np.delete(F, [i, j], axis=0))
+            V2, F2, _ = clean_mesh(V, np.delete(F, [i, j], axis=0))
             check_mesh(V2, F2)
-            assert len(V2) >= len(V)
-            merged += "merge_duplicate_vertices" in [s["step"] for s in report.steps]
-    assert merged > 0
+            assert len(V2) == len(V)                       # no copy of the vertex is left
+            cases += 1
+    assert cases == 60
+
+
+@pytest.mark.parametrize("seed", [1, 9, 14])
+def test_a_scan_missing_4_percent_of_its_faces_at_random_is_closed(seed):
+    # Many of the holes touch at vertices (all three of these draws failed with
+    # zero-area faces when the vertices were split before the holes were filled).
+    V, F = icosphere(3)
+    drop = np.random.default_rng(4000 + seed).choice(len(F), len(F) * 4 // 100, replace=False)
+    V2, F2, _ = clean_mesh(V, np.delete(F, drop, axis=0))
+    check_mesh(V2, F2)
+    assert len(V2) == len(V)
 
 
 def test_shark_cleans_without_losing_a_vertex():

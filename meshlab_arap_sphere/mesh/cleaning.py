@@ -332,39 +332,75 @@ def _reorient_step(V, F, report):
 
 
 def _repair_and_close_holes(V, F, options, report):
-    """Non-manifold repairs, debris removal and hole closing, up to three rounds."""
-    max_hole_edges = options.max_hole_edges
+    """Non-manifold repairs, debris removal and hole closing, up to three rounds.
+
+    Holes are closed before non-manifold vertices are split: a vertex where two
+    holes touch has its faces in two fans only until the holes are filled.
+    Split first, it made one hole through both copies, and pymeshlab's fill of
+    that hole had zero-area faces between them (56 of 60 pairs of faces
+    meeting at one vertex of an icosphere; moai.obj with 25 random faces
+    removed).  The holes are measured on the split mesh all the same (touching
+    holes are separate holes there), and it is the one filled when nothing of
+    the unsplit one could be (pymeshlab cannot re-orient it, or its only
+    holes pass through a non-manifold vertex).
+    """
     for _ in range(3):
         V, F = _pymeshlab_step(V, F, report, "repair_non_manifold_edges",
                                "removed faces on edges shared by more than 2 faces",
                                "meshing_repair_non_manifold_edges", method="Remove Faces")
-        V, F = _pymeshlab_step(V, F, report, "split_non_manifold_vertices",
-                               "split vertices whose faces form several fans",
-                               "meshing_repair_non_manifold_vertices", vertdispratio=0.0)
         V, F, _ = _remove_unreferenced(V, F)
         V, F = _remove_debris(V, F, options.debris_fraction, report)
-        boundary, hole_sizes, hole_of_edge = boundary_loops(F, len(V))
+        V_split, F_split = _split_non_manifold_vertices(V, F, options, report)
+        boundary, hole_sizes, hole_of_edge = boundary_loops(F_split, len(V_split))
         if len(hole_sizes) == 0:
+            return V_split, F_split
+        refuse_large_holes(V_split, F_split, boundary, hole_of_edge, options.max_hole_edges,
+                           options.max_hole_size)
+        try:
+            V_new, F_new, filled = _close_holes(V, F, len(hole_sizes), options, report)
+        except CleaningError:                # pymeshlab cannot re-orient the unsplit mesh
+            filled = False
+        if not filled:                       # or no hole through a split vertex can be filled
+            V_new, F_new, filled = _close_holes(V_split, F_split, len(hole_sizes), options,
+                                                report)
+        V, F = _split_non_manifold_vertices(V_new, F_new, options, report)
+        if not filled:
             break
-        refuse_large_holes(V, F, boundary, hole_of_edge, max_hole_edges, options.max_hole_size)
-        V, F = _reorient_step(V, F, report)
-        n_faces = len(F)
-        V, F = _pymeshlab_step(V, F, report, "close_holes",
-                               f"closed holes of up to {max_hole_edges} edges "
-                               f"({count_of(len(hole_sizes), 'hole')}, {len(boundary)} boundary "
-                               "edges)", "meshing_close_holes",
-                               maxholesize=int(max_hole_edges), selected=False,
-                               newfaceselected=False, selfintersection=True, refinehole=False)
-        F, n_new = fill_small_holes(V, F, max_edges=max_hole_edges)
-        if n_new:
-            report.add("close_holes", f"closed {count_of(n_new, 'hole')} that pymeshlab's "
-                       "hole filling left, by least squared diagonals", n_new)
-        if len(F) == n_faces:
-            break
-        # Two holes that touch at a vertex were one hole through the two copies of the
-        # split vertex, and its fill has zero-area faces between them: merge the copies.
-        V, F = _drop_unused_and_duplicates(V, F, report)
     return V, F
+
+
+def _split_non_manifold_vertices(V, F, options, report):
+    V, F = _pymeshlab_step(V, F, report, "split_non_manifold_vertices",
+                           "split vertices whose faces form several fans",
+                           "meshing_repair_non_manifold_vertices", vertdispratio=0.0)
+    V, F, _ = _remove_unreferenced(V, F)
+    return _remove_debris(V, F, options.debris_fraction, report)
+
+
+def _close_holes(V, F, n_holes, options, report):
+    """Close the holes (within the limits): ``(V, F, filled)``, ``filled`` False when none was.
+
+    A hole through both copies of a split vertex (see
+    :func:`_repair_and_close_holes`) can still be filled with zero-area faces
+    between them: after filling, coincident copies are merged where that
+    keeps the mesh manifold, and the faces they collapse are removed.
+    """
+    max_hole_edges = options.max_hole_edges
+    V, F = _reorient_step(V, F, report)
+    n_faces = len(F)
+    V, F = _pymeshlab_step(V, F, report, "close_holes",
+                           f"closed holes of up to {max_hole_edges} edges "
+                           f"({count_of(n_holes, 'hole')})", "meshing_close_holes",
+                           maxholesize=int(max_hole_edges), selected=False,
+                           newfaceselected=False, selfintersection=True, refinehole=False)
+    F, n_new = fill_small_holes(V, F, max_edges=max_hole_edges)
+    if n_new:
+        report.add("close_holes", f"closed {count_of(n_new, 'hole')} that pymeshlab's "
+                   "hole filling left, by least squared diagonals", n_new)
+    if len(F) == n_faces:
+        return V, F, False
+    V, F = _drop_unused_and_duplicates(V, F, report)
+    return V, F, True
 
 
 def _checked_result(V, F, report, original_error):
