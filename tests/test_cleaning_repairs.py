@@ -113,9 +113,11 @@ def test_two_holes_touching_at_a_vertex_close_without_zero_area_faces():
         for i, j in itertools.combinations(star, 2):
             if len(set(F[i]) & set(F[j])) != 1:
                 continue
-            V2, F2, _ = clean_mesh(V, np.delete(F, [i, j], axis=0))
+            V2, F2, report = clean_mesh(V, np.delete(F, [i, j], axis=0))
             check_mesh(V2, F2)
             assert len(V2) == len(V)                       # no copy of the vertex is left
+            steps = [s["step"] for s in report.steps]     # and the report has no split
+            assert "close_holes" in steps and "split_non_manifold_vertices" not in steps
             cases += 1
     assert cases == 60
 

@@ -350,23 +350,34 @@ def _repair_and_close_holes(V, F, options, report):
                                "meshing_repair_non_manifold_edges", method="Remove Faces")
         V, F, _ = _remove_unreferenced(V, F)
         V, F = _remove_debris(V, F, options.debris_fraction, report)
-        V_split, F_split = _split_non_manifold_vertices(V, F, options, report)
+        split_steps = CleaningReport()       # the report keeps only the attempt that is kept
+        V_split, F_split = _split_non_manifold_vertices(V, F, options, split_steps)
         boundary, hole_sizes, hole_of_edge = boundary_loops(F_split, len(V_split))
         if len(hole_sizes) == 0:
+            _keep_steps(report, split_steps)
             return V_split, F_split
         refuse_large_holes(V_split, F_split, boundary, hole_of_edge, options.max_hole_edges,
                            options.max_hole_size)
+        unsplit_steps = CleaningReport()
         try:
-            V_new, F_new, filled = _close_holes(V, F, len(hole_sizes), options, report)
+            V_new, F_new, filled = _close_holes(V, F, len(hole_sizes), options, unsplit_steps)
         except CleaningError:                # pymeshlab cannot re-orient the unsplit mesh
             filled = False
-        if not filled:                       # or no hole through a split vertex can be filled
+        if filled:
+            _keep_steps(report, unsplit_steps)
+        else:                                # or no hole through a split vertex can be filled
+            _keep_steps(report, split_steps)
             V_new, F_new, filled = _close_holes(V_split, F_split, len(hole_sizes), options,
                                                 report)
         V, F = _split_non_manifold_vertices(V_new, F_new, options, report)
         if not filled:
             break
     return V, F
+
+
+def _keep_steps(report, attempt):
+    for step in attempt.steps:
+        report.add(step["step"], step["detail"], step["count"])
 
 
 def _split_non_manifold_vertices(V, F, options, report):
