@@ -338,3 +338,52 @@ def test_second_start_that_fails_keeps_the_first_map(fish_loop, monkeypatch):
     monkeypatch.setattr(stages, "start_map", crushed)
     assert stages.second_start_stage(V, F, loop, polished, options) == (loop, polished)
     assert "injected" in loop.init["second_start"]["reason"]
+
+
+def test_crawling_is_a_steady_slow_fall_after_1000_iterations():
+    from meshlab_arap_sphere.core.stopping import CRAWL_FROM, _crawling
+
+    k = np.arange(1201, dtype=float)
+    crawl = 20.0 - 0.01 * k                        # about 0.1 / 10 = 1 % per 100 iterations
+    settling = 2.0 + np.exp(-k / 150.0)            # its fall shrinks 7x every 300 iterations
+    tiny = 1.0 - 1e-7 * k                          # steady, but under 1e-3 per 100
+    assert _crawling(list(crawl[:CRAWL_FROM + 1]))
+    assert not _crawling(list(crawl[:CRAWL_FROM]))             # before the check
+    assert not _crawling(list(crawl[:CRAWL_FROM + 51]))        # checked every 100 only
+    assert not _crawling(list(settling[:CRAWL_FROM + 1]))
+    assert not _crawling(list(tiny[:CRAWL_FROM + 1]))
+
+
+def test_a_crawling_polish_is_replaced_only_by_a_map_it_could_not_reach(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.stopping import CRAWLING
+
+    V, F, U = fish_loop
+    F, options, loop, polished = _stages_from_start(V, F, _unit(U), polish=True)
+    objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
+    loop.objective = objective
+    high, low = (objective(_unit(W), gradient=False)[0] for W in (loop.U, polished.U))
+    assert 0.5 * high < low < high                  # the second start lands between
+    resumed = stages.PolishOutcome(U=polished.U, info=dict(polished.info), history=[],
+                                   optimal_radius=1.0)
+    second = stages.PolishOutcome(U=polished.U, info=dict(polished.info), history=[],
+                                  optimal_radius=1.0)
+    calls = []
+
+    def fake_polish(*_args, resume=None, **_kw):
+        calls.append("resume" if resume is not None else "second")
+        return resumed if resume is not None else second
+
+    monkeypatch.setattr(stages, "start_map", lambda *a: (loop.U, {"used": "conformal"}))
+    monkeypatch.setattr(stages, "polish_stage", fake_polish)
+    for fall, expected in ((0.05, ["second", "resume"]), (1e-6, ["second"])):
+        # the crawling first polish stands at ``high`` after 1000 iterations and fell by
+        # ``fall`` (relative) in the last 100: 5 % a hundred could take it under ``low``
+        first = stages.PolishOutcome(U=loop.U, info=dict(polished.info, stop_reason=CRAWLING,
+                                                         iterations=1000),
+                                     history=[high * (1 + fall)] * 101 + [high],
+                                     optimal_radius=1.0)
+        calls.clear()
+        _, kept = stages.second_start_stage(V, F, loop, first, options)
+        assert calls == expected
+        assert kept is (resumed if fall > 0.01 else second)   # equal P: the resumed first stays

@@ -20,7 +20,9 @@ from ..options import MappingOptions
 from . import jit, shortloop
 from .arap import ArapSphereSolver
 from .metrics import certify, map_report, per_face_rigidity
-from .polish import ITERATION_CAP, REFUSED_START, PolishObjective, polish_map
+from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, PolishObjective,
+                     polish_map)
+from .stopping import CRAWLING, crawl_rate
 from .repair import repair_flips
 from .start import global_start_method, start_map, start_stage
 from .validation import orient_outward, validate_mesh
@@ -184,7 +186,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
 
     U0, init_info = start_stage(V, F, options, log, timings)
     loop = solve_stage(V, F, U0, init_info, options, log, timings)
-    polished = polish_stage(V, F, loop, options, log, timings)
+    polished = polish_stage(V, F, loop, options, log, timings,
+                            stop_when_crawling=options.mode == "certified")
     loop, polished = second_start_stage(V, F, loop, polished, options, log, timings)
     sphere = certify_stage(V, F, loop, polished, options, timings)
     found = _large_triangle_warning(V, F, sphere.U, loop.solver.r0)
@@ -307,12 +310,14 @@ class PolishOutcome:
     optimal_radius: float
 
 
-def polish_stage(V, F, loop, options, log=_noop, timings=None):
+def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawling=False,
+                 resume=None):
     """Lower D_rigidity + w_angle D_angle + w_area D_area from the loop's certified map.
 
     Through certified maps only (:func:`~meshlab_arap_sphere.core.polish.polish_map`),
     preconditioned with the loop's factorization.  ``options.polish`` False:
-    the loop's own map.
+    the loop's own map.  ``stop_when_crawling`` as polish_map's; ``resume``: this
+    loop's PolishOutcome that stopped crawling, continued to the cap.
 
     Returns
     -------
@@ -325,11 +330,16 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None):
         return outcome
     t = time.perf_counter()
     solver = loop.solver
-    U_start = loop.U * (solver.radius / np.linalg.norm(loop.U, axis=1)[:, None])
+    start, done = (loop.U, 0) if resume is None else (resume.U, resume.info["iterations"])
+    U_start = start * (solver.radius / np.linalg.norm(start, axis=1)[:, None])
     polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(),
                           angle_weight=options.polish_angle_weight,
                           area_weight=options.polish_area_weight, log=log,
-                          objective=loop.objective)
+                          max_iterations=DEFAULT_POLISH_ITERATIONS - done,
+                          objective=loop.objective, stop_when_crawling=stop_when_crawling)
+    if resume is not None:
+        polished.iterations += done
+        polished.objective = resume.history + polished.objective[1:]
     outcome.info = {"iterations": polished.iterations, "converged": polished.converged,
                     "stop_reason": polished.stop_reason,
                     "angle_weight": float(options.polish_angle_weight),
@@ -348,25 +358,25 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None):
 # --------------------------------------------------------------------------
 # stage 3b: a second start when the polish stalls
 
-#: the polish's stop reasons that call for a second start
-SECOND_START_AFTER = (ITERATION_CAP, REFUSED_START)
+SECOND_START_AFTER = (ITERATION_CAP, REFUSED_START, CRAWLING)
 
 
 def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     """Another start and the full certified loop, when the polish stopped at its cap or refused its start.
 
     A polish that has not converged in its iteration cap (slivers of 0.004
-    degrees beside huge triangles: its K^{-1} preconditioner is then poor)
-    is far from a minimum, and the short loop's map it started from may lie
-    in a poor basin; the full certified loop (paper Sec. 5-6) from a global
-    start (``options.init`` if global, else conformal with its fallbacks)
+    degrees beside huge triangles: its K^{-1} preconditioner is then poor),
+    or that crawls (:data:`~.stopping.CRAWLING`), is far from a minimum, and the
+    short loop's map may lie in a poor basin; the full certified loop (Sec.
+    5-6) from a global start (``options.init`` if global, else conformal)
     then the polish often ends much lower (a 16k scan: D_rigidity 27.8 from
-    the progressive start, 1.59 from the conformal start).  The map with the
-    lower polish objective is kept; the report's ``init`` names both, and
-    ``timings['second_start']`` holds the seconds of the second attempt.
-    When the first start was that global map ('auto' on a small mesh, or
-    requested), the second start is the progressive one; a polish that
-    refused its start (a triangle under its area limit) is replaced by it.
+    the progressive start, 1.59 from the conformal one).  The lower polish
+    objective is kept (a crawling first polish only if the second is lower
+    than it could fall by the cap at its rate; else it is resumed first); the
+    report's ``init`` names both, ``timings['second_start']`` holds the
+    second attempt's seconds.  When the first start was that global map
+    ('auto' on a small mesh, or requested), the second start is the
+    progressive one; a polish that refused its start is replaced by it.
 
     Returns
     -------
@@ -402,7 +412,11 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     second = polish_stage(V, F, second_loop, options, log, {})
     first_value, second_value = (float(objective(_unit(c.U), gradient=False)[0])
                                  for c in (polished, second))
-    keep = second_value < first_value
+    keep = second_value < first_value * (1.0 - _crawl_allowance(polished.info, polished.history))
+    if not keep and info["stop_reason"] == CRAWLING:
+        polished = polish_stage(V, F, loop, options, log, resume=polished)
+        first_value = float(objective(_unit(polished.U), gradient=False)[0])
+        keep = second_value < first_value
     log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
         f"{'kept' if keep else 'not kept'}")
     timings["second_start"] = time.perf_counter() - t
@@ -414,6 +428,12 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     loop.init["second_start"] = {"used": second_info.get("used"), "kept": False,
                                  "objective": second_value, "first_objective": first_value}
     return loop, polished
+
+
+def _crawl_allowance(info, history):
+    """The share a crawling polish could still fall by the cap at its rate (at most 0.5)."""
+    left = (DEFAULT_POLISH_ITERATIONS - info["iterations"]) / 100
+    return min(0.5, crawl_rate(history) * left) if info["stop_reason"] == CRAWLING else 0.0
 
 
 def _unit(U):

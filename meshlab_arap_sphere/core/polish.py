@@ -44,6 +44,7 @@ from ..options import MappingOptions
 from . import jit
 from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .metrics import normalised_mesh
+from .stopping import CONVERGED, early_stop
 
 #: weights of D_angle and of the area barrier D_area* (MappingOptions; docs/results.md "Polish")
 DEFAULT_ANGLE_WEIGHT = MappingOptions().polish_angle_weight
@@ -57,7 +58,6 @@ DEFAULT_POLISH_ITERATIONS = 2000
 #: the 15 shared meshes against 1e-6: D_rigidity the same to 0.01 %, 10-35 % fewer iterations
 #: where the polish is long (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76)
 DEFAULT_POLISH_TOLERANCE = 1e-5
-_WINDOW = 10
 #: the stop reasons after which parametrize tries a second start
 ITERATION_CAP = "iteration cap"
 REFUSED_START = "start has a flipped or degenerate face"
@@ -299,7 +299,8 @@ class PolishResult:
 
 def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
-               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None, objective=None):
+               tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None, objective=None,
+               stop_when_crawling=False):
     """Lower P (module docstring) from a certified map, through certified maps only.
 
     Parameters
@@ -310,9 +311,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     U0 : (n, 3) float64
         Certified start (vertices on a sphere centred at the origin).
     solve : callable((n, 3) float64) -> (n, 3) float64
-        Applies K^{-1} for an ARAP matrix K (Eq. 10; any radius, unit or
-        proxy weights): the preconditioner.
-        ``ArapSphereSolver.preconditioner_solve()``.
+        Applies K^{-1} for an ARAP matrix K (Eq. 10; any radius, unit or proxy
+        weights), the preconditioner: ``ArapSphereSolver.preconditioner_solve()``.
     angle_weight, area_weight : float
     max_iterations : int
     tolerance : float
@@ -322,6 +322,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         As :class:`PolishObjective`'s.
     objective : PolishObjective, optional
         P of (V, F) with these weights, when the caller has built it already.
+    stop_when_crawling : bool
+        Stop (:data:`~.stopping.CRAWLING`) when P falls slowly and steadily, far from a minimum.
 
     Returns
     -------
@@ -364,18 +366,13 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             break
         trial, new_value, new_grad = found
         new_K_grad = solve(new_grad)
-        s, y, ky = pairs.spare()
-        np.subtract(trial, U, out=s)
-        np.subtract(new_grad, grad, out=y)
-        sy = _dot(s, y)
-        if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
-            np.subtract(new_K_grad, K_grad, out=ky)
-            pairs.keep_spare(1.0 / sy)
+        pairs.record(U, trial, grad, new_grad, K_grad, new_K_grad)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
-        if len(history) > _WINDOW and history[-_WINDOW - 1] - value < tolerance * abs(value):
-            converged, reason = True, "converged"
+        stop = early_stop(history, tolerance, stop_when_crawling)
+        if stop is not None:
+            converged, reason = stop == CONVERGED, stop
             break
     if log is not None:
         log(f"polish: {it} iterations, objective {history[0]:.6g} -> {history[-1]:.6g} ({reason})")
@@ -447,6 +444,16 @@ class _Pairs:
         self.rows.append(row)
         if len(self.rows) > self.memory:
             del self.rows[0]
+
+    def record(self, U, trial, grad, new_grad, K_grad, new_K_grad):
+        """Keep s = trial - U, y = new_grad - grad, K^{-1} y (written in place) if s . y > 0."""
+        s, y, ky = self.spare()
+        np.subtract(trial, U, out=s)
+        np.subtract(new_grad, grad, out=y)
+        sy = _dot(s, y)
+        if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
+            np.subtract(new_K_grad, K_grad, out=ky)
+            self.keep_spare(1.0 / sy)
 
     def push(self, s, y, ky, rho):
         """Keep the pair (s, y, ky, rho), copied."""
