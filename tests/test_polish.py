@@ -387,3 +387,38 @@ def test_a_crawling_polish_is_replaced_only_by_a_map_it_could_not_reach(fish_loo
         _, kept = stages.second_start_stage(V, F, loop, first, options)
         assert calls == expected
         assert kept is (resumed if fall > 0.01 else second)   # equal P: the resumed first stays
+
+
+def test_a_crawling_polish_without_a_second_map_goes_on(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.stopping import CRAWLING
+    from meshlab_arap_sphere.errors import InitialMapError
+
+    V, F, U = fish_loop
+    F, options, loop, polished = _stages_from_start(V, F, _unit(U), polish=True)
+    polished.info.update(stop_reason=CRAWLING, iterations=1000)
+
+    def crushed(*_args):
+        raise InitialMapError("the conformal map has 700 degenerate faces (injected)")
+
+    resumed = stages.PolishOutcome(U=polished.U, info={}, history=[], optimal_radius=1.0)
+    monkeypatch.setattr(stages, "start_map", crushed)
+    monkeypatch.setattr(stages, "polish_stage", lambda *a, resume=None, **k:
+                        resumed if resume is polished else pytest.fail("not a resume"))
+    assert stages.second_start_stage(V, F, loop, polished, options) == (loop, resumed)
+
+
+def test_a_resumed_polish_counts_on_from_where_it_stopped(fish_loop):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.polish import DEFAULT_POLISH_ITERATIONS
+
+    V, F, U = fish_loop
+    F, options, loop, _ = _stages_from_start(V, F, _unit(U), polish=True)
+    done = DEFAULT_POLISH_ITERATIONS - 7
+    stopped = stages.PolishOutcome(U=loop.U, info={"iterations": done}, history=[5.0, 4.0],
+                                   optimal_radius=1.0)
+    resumed = stages.polish_stage(V, F, loop, options, resume=stopped)
+    assert done < resumed.info["iterations"] <= DEFAULT_POLISH_ITERATIONS
+    assert resumed.history[:2] == [5.0, 4.0]
+    assert len(resumed.history) == 2 + resumed.info["iterations"] - done
+    assert certify(resumed.U, F).certified

@@ -285,7 +285,7 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
 
 
 # --------------------------------------------------------------------------
-# stage 3: the polish
+# stage 3: the polish, and a second start when it stalls
 
 
 @dataclasses.dataclass
@@ -316,8 +316,7 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawlin
 
     Through certified maps only (:func:`~meshlab_arap_sphere.core.polish.polish_map`),
     preconditioned with the loop's factorization.  ``options.polish`` False:
-    the loop's own map.  ``stop_when_crawling`` as polish_map's; ``resume``: this
-    loop's PolishOutcome that stopped crawling, continued to the cap.
+    the loop's own map; ``resume`` continues this loop's crawled PolishOutcome to the cap.
 
     Returns
     -------
@@ -354,9 +353,6 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawlin
     timings["polish"] = time.perf_counter() - t
     return outcome
 
-
-# --------------------------------------------------------------------------
-# stage 3b: a second start when the polish stalls
 
 SECOND_START_AFTER = (ITERATION_CAP, REFUSED_START, CRAWLING)
 
@@ -402,6 +398,8 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     except InitialMapError as exc:
         loop.init["second_start"] = {"used": None, "kept": False, "reason": str(exc)}
         timings["second_start"] = time.perf_counter() - t
+        if info["stop_reason"] == CRAWLING:     # no other map: the first polish goes on
+            polished = polish_stage(V, F, loop, options, log, resume=polished)
         return loop, polished
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
@@ -420,9 +418,9 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
         f"{'kept' if keep else 'not kept'}")
     timings["second_start"] = time.perf_counter() - t
-    facts = {"objective": first_value, "stop_reason": info["stop_reason"]}
     if keep:
-        second_info["first_start"] = dict(facts, used=loop.init.get("used"), kept=False)
+        second_info["first_start"] = {"objective": first_value, "stop_reason": info["stop_reason"],
+                                      "used": loop.init.get("used"), "kept": False}
         second_loop.init = second_info
         return second_loop, second
     loop.init["second_start"] = {"used": second_info.get("used"), "kept": False,
