@@ -58,7 +58,7 @@ DEFAULT_POLISH_ITERATIONS = 2000
 #: the 15 shared meshes against 1e-6: D_rigidity the same to 0.01 %, 10-35 % fewer iterations
 #: where the polish is long (human_woman 700 -> 540, plane 176 -> 114, cat 117 -> 76)
 DEFAULT_POLISH_TOLERANCE = 1e-5
-#: the stop reasons after which parametrize tries a second start
+#: the stop reasons after which parametrize tries a second start (with stopping.CRAWLING)
 ITERATION_CAP = "iteration cap"
 REFUSED_START = "start has a flipped or degenerate face"
 _MEMORY = 10
