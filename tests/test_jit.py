@@ -97,24 +97,31 @@ def _random_graph(rng, n, k):
     return rng.integers(0, n, k), rng.integers(0, n, k)
 
 
+#: the numpy rounds (a graph of a small mesh) and the compiled union-find (of a large one)
+COMPONENT_PATHS = [0, pytest.param(10 ** 6, marks=pytest.mark.skipif(
+    not kernels.HAVE_NUMBA, reason="numba not installed"))]
+
+
+@pytest.mark.parametrize("n_faces", COMPONENT_PATHS)
 @pytest.mark.parametrize("seed", range(4))
-def test_connected_components_match_scipy(seed):
+def test_connected_components_match_scipy(seed, n_faces):
     rng = np.random.default_rng(seed)
     n = 2000
     tails, heads = _random_graph(rng, n, [300, 1500, 2500, 6000][seed])
-    ours = connected_components(n, tails, heads)
+    ours = connected_components(n, tails, heads, n_faces)
     graph = sp.coo_matrix((np.ones(len(tails)), (tails, heads)), shape=(n, n)).tocsr()
     theirs = scipy_components(graph, directed=False)
     assert ours[0] == theirs[0]
     assert np.array_equal(ours[1], theirs[1])
 
 
-def test_connected_components_of_a_long_path_and_of_nothing():
+@pytest.mark.parametrize("n_faces", COMPONENT_PATHS)
+def test_connected_components_of_a_long_path_and_of_nothing(n_faces):
     n = 5000
     order = np.random.default_rng(0).permutation(n)       # a path visiting nodes in random order
-    count, labels = connected_components(n, order[:-1], order[1:])
+    count, labels = connected_components(n, order[:-1], order[1:], n_faces)
     assert count == 1 and not labels.any()
-    count, labels = connected_components(3, np.zeros(0, np.int64), np.zeros(0, np.int64))
+    count, labels = connected_components(3, np.zeros(0, np.int64), np.zeros(0, np.int64), n_faces)
     assert count == 3 and list(labels) == [0, 1, 2]
 
 

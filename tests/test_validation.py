@@ -159,6 +159,16 @@ def test_non_manifold_vertex():
     assert (vertex_fan_counts(F, len(V)) > 1).sum() == 1
 
 
+def test_fan_counts_are_one_per_used_vertex_of_a_manifold(ico):
+    V, F = ico
+    fans = vertex_fan_counts(F, len(V) + 2)               # two vertices used by no face
+    assert fans.dtype == np.int64
+    assert list(fans[:len(V)]) == [1] * len(V) and list(fans[len(V):]) == [0, 0]
+    Vp, Fp = two_spheres(touching=True)                   # one pinched vertex among manifold ones
+    fans = vertex_fan_counts(Fp, len(Vp))
+    assert sorted(set(fans.tolist())) == [1, 2] and (fans == 2).sum() == 1
+
+
 def test_inconsistent_orientation(ico):
     V, F = ico
     F = F.copy()

@@ -10,6 +10,8 @@ starts and the flip repair, which slice Laplacians, still use scipy.
 """
 import numpy as np
 
+from . import jit
+
 
 class CsrMatrix:
     """A square sparse matrix in compressed rows: the product with dense blocks and its triplets.
@@ -94,7 +96,7 @@ def csr_from_triplets(rows, cols, values, n):
     return CsrMatrix(data, indices, indptr)
 
 
-def connected_components(n_nodes, tails, heads):
+def connected_components(n_nodes, tails, heads, n_faces=0):
     """Connected components of the undirected graph on ``n_nodes`` nodes with edges (tails[k], heads[k]).
 
     Hook and compress: every round each edge between two trees hangs the tree
@@ -106,6 +108,9 @@ def connected_components(n_nodes, tails, heads):
     ----------
     n_nodes : int
     tails, heads : (k,) int64 in ``[0, n_nodes)``
+    n_faces : int
+        Faces of the mesh the graph comes from: for the meshes :mod:`.jit`
+        compiles for, a compiled union-find (:mod:`.kernels_graph`) does it.
 
     Returns
     -------
@@ -113,6 +118,10 @@ def connected_components(n_nodes, tails, heads):
     labels : (n_nodes,) int64 in ``[0, n_components)``, numbered by the
         smallest node of each component (as scipy's ``connected_components``).
     """
+    compiled = jit.compiled_module("kernels_graph", n_faces)
+    if compiled is not None:
+        jit.prepare()
+        return compiled.connected_components(n_nodes, tails, heads)
     parent = np.arange(n_nodes)
     tails, heads = np.asarray(tails, dtype=np.int64), np.asarray(heads, dtype=np.int64)
     while True:

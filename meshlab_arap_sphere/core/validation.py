@@ -164,10 +164,10 @@ def _edge_table(F, n_vertices):
     return edges, edge_of_halfedge.reshape(-1), valence
 
 
-def _components(n_nodes, pairs):
-    """Connected components of an undirected graph given as (k, 2) node pairs."""
+def _components(n_nodes, pairs, n_faces):
+    """Connected components of an undirected graph given as (k, 2) node pairs, of a mesh of n_faces."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    return connected_components(n_nodes, pairs[:, 0], pairs[:, 1])
+    return connected_components(n_nodes, pairs[:, 0], pairs[:, 1], n_faces)
 
 
 def face_components(F, n_vertices):
@@ -183,7 +183,7 @@ def face_components(F, n_vertices):
     if len(F) == 0:
         return 0, np.zeros(0, dtype=np.int64)
     pairs = np.concatenate([F[:, [0, 1]], F[:, [1, 2]]])
-    _, vertex_labels = _components(n_vertices, pairs)
+    _, vertex_labels = _components(n_vertices, pairs, len(F))
     # relabel so that only components with faces count (isolated vertices are not components)
     used, face_labels = np.unique(vertex_labels[F[:, 0]], return_inverse=True)
     return len(used), face_labels.reshape(-1).astype(np.int64)
@@ -224,8 +224,14 @@ def vertex_fan_counts(F, n_vertices, edge_of_halfedge=None):
         np.stack([corner_at_lo[first], corner_at_lo[second]], axis=1),
         np.stack([corner_at_hi[first], corner_at_hi[second]], axis=1),
     ])
-    _, corner_labels = _components(3 * m, links)
+    n_fans, corner_labels = _components(3 * m, links, m)
     corner_vertex = F.T.reshape(-1)
+    used = np.zeros(n_vertices, dtype=np.int64)
+    used[corner_vertex] = 1
+    if n_fans == int(used.sum()):
+        # corners of different vertices are never linked, so the fans add up to n_fans and a
+        # used vertex has at least one: every used vertex has one (the manifold case, cheaply)
+        return used
     fan_keys = np.unique(corner_vertex * np.int64(3 * m) + corner_labels)
     return np.bincount(fan_keys // (3 * m), minlength=n_vertices).astype(np.int64)
 
@@ -251,7 +257,7 @@ def boundary_loops(F, n_vertices):
     boundary = np.stack([tails[on_boundary], heads[on_boundary]], axis=1)
     if len(boundary) == 0:
         return boundary, np.zeros(0, np.int64), np.zeros(0, np.int64)
-    _, vertex_labels = _components(n_vertices, boundary)
+    _, vertex_labels = _components(n_vertices, boundary, len(F))
     used, hole_of_edge = np.unique(vertex_labels[boundary[:, 0]], return_inverse=True)
     sizes = np.bincount(hole_of_edge.reshape(-1), minlength=len(used))
     return boundary, np.sort(sizes)[::-1].astype(np.int64), hole_of_edge.reshape(-1).astype(np.int64)
