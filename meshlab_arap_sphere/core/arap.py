@@ -43,11 +43,11 @@ import numpy as np
 from ..options import MappingOptions
 from . import jit, kernels_numpy
 from .bounded import minimize_bounded
-from .linalg3 import cofactor3, det3, inverse3
+from .linalg3 import cofactor3, det3
 from .linsolve import SPDSolver, preconditioned_cg
 from .sparse import CsrMatrix, csr_pattern
 from .shortloop import iterate_accelerated
-from .tetrahedra import reference_tetrahedra, triangle_layouts
+from .tetrahedra import triangle_layouts
 
 #: the loop's defaults are the chain's (MappingOptions)
 _DEFAULTS = MappingOptions()
@@ -130,6 +130,7 @@ class ArapSphereSolver:
         compiled = jit.compiled_module("kernels", self.m, use_kernels)
         self.compiled = compiled is not None
         self._terms = compiled or kernels_numpy
+        self._tetra = jit.compiled_module("kernels_tetra", self.m, True) if compiled else kernels_numpy
         a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
@@ -156,9 +157,8 @@ class ArapSphereSolver:
     def set_radius(self, radius):
         """Rebuild reference tetrahedra and K (Eq. 10) for ``radius``."""
         self.radius = float(radius)
-        X, self.volume = reference_tetrahedra(self.V, self.F, self.radius, self.layout)
-        self.G = inverse3(X)                          # J = U_t G
-        self._GG = (self.G @ self.G.transpose(0, 2, 1)).reshape(-1)
+        # J = U_t G with G = X^{-1} (Eq. 4); K's entries come from G G^T (Eq. 10)
+        self.G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
         self.set_weights(None)
 
     def set_weights(self, weights):

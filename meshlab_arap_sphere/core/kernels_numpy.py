@@ -100,3 +100,10 @@ def radius_energy(D, F, layout, R, radius):
     X, vol = reference_tetrahedra(None, F, radius, layout)
     E = radius * (D[F].transpose(0, 2, 1) @ inverse3(X)) - R
     return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
+
+
+def reference_inverses(layout, radius):
+    """As :func:`.kernels_tetra.reference_inverses` (G, G G^T row-major per face, volumes), in numpy."""
+    X, volume = reference_tetrahedra(None, None, radius, layout)
+    G = inverse3(X)
+    return G, (G @ G.transpose(0, 2, 1)).reshape(-1), volume

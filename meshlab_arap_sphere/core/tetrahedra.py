@@ -72,7 +72,7 @@ def reference_tetrahedra(V, F, radius, layout=None):
     centre_y = np.where(use_circ, cy, gy)
     h = np.where(use_circ, np.sqrt(np.maximum(r2 - rho2, 0.0)),
                  np.sqrt(np.maximum(r2 - rg2, 0.25 * r2)))
-    X = np.empty((len(F), 3, 3))
+    X = np.empty((len(L), 3, 3))
     X[:, 0, 0] = -centre_x
     X[:, 0, 1] = l1 - centre_x
     X[:, 0, 2] = x2 - centre_x

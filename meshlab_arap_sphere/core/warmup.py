@@ -13,10 +13,11 @@ import sys
 
 import numpy as np
 
-from . import collapse, jit, kernels, kernels_graph, kernels_polish, orient, placement
+from . import (collapse, jit, kernels, kernels_graph, kernels_polish, kernels_tetra, orient,
+               placement)
 
 #: the modules whose numba functions are cached on disk
-COMPILED = (kernels, kernels_polish, kernels_graph, orient, collapse, placement)
+COMPILED = (kernels, kernels_polish, kernels_graph, kernels_tetra, orient, collapse, placement)
 
 
 def _marker():
