@@ -187,7 +187,7 @@ def test_compiled_kernels_match_numpy(load_shared, name):
         for solver in (fast, slow):
             solver.set_radius(radius)
         assert np.array_equal(fast.G, slow.G) and np.array_equal(fast.volume, slow.volume)
-        assert np.allclose(fast.K.data, slow.K.data, rtol=1e-12, atol=1e-12 * np.abs(slow.K.data).max())
+        assert np.array_equal(fast.K.data, slow.K.data)
     U = fast.project(U0)
     for mu, beta in [(0.0, 0.0), (1e-3, 0.0), (1e-3, 0.5), (0.0, 0.5)]:
         pf, tf, Jf, Rf = fast.energies(U, mu, similarity=beta)

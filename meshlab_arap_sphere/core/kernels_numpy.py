@@ -106,4 +106,9 @@ def reference_inverses(layout, radius):
     """As :func:`.kernels_tetra.reference_inverses` (G, G G^T row-major per face, volumes), in numpy."""
     X, volume = reference_tetrahedra(None, None, radius, layout)
     G = inverse3(X)
-    return G, (G @ G.transpose(0, 2, 1)).reshape(-1), volume
+    return G, gram(G), volume
+
+
+def gram(G):
+    """G_t G_t^T of (m, 3, 3) float64 G, row-major per face, (9 m,) float64."""
+    return (G @ G.transpose(0, 2, 1)).reshape(-1)

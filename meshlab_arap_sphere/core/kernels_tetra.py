@@ -3,23 +3,24 @@
 :class:`.arap.ArapSphereSolver` needs, for every radius it tries, each
 face's reference tetrahedron X_t (paper Sec. 5, Fig. 4;
 :func:`.tetrahedra.reference_tetrahedra`), its inverse G_t (J_t = U_t G_t,
-Eq. 4), G_t G_t^T (the entries of K, Eq. 10) and its volume.  In numpy that
-is a chain of (m, 3, 3) temporaries, 0.11 s a radius at 537k faces' worth of
-levels summed to 3 s a run; here it is one pass, with the numpy code's
-formulas in its order (the two agree to rounding).  Only used when numba is
-installed.
+Eq. 4), G_t G_t^T (the entries of K, Eq. 10) and its volume.  In numpy the
+tetrahedra and inverses are a chain of (m, 3, 3) temporaries (3 s a run at
+537k vertices, levels included); here they are one pass, with the numpy
+code's formulas in its order (bit-identical results).  Only used when numba
+is installed.
 """
 import math
 
 import numpy as np
 
 from .kernels import HAVE_NUMBA
+from .kernels_numpy import gram
 
 if HAVE_NUMBA:
     from numba import njit
 
     @njit(cache=True, nogil=True, error_model="numpy")
-    def _reference_numba(layout, radius, G, GG, volume):
+    def _reference_numba(layout, radius, G, volume):
         r2 = radius * radius
         for t in range(layout.shape[0]):
             l1, x2, y2 = layout[t, 0], layout[t, 1], layout[t, 2]
@@ -45,9 +46,6 @@ if HAVE_NUMBA:
             g[0, 2] = (a01 * a12 - a02 * a11) / det
             g[1, 2] = (a02 * a10 - a00 * a12) / det
             g[2, 2] = (a00 * a11 - a01 * a10) / det
-            for i in range(3):
-                for j in range(3):
-                    GG[9 * t + 3 * i + j] = g[i, 0] * g[j, 0] + g[i, 1] * g[j, 1] + g[i, 2] * g[j, 2]
 
 
 def reference_inverses(layout, radius):
@@ -67,7 +65,8 @@ def reference_inverses(layout, radius):
     volume : (m,) float64
     """
     layout = np.ascontiguousarray(layout, dtype=np.float64)
-    m = len(layout)
-    G, GG, volume = np.empty((m, 3, 3)), np.empty(9 * m), np.empty(m)
-    _reference_numba(layout, float(radius), G, GG, volume)
-    return G, GG, volume
+    G, volume = np.empty((len(layout), 3, 3)), np.empty(len(layout))
+    _reference_numba(layout, float(radius), G, volume)
+    # G G^T by numpy's product, as the numpy path: bit-identical K, so the same iterations (a
+    # compiled product differing in the last bit moved the hard meshes' polish counts up to 13 %)
+    return G, gram(G), volume
