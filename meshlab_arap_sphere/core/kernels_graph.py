@@ -3,7 +3,7 @@
 The checks of every input (:mod:`.validation`) label the components of
 graphs as large as three nodes per face (the corners around each vertex).
 numpy's hook-and-compress rounds (:func:`.sparse.connected_components`)
-take about 0.3 s for one such graph at 537k vertices; one pass of
+take about 0.4 s for one such graph at 537k vertices; one pass of
 union-find takes a few hundredths.  Only used when numba is installed.
 """
 import numpy as np

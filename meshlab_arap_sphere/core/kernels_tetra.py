@@ -4,7 +4,7 @@
 face's reference tetrahedron X_t (paper Sec. 5, Fig. 4;
 :func:`.tetrahedra.reference_tetrahedra`), its inverse G_t (J_t = U_t G_t,
 Eq. 4), G_t G_t^T (the entries of K, Eq. 10) and its volume.  In numpy the
-tetrahedra and inverses are a chain of (m, 3, 3) temporaries (3 s a run at
+tetrahedra and inverses are a chain of (m, 3, 3) temporaries (2.5 s a run at
 537k vertices, levels included); here they are one pass, with the numpy
 code's formulas in its order (bit-identical results).  Only used when numba
 is installed.
