@@ -8,6 +8,7 @@ when numba is installed (the polish has a numpy path of its own).
 import numpy as np
 
 from .kernels import HAVE_NUMBA
+from .turning import halvings_before
 
 if HAVE_NUMBA:
     from numba import njit
@@ -176,6 +177,33 @@ if HAVE_NUMBA:
                 return False
         return True
 
+    @_jit_serial
+    def _turning_grid_numba(U, D, F, step, max_halvings):
+        """j* of turning.safe_halvings: the same formulas in the same order."""
+        worst = -1
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            a0, a1, a2, b0, b1, b2 = U[i, 0], U[i, 1], U[i, 2], U[j, 0], U[j, 1], U[j, 2]
+            c0, c1, c2, d0, d1, d2 = U[k, 0], U[k, 1], U[k, 2], D[i, 0], D[i, 1], D[i, 2]
+            e0, e1, e2, f0, f1, f2 = D[j, 0], D[j, 1], D[j, 2], D[k, 0], D[k, 1], D[k, 2]
+            x0, x1, x2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0      # b x c
+            y0 = (e1 * c2 - e2 * c1) + (b1 * f2 - b2 * f1)                             # db x c
+            y1 = (e2 * c0 - e0 * c2) + (b2 * f0 - b0 * f2)                             # + b x dc
+            y2 = (e0 * c1 - e1 * c0) + (b0 * f1 - b1 * f0)
+            z0, z1, z2 = e1 * f2 - e2 * f1, e2 * f0 - e0 * f2, e0 * f1 - e1 * f0      # db x dc
+            k0 = a0 * x0 + a1 * x1 + a2 * x2
+            k1 = (d0 * x0 + d1 * x1 + d2 * x2) + (a0 * y0 + a1 * y1 + a2 * y2)
+            k2 = (d0 * y0 + d1 * y1 + d2 * y2) + (a0 * z0 + a1 * z1 + a2 * z2)
+            k3 = d0 * z0 + d1 * z1 + d2 * z2
+            if k0 - step * (abs(k1) + step * (abs(k2) + step * abs(k3))) > 0.0:
+                continue                       # cannot turn within the first step
+            for h in range(max_halvings, worst, -1):
+                s = step * 0.5 ** h
+                if ((k3 * s + k2) * s + k1) * s + k0 <= 0.0:
+                    worst = h
+                    break
+        return worst
+
 def polish_faces(U, F, g00, g01, g11):
     """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
 
@@ -244,3 +272,9 @@ def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
                           S.reshape(memory, -1), Y.reshape(memory, -1), KY.reshape(memory, -1),
                           rho, order, z)
     return z.reshape(grad.shape)
+
+
+def safe_halvings(U, D, F, step, max_halvings):
+    """:func:`.turning.safe_halvings`, compiled (the same result)."""
+    worst = _turning_grid_numba(U, D, F, float(step), int(max_halvings))
+    return halvings_before(int(worst), max_halvings)

@@ -31,7 +31,8 @@ ARAP matrix K of Eq. 10, the Gauss-Newton Hessian of the same rigidity
 energy (the loop's factorization, see
 :meth:`~meshlab_arap_sphere.arap.ArapSphereSolver.preconditioner_solve`).
 The line search rejects every trial with a flipped or degenerate face, so P
-decreases monotonically through certified maps.
+decreases monotonically through certified maps; it starts short of the first
+step at which a face would turn (:mod:`.turning`), not at the full step.
 """
 from __future__ import annotations
 
@@ -41,8 +42,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..options import MappingOptions
-from . import jit
+from . import jit, turning
 from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
+from .linalg3 import cross_rows
 from .metrics import normalised_mesh
 from .stopping import CONVERGED, early_stop
 
@@ -178,6 +180,13 @@ class PolishObjective:
             return trial, np.inf, None
         return (trial, *self._evaluate(trial, gradient=True, geometry=geometry))
 
+    def safe_halvings(self, U, direction, step, max_halvings):
+        """Halvings of ``step`` that stop short of the first turning face, or None
+        (:func:`.turning.safe_halvings`)."""
+        source = self.kernels if self.use_kernels else turning
+        return source.safe_halvings(np.ascontiguousarray(U), np.ascontiguousarray(direction),
+                                    self.F, step, max_halvings)
+
     def _evaluate(self, U, gradient, parts=False, geometry=None):
         F = self.F
         checked = geometry is not None          # the trial kernel checked feasibility
@@ -189,7 +198,7 @@ class PolishObjective:
         else:
             u0, u1, u2 = (U.take(corner, axis=0) for corner in self._corners)
             e1, e2 = u1 - u0, u2 - u0
-            normal = _cross(e1, e2)
+            normal = cross_rows(e1, e2)
             doubled = _row_norms(normal)
             centroid = u0 + u1 + u2
             centroid_norm = _row_norms(centroid)
@@ -264,8 +273,8 @@ class PolishObjective:
         # are linear in their second factor, so one a = k_area n^ + k_tow c^ serves both
         c_hat = centroid / centroid_norm[:, None]
         a = k_area[:, None] * (normal / doubled[:, None]) + k_tow[:, None] * c_hat
-        g_e1 += _cross(e2, a)
-        g_e2 += _cross(a, e1)
+        g_e1 += cross_rows(e2, a)
+        g_e2 += cross_rows(a, e1)
         g_c = (k_tow / centroid_norm)[:, None] * (normal - c_hat * toward[:, None])
         corners = np.empty((self.m, 3, 3))
         np.subtract(g_c, g_e1, out=corners[:, 0])
@@ -386,20 +395,6 @@ def _row_norms(X):
     return np.sqrt(np.einsum("ij,ij->i", X, X))
 
 
-def _cross(a, b):
-    """Row-wise a x b of (k, 3) float64 arrays (1.6x faster than np.cross at k = 2k)."""
-    a0, a1, a2 = a.T
-    b0, b1, b2 = b.T
-    out = np.empty_like(a)
-    np.multiply(a1, b2, out=out[:, 0])
-    out[:, 0] -= a2 * b1
-    np.multiply(a2, b0, out=out[:, 1])
-    out[:, 1] -= a0 * b2
-    np.multiply(a0, b1, out=out[:, 2])
-    out[:, 2] -= a1 * b0
-    return out
-
-
 def _dot(a, b):
     """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
     the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
@@ -494,9 +489,14 @@ def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
 
 
 def _armijo(objective, U, direction, value, slope, t):
-    """Backtracking on the sphere: (trial, value, gradient) of the first sufficient
-    decrease (infeasible trials have value inf), or None after _BACKTRACKS halvings."""
-    for _ in range(_BACKTRACKS):
+    """Backtracking on the sphere from short of the first turning face (:mod:`.turning`):
+    (trial, value, gradient) of the first sufficient decrease (infeasible trials have value
+    inf), or None when there is none in _BACKTRACKS halvings of ``t``."""
+    skipped = objective.safe_halvings(U, direction, t, _BACKTRACKS)
+    if skipped is None:
+        return None
+    t *= 0.5 ** skipped
+    for _ in range(_BACKTRACKS - skipped):
         trial, new_value, new_grad = objective.trial(U, direction, t)
         if new_value <= value + 1e-4 * t * slope:
             return trial, new_value, new_grad

@@ -1,0 +1,91 @@
+"""How far the polish's line search may step before a face turns over.
+
+Along the line U + s D (before the radial projection) the orientation of face
+(a, b, c) seen from the sphere's centre is the cubic
+
+    p(s) = det[a + s da, b + s db, c + s dc] = c0 + c1 s + c2 s^2 + c3 s^3,
+
+and its sign is the sign of the polish's test n_t . c_t > 0 on the projected
+trial: the projection scales each corner by a positive factor, and
+(b - a) x (c - a) . (a + b + c) = 3 det[a, b, c].  So the first step at which
+a face turns is known without evaluating a trial.
+
+The polish starts its backtracking at t 2^-h (:func:`safe_halvings`): the
+halvings of its first step t that bring it to between a quarter and a half of
+the first turning step.  Trials beyond it were infeasible or barely feasible
+(the barrier terms of a nearly turned face dominate the objective there):
+measured from the hard meshes' polish starts, spheretext took 622 iterations
+and 2403 trials (1730 infeasible) with plain halving from t, 204-212
+iterations and 204-215 trials starting at 0.3-0.5 of the turning step, and
+862 iterations at 0.7 (docs/results.md).  Every trial is still checked in
+full; this only decides where the backtracking starts.
+"""
+import numpy as np
+
+from .linalg3 import cross_rows
+
+
+def turning_cubics(U, D, F):
+    """Coefficients of p(s) per face, (4, m) float64 rows c0, c1, c2, c3 (module docstring).
+
+    Parameters
+    ----------
+    U, D : (n, 3) float64
+        Map (any radius) and direction.
+    F : (m, 3) int64
+    """
+    a, b, c = (U[F[:, k]] for k in range(3))
+    da, db, dc = (D[F[:, k]] for k in range(3))
+    bc = cross_rows(b, c)
+    mixed = cross_rows(db, c) + cross_rows(b, dc)
+    dbdc = cross_rows(db, dc)
+    return np.stack([_dots(a, bc), _dots(da, bc) + _dots(a, mixed),
+                     _dots(da, mixed) + _dots(a, dbdc), _dots(da, dbdc)])
+
+
+def _dots(x, y):
+    """Row-wise x . y of (m, 3) float64 arrays, summed in index order as the compiled kernel."""
+    return x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1] + x[:, 2] * y[:, 2]
+
+
+def safe_halvings(U, D, F, step, max_halvings):
+    """Halvings h of ``step`` so that no face turns before about 2 to 4 times step 2^-h.
+
+    On the grid s_j = step 2^-j (j = 0 .. max_halvings, the line search's
+    trials) let j* be the largest j at which some face's p(s_j) <= 0: a face
+    turns between s_(j*+1) and s_j*, and h = j* + 2.  h = 0 when p is positive
+    at every grid point (all faces, or those whose bound
+    c0 - |c1| s - |c2| s^2 - |c3| s^3 is not positive: the others cannot turn).
+
+    Parameters
+    ----------
+    U, D : (n, 3) float64
+        Positively oriented map and direction.
+    F : (m, 3) int64
+    step : float
+        The line search's first step, > 0.
+    max_halvings : int
+
+    Returns
+    -------
+    int or None
+        None when h would exceed ``max_halvings`` (a face turns within
+        step 2^-(max_halvings - 1)).
+    """
+    c0, c1, c2, c3 = turning_cubics(U, D, F)
+    bound = c0 - step * (np.abs(c1) + step * (np.abs(c2) + step * np.abs(c3)))
+    near = bound <= 0.0
+    worst = -1
+    if near.any():
+        grid = step * 0.5 ** np.arange(max_halvings + 1)
+        c0, c1, c2, c3 = (c[near, None] for c in (c0, c1, c2, c3))
+        turned = np.flatnonzero((((c3 * grid + c2) * grid + c1) * grid + c0 <= 0.0).any(axis=0))
+        worst = int(turned.max()) if len(turned) else -1
+    return halvings_before(worst, max_halvings)
+
+
+def halvings_before(worst, max_halvings):
+    """h of :func:`safe_halvings` from j* (``worst``; -1: no face turns on the grid)."""
+    if worst < 0:
+        return 0
+    return worst + 2 if worst + 2 <= max_halvings else None
