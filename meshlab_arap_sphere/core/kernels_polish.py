@@ -178,8 +178,9 @@ if HAVE_NUMBA:
         return True
 
     @_jit_serial
-    def _turning_grid_numba(U, D, F, step, max_halvings):
-        """j* of turning.safe_halvings: the same formulas in the same order."""
+    def _turning_grid_numba(U, D, F, step, grid, max_halvings):
+        """j* of turning.safe_halvings, face by face: only the grid points at or above
+        half of c0 / slope are tested (``grid`` holds step 2^-j)."""
         worst = -1
         for t in range(F.shape[0]):
             i, j, k = F[t, 0], F[t, 1], F[t, 2]
@@ -195,14 +196,19 @@ if HAVE_NUMBA:
             k1 = (d0 * x0 + d1 * x1 + d2 * x2) + (a0 * y0 + a1 * y1 + a2 * y2)
             k2 = (d0 * y0 + d1 * y1 + d2 * y2) + (a0 * z0 + a1 * z1 + a2 * z2)
             k3 = d0 * z0 + d1 * z1 + d2 * z2
-            if k0 - step * (abs(k1) + step * (abs(k2) + step * abs(k3))) > 0.0:
+            slope = abs(k1) + step * (abs(k2) + step * abs(k3))
+            if k0 - step * slope > 0.0:
                 continue                       # cannot turn within the first step
-            for h in range(max_halvings, worst, -1):
-                s = step * 0.5 ** h
+            deepest = max_halvings
+            if k0 > 0.0:
+                deepest = min(max_halvings, max(0, int(np.floor(np.log2(step * slope / k0))) + 1))
+            for h in range(deepest, worst, -1):
+                s = grid[h]
                 if ((k3 * s + k2) * s + k1) * s + k0 <= 0.0:
                     worst = h
                     break
         return worst
+
 
 def polish_faces(U, F, g00, g01, g11):
     """Per face of the polish objective: |n_t|, n_t . c_t/|c_t| and ||J_t||_F^2, (m, 3) float64.
@@ -276,5 +282,6 @@ def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
 
 def safe_halvings(U, D, F, step, max_halvings):
     """:func:`.turning.safe_halvings`, compiled (the same result)."""
-    worst = _turning_grid_numba(U, D, F, float(step), int(max_halvings))
+    grid = step * 0.5 ** np.arange(max_halvings + 1)
+    worst = _turning_grid_numba(U, D, F, float(step), grid, int(max_halvings))
     return halvings_before(int(worst), max_halvings)

@@ -34,18 +34,20 @@ def turning_cubics(U, D, F):
         Map (any radius) and direction.
     F : (m, 3) int64
     """
-    a, b, c = (U[F[:, k]] for k in range(3))
-    da, db, dc = (D[F[:, k]] for k in range(3))
-    bc = cross_rows(b, c)
-    mixed = cross_rows(db, c) + cross_rows(b, dc)
-    dbdc = cross_rows(db, dc)
-    return np.stack([_dots(a, bc), _dots(da, bc) + _dots(a, mixed),
-                     _dots(da, mixed) + _dots(a, dbdc), _dots(da, dbdc)])
-
-
-def _dots(x, y):
-    """Row-wise x . y of (m, 3) float64 arrays, summed in index order as the compiled kernel."""
-    return x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1] + x[:, 2] * y[:, 2]
+    corners = np.ascontiguousarray(F.T)
+    a, b, c = (U.take(k, axis=0) for k in corners)
+    da, db, dc = (D.take(k, axis=0) for k in corners)
+    bc, dbdc = cross_rows(b, c), cross_rows(db, dc)
+    mixed = cross_rows(db, c)
+    mixed += cross_rows(b, dc)
+    out = np.empty((4, len(F)))
+    np.einsum("ij,ij->i", a, bc, out=out[0])
+    np.einsum("ij,ij->i", da, bc, out=out[1])
+    out[1] += np.einsum("ij,ij->i", a, mixed)
+    np.einsum("ij,ij->i", da, mixed, out=out[2])
+    out[2] += np.einsum("ij,ij->i", a, dbdc)
+    np.einsum("ij,ij->i", da, dbdc, out=out[3])
+    return out
 
 
 def safe_halvings(U, D, F, step, max_halvings):
@@ -73,15 +75,24 @@ def safe_halvings(U, D, F, step, max_halvings):
         step 2^-(max_halvings - 1)).
     """
     c0, c1, c2, c3 = turning_cubics(U, D, F)
-    bound = c0 - step * (np.abs(c1) + step * (np.abs(c2) + step * np.abs(c3)))
-    near = bound <= 0.0
+    slope = np.abs(c1) + step * (np.abs(c2) + step * np.abs(c3))
+    near = c0 - step * slope <= 0.0
     worst = -1
     if near.any():
-        grid = step * 0.5 ** np.arange(max_halvings + 1)
+        deepest = deepest_grid_point(step, float((c0[near] / slope[near]).min()), max_halvings)
+        grid = step * 0.5 ** np.arange(deepest + 1)
         c0, c1, c2, c3 = (c[near, None] for c in (c0, c1, c2, c3))
         turned = np.flatnonzero((((c3 * grid + c2) * grid + c1) * grid + c0 <= 0.0).any(axis=0))
         worst = int(turned.max()) if len(turned) else -1
     return halvings_before(worst, max_halvings)
+
+
+def deepest_grid_point(step, safe, max_halvings):
+    """The largest j <= max_halvings worth testing: p >= c0 - s slope > 0 for s < ``safe``
+    = c0 / slope, so only s_j >= safe / 2 (a halving more for rounding) can turn."""
+    if not safe > 0.0:
+        return max_halvings
+    return int(min(max_halvings, max(0.0, np.floor(np.log2(step / safe)) + 1)))
 
 
 def halvings_before(worst, max_halvings):
