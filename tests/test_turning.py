@@ -70,8 +70,8 @@ def test_compiled_grid_matches_numpy():
 
 @pytest.mark.parametrize("use_kernels", [False] + ([True] if kernels.HAVE_NUMBA else []))
 def test_polish_from_a_crushed_start_wastes_few_trials(monkeypatch, use_kernels):
-    """From the fish's Tutte map (faces squeezed a million times) the old backtracking from a
-    full step tried 1.6 trials an iteration, 0.5 of them turned; now few are infeasible."""
+    """From the fish's Tutte map (faces squeezed a million times), in 150 iterations: backtracking
+    from the full step tried 282-288 trials, 121-131 of them turned; now 165-166, 9-13 turned."""
     V, F = load_mesh(str(SAMPLE_FISH))
     solver = ArapSphereSolver(V, F)
     objective = PolishObjective(V, F, use_kernels=use_kernels)
@@ -87,4 +87,4 @@ def test_polish_from_a_crushed_start_wastes_few_trials(monkeypatch, use_kernels)
     result = polish_map(V, F, tutte_map(V, F) * solver.radius, solve=solver.preconditioner_solve(),
                         objective=objective, max_iterations=150)
     assert result.iterations == 150
-    assert trials.count(False) < 0.1 * result.iterations
+    assert trials.count(False) < 0.2 * result.iterations

@@ -199,9 +199,9 @@ if HAVE_NUMBA:
             slope = abs(k1) + step * (abs(k2) + step * abs(k3))
             if k0 - step * slope > 0.0:
                 continue                       # cannot turn within the first step
-            deepest = max_halvings
-            if k0 > 0.0:
-                deepest = min(max_halvings, max(0, int(np.floor(np.log2(step * slope / k0))) + 1))
+            deepest, ratio = max_halvings, step * slope / k0 if k0 > 0.0 else np.inf
+            if ratio < 2.0 ** max_halvings:
+                deepest = max(0, int(np.floor(np.log2(ratio))) + 1)
             for h in range(deepest, worst, -1):
                 s = grid[h]
                 if ((k3 * s + k2) * s + k1) * s + k0 <= 0.0:

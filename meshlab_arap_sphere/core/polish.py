@@ -360,6 +360,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, ITERATION_CAP, 0
+    near_turning = True             # check for turning faces (see _armijo) in the first search
     while it < max_iterations:
         direction = pairs.direction(grad, K_grad, U)
         slope = _dot(grad, direction)
@@ -369,11 +370,11 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             slope = _dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
-        found = _armijo(objective, U, direction, value, slope, t)
+        found = _armijo(objective, U, direction, value, slope, t, near_turning)
         if found is None:
             reason = "line search found no decrease"
             break
-        trial, new_value, new_grad = found
+        trial, new_value, new_grad, near_turning = found
         new_K_grad = solve(new_grad)
         pairs.record(U, trial, grad, new_grad, K_grad, new_K_grad)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
@@ -488,17 +489,25 @@ def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
     return -z
 
 
-def _armijo(objective, U, direction, value, slope, t):
-    """Backtracking on the sphere from short of the first turning face (:mod:`.turning`):
-    (trial, value, gradient) of the first sufficient decrease (infeasible trials have value
-    inf), or None when there is none in _BACKTRACKS halvings of ``t``."""
-    skipped = objective.safe_halvings(U, direction, t, _BACKTRACKS)
+def _armijo(objective, U, direction, value, slope, t, from_turning):
+    """Backtracking on the sphere: (trial, value, gradient, near_turning) of the first
+    sufficient decrease (infeasible trials have value inf), or None when there is none in
+    _BACKTRACKS halvings of ``t``.
+
+    With ``from_turning`` it starts short of the first turning face (:mod:`.turning`), a pass
+    over the faces (60 ms at 1M faces, more than a trial that turns when few do); so
+    ``near_turning``, whether to check in the next search, is whether this check shortened
+    the step or a trial was infeasible.
+    """
+    skipped = objective.safe_halvings(U, direction, t, _BACKTRACKS) if from_turning else 0
     if skipped is None:
         return None
     t *= 0.5 ** skipped
+    near_turning = skipped > 0
     for _ in range(_BACKTRACKS - skipped):
         trial, new_value, new_grad = objective.trial(U, direction, t)
         if new_value <= value + 1e-4 * t * slope:
-            return trial, new_value, new_grad
+            return trial, new_value, new_grad, near_turning
+        near_turning |= not np.isfinite(new_value)
         t *= 0.5
     return None
