@@ -255,8 +255,9 @@ def test_hard_shipped_meshes(name, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("name, n_vertices, rigidity_limit", [
     # 67 % of its area in huge triangles beside 0.004-degree slivers: the polish
-    # stalls after the progressive start (27.8), the second start gives 1.59
-    ("Y.off", 16166, 1.8),
+    # stalls after the progressive start, the second start gives 0.667 (1.61 with the
+    # backtracking from the full step, 3.18 checking for turning faces only now and then)
+    ("Y.off", 16166, 1.0),
     ("stanford-bunny.obj", 34834, 0.26)])               # measured 0.2413
 def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
     result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)

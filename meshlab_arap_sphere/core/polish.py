@@ -360,7 +360,6 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, ITERATION_CAP, 0
-    near_turning = True             # check for turning faces (see _armijo) in the first search
     while it < max_iterations:
         direction = pairs.direction(grad, K_grad, U)
         slope = _dot(grad, direction)
@@ -370,11 +369,11 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             slope = _dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
-        found = _armijo(objective, U, direction, value, slope, t, near_turning)
+        found = _armijo(objective, U, direction, value, slope, t)
         if found is None:
             reason = "line search found no decrease"
             break
-        trial, new_value, new_grad, near_turning = found
+        trial, new_value, new_grad = found
         new_K_grad = solve(new_grad)
         pairs.record(U, trial, grad, new_grad, K_grad, new_K_grad)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
@@ -489,25 +488,22 @@ def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
     return -z
 
 
-def _armijo(objective, U, direction, value, slope, t, from_turning):
-    """Backtracking on the sphere: (trial, value, gradient, near_turning) of the first
-    sufficient decrease (infeasible trials have value inf), or None when there is none in
-    _BACKTRACKS halvings of ``t``.
+def _armijo(objective, U, direction, value, slope, t):
+    """Backtracking on the sphere from short of the first turning face (:mod:`.turning`):
+    (trial, value, gradient) of the first sufficient decrease (infeasible trials have value
+    inf), or None when there is none in _BACKTRACKS halvings of ``t``.
 
-    With ``from_turning`` it starts short of the first turning face (:mod:`.turning`), a pass
-    over the faces (60 ms at 1M faces, more than a trial that turns when few do); so
-    ``near_turning``, whether to check in the next search, is whether this check shortened
-    the step or a trial was infeasible.
+    The check is a pass over the faces (18 ms at 328k faces) in every search: checking only
+    after a search that the check shortened or in which a trial turned let the sliver-ridden
+    Y.off's second polish stop at P 4.77 (D_rigidity 3.18) instead of 1.58 (0.667).
     """
-    skipped = objective.safe_halvings(U, direction, t, _BACKTRACKS) if from_turning else 0
+    skipped = objective.safe_halvings(U, direction, t, _BACKTRACKS)
     if skipped is None:
         return None
     t *= 0.5 ** skipped
-    near_turning = skipped > 0
     for _ in range(_BACKTRACKS - skipped):
         trial, new_value, new_grad = objective.trial(U, direction, t)
         if new_value <= value + 1e-4 * t * slope:
-            return trial, new_value, new_grad, near_turning
-        near_turning |= not np.isfinite(new_value)
+            return trial, new_value, new_grad
         t *= 0.5
     return None
