@@ -366,7 +366,7 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     short loop's map may lie in a poor basin; the full certified loop (Sec.
     5-6) from a global start (``options.init`` if global, else conformal)
     then the polish often ends much lower (a 16k scan: D_rigidity 27.8 from
-    the progressive start, 1.59 from the conformal one).  The lower polish
+    the progressive start, 0.667 from the conformal one).  The lower polish
     objective is kept (a crawling first polish only if the second is lower
     than it could fall by the cap at its rate; else it is resumed first); the
     report's ``init`` names both, ``timings['second_start']`` holds the

@@ -14,14 +14,14 @@ The polish starts its backtracking at t 2^-h (:func:`safe_halvings`): the
 halvings of its first step t that bring it to between a quarter and a half of
 the first turning step.  Trials beyond it were infeasible or barely feasible
 (the barrier terms of a nearly turned face dominate the objective there).
-Measured (docs/results.md) against plain halving from t, with the polish
-checking while the check shortens its steps or a trial turns: spheretext 666
--> 180 polish iterations (its starts had taken 3.9 trials an iteration, 2.8 of
-them turned), human_woman 533 -> 447, plane 116 -> 109, the fish 323 -> 237,
-the same D_rigidity to 0.1 %.  From the polish starts of the hard meshes,
-starting at 0.3-0.5 of the exact turning step gave spheretext 204-212
-iterations, at 0.7 862.  Every trial is still checked in full; this only
-decides where the backtracking starts.
+Measured (docs/results.md) against plain halving from t: spheretext 666 ->
+238 polish iterations (its starts had taken 3.9 trials an iteration, 2.8 of
+them turned), human_woman 533 -> 459, plane 116 -> 101, the fish 323 -> 290,
+the same D_rigidity; the sliver-ridden Y.off 1.61 -> 0.667.  From the polish
+starts of the hard meshes, starting at 0.3-0.5 of the exact turning step gave
+spheretext 204-212 iterations, at 0.7 862.  Every trial is still checked in
+full; this only decides where the backtracking starts.  The check runs in
+every search (a pass over the faces, 18 ms at 328k).
 """
 import numpy as np
 
