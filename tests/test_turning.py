@@ -71,7 +71,7 @@ def test_compiled_grid_matches_numpy():
 @pytest.mark.parametrize("use_kernels", [False] + ([True] if kernels.HAVE_NUMBA else []))
 def test_polish_from_a_crushed_start_wastes_few_trials(monkeypatch, use_kernels):
     """From the fish's Tutte map (faces squeezed a million times), in 150 iterations: backtracking
-    from the full step tried 282-288 trials, 121-131 of them turned; now 165-166, 9-13 turned."""
+    from the full step tried 282-288 trials, 121-131 of them turned; now 152, none turned."""
     V, F = load_mesh(str(SAMPLE_FISH))
     solver = ArapSphereSolver(V, F)
     objective = PolishObjective(V, F, use_kernels=use_kernels)
