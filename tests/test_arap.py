@@ -155,17 +155,19 @@ def test_inward_mesh_is_reoriented_not_rejected():
     assert np.array_equal(sphere.F, F[:, ::-1][:, [0, 2, 1]])
 
 
-def test_scipy_backend_gives_the_same_map(load_shared):
+@pytest.mark.parametrize("backend", ["scipy", "cvxopt"])
+def test_other_backends_give_the_same_map(load_shared, backend):
+    pytest.importorskip(backend)
     V, F = load_shared("fish_low_resolution.obj")
     U0, _ = initial_map(V, F, "tutte")
     # first iterations: the same steps (the CG solves are inexact, so long
     # runs from a folded-looking start drift apart at rounding level and end
     # in equally good minima, compared below)
     a = ArapSphereSolver(V, F, backend="cholespy").run(U0, max_iterations=3)
-    b = ArapSphereSolver(V, F, backend="scipy").run(U0, max_iterations=3)
+    b = ArapSphereSolver(V, F, backend=backend).run(U0, max_iterations=3)
     assert np.allclose(a.U, b.U, atol=1e-6 * a.radius)
     a = ArapSphereSolver(V, F, backend="cholespy").run(U0)
-    b = ArapSphereSolver(V, F, backend="scipy").run(U0)
+    b = ArapSphereSolver(V, F, backend=backend).run(U0)
     assert abs(a.energy[-1] - b.energy[-1]) <= 1e-2 * a.energy[-1]
     assert abs(a.radius - b.radius) <= 1e-2 * a.radius
 

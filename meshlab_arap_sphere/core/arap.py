@@ -107,8 +107,8 @@ class ArapSphereSolver:
     F : (m, 3) int64
     radius : float, optional
         Start radius; default r0 = sqrt(sum A_t / 4 pi) (paper Sec. 6.2).
-    backend : {'auto', 'cholespy', 'scipy'}
-        Sparse Cholesky backend.
+    backend : {'auto', 'cvxopt', 'cholespy', 'scipy'}
+        Sparse Cholesky backend (:class:`.linsolve.SPDSolver`).
     use_kernels : bool or None
         Use the compiled kernels of :mod:`.kernels` (True, when numba is
         installed) or the vectorised numpy code (False; same results to

@@ -3,12 +3,40 @@
 The ARAP global step (paper Eq. 10) solves one SPD system with the same
 matrix for the x, y and z coordinates, and the matrix depends only on the
 reference geometry and the radius.  We factor it once and back-substitute
-every iteration.  cholespy (a supernodal sparse Cholesky with wheels) is used
-when it is installed; scipy's SuperLU is the fallback.
+every iteration.  cholespy (CHOLMOD with wheels) is used when it is
+installed, and for large matrices CHOLMOD's supernodal code through cvxopt
+when that is installed; scipy's SuperLU is the fallback.
 """
 import numpy as np
 
 from .sparse import triplets_of
+
+#: from this many unknowns 'auto' factors with cvxopt's CHOLMOD, supernodal on OpenBLAS
+#: (docs/results.md: at 537k rows 2.5 s against 11.2 s for cholespy's, which also tries METIS
+#: orderings and links the reference BLAS; at 134k 0.4 s against 1.4 s); but its back-solves
+#: take one right-hand side at a time (0.38 s for x, y, z at 537k against cholespy's 0.13 s)
+SUPERNODAL_MIN_SIZE = 200_000
+
+#: after this many solves with one cvxopt factorization, the matrix is factored again with
+#: cholespy when importable (rent-or-buy: at 537k rows the 40 solves' extra 10 s are about
+#: cholespy's factorization, so a long polish costs at most about twice the best choice)
+SUPERNODAL_SOLVES = 40
+
+
+def _backend_for(backend, n):
+    """The backend 'auto' means for an (n, n) matrix, the first importable of its candidates."""
+    if backend != "auto":
+        return backend
+    candidates = ("cvxopt", "cholespy") if n >= SUPERNODAL_MIN_SIZE else ("cholespy",)
+    return next((name for name in candidates if _importable(name)), "scipy")
+
+
+def _importable(module):
+    try:
+        __import__(module)
+    except ImportError:
+        return False
+    return True
 
 
 class SPDSolver:
@@ -18,36 +46,53 @@ class SPDSolver:
     ----------
     K : (n, n) :class:`.sparse.CsrMatrix` or scipy.sparse matrix, float64
         Symmetric positive definite.
-    backend : {'auto', 'cholespy', 'scipy'}
-        'auto' uses cholespy when importable, else scipy.
+    backend : {'auto', 'cvxopt', 'cholespy', 'scipy'}
+        'auto': cvxopt for matrices of at least :data:`SUPERNODAL_MIN_SIZE`
+        rows when importable, else cholespy when importable, else scipy.
+        A cvxopt factorization is replaced by cholespy's after
+        :data:`SUPERNODAL_SOLVES` solves (cvxopt solves one column at a time).
     """
 
     def __init__(self, K, backend="auto"):
         rows, cols, values = triplets_of(K)
         self.n = K.shape[0]
-        self.backend = None
-        if backend in ("auto", "cholespy"):
-            try:
-                from cholespy import CholeskySolverD, MatrixType
-            except ImportError:
-                if backend == "cholespy":
-                    raise
-            else:
-                self._solver = CholeskySolverD(
-                    self.n,
-                    np.ascontiguousarray(rows, dtype=np.int32),
-                    np.ascontiguousarray(cols, dtype=np.int32),
-                    np.ascontiguousarray(values, dtype=np.float64),
-                    MatrixType.COO,
-                )
-                self.backend = "cholespy"
-        if self.backend is None:
+        self.backend = _backend_for(backend, self.n)
+        self._solves = 0
+        if self.backend == "cvxopt":
+            self._factor_cvxopt(rows, cols, values)
+            self._triplets = (rows, cols, values)
+        elif self.backend == "cholespy":
+            self._factor_cholespy(rows, cols, values)
+        elif self.backend == "scipy":
             import scipy.sparse as sp
             from scipy.sparse.linalg import splu
 
             K = sp.csc_matrix((values, (rows, cols)), shape=(self.n, self.n))
             self._lu = splu(K, permc_spec="MMD_AT_PLUS_A")
-            self.backend = "scipy"
+        else:
+            raise ValueError(f"unknown sparse Cholesky backend {backend!r}: "
+                             "expected 'auto', 'cvxopt', 'cholespy' or 'scipy'")
+
+    def _factor_cholespy(self, rows, cols, values):
+        from cholespy import CholeskySolverD, MatrixType
+
+        self._solver = CholeskySolverD(
+            self.n,
+            np.ascontiguousarray(rows, dtype=np.int32),
+            np.ascontiguousarray(cols, dtype=np.int32),
+            np.ascontiguousarray(values, dtype=np.float64),
+            MatrixType.COO,
+        )
+
+    def _factor_cvxopt(self, rows, cols, values):
+        from cvxopt import cholmod, spmatrix
+
+        lower = rows >= cols                  # CHOLMOD reads the lower triangle
+        A = spmatrix(np.ascontiguousarray(values[lower], dtype=np.float64),
+                     np.ascontiguousarray(rows[lower], dtype=np.int64),
+                     np.ascontiguousarray(cols[lower], dtype=np.int64), (self.n, self.n))
+        self._factor = cholmod.symbolic(A)
+        cholmod.numeric(A, self._factor)
 
     def solve(self, B):
         """Solve K X = B.
@@ -61,6 +106,16 @@ class SPDSolver:
         X : same shape as B, float64
         """
         B = np.ascontiguousarray(B, dtype=np.float64)
+        self._solves += 1
+        if self.backend == "cvxopt" and self._solves > SUPERNODAL_SOLVES and _importable("cholespy"):
+            self._factor_cholespy(*self._triplets)
+            self.backend, self._factor, self._triplets = "cholespy", None, None
+        if self.backend == "cvxopt":
+            from cvxopt import cholmod, matrix
+
+            X = matrix(B.reshape(self.n, -1))
+            cholmod.solve(self._factor, X)
+            return np.array(X).reshape(B.shape)
         if self.backend == "cholespy":
             rhs = B.reshape(self.n, -1).copy()
             X = np.empty_like(rhs)
