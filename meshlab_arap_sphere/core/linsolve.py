@@ -12,15 +12,18 @@ import numpy as np
 from .sparse import triplets_of
 
 #: from this many unknowns 'auto' factors with cvxopt's CHOLMOD, supernodal on OpenBLAS
-#: (docs/results.md: at 537k rows 2.5 s against 11.2 s for cholespy's, which also tries METIS
-#: orderings and links the reference BLAS; at 134k 0.4 s against 1.4 s); but its back-solves
-#: take one right-hand side at a time (0.38 s for x, y, z at 537k against cholespy's 0.13 s)
-SUPERNODAL_MIN_SIZE = 200_000
+#: (docs/results.md: 0.47 s against 2.1-2.2 s for cholespy's at igea's 134k rows, 2.5 s against
+#: 11.2 s at 537k; cholespy's also tries METIS orderings and links the reference BLAS).  Its
+#: back-solves take one right-hand side at a time: x, y, z cost 3x cholespy's one solve
+#: (0.085 s against 0.03 s at 134k), so at 70k rows the 16 solves of a run make it even, and
+#: at 30k (bunny_hr, 34 solves) cholespy is faster
+SUPERNODAL_MIN_SIZE = 100_000
 
 #: after this many solves with one cvxopt factorization, the matrix is factored again with
-#: cholespy when importable (rent-or-buy: at 537k rows the 40 solves' extra 10 s are about
-#: cholespy's factorization, so a long polish costs at most about twice the best choice)
-SUPERNODAL_SOLVES = 40
+#: cholespy when importable (rent-or-buy: from 134k to 537k rows about 20-35 solves' extra
+#: cost equal cholespy's factorization, so a long polish costs at most about twice the best
+#: choice; the default run makes 16-17 solves at the input level)
+SUPERNODAL_SOLVES = 30
 
 
 def _backend_for(backend, n):
