@@ -62,6 +62,16 @@ def test_cvxopt_factorization_is_traded_for_cholespys_after_its_solves(paper_mat
     assert np.allclose(after, first[0], rtol=0, atol=1e-12 * np.abs(after).max())
 
 
+@pytest.mark.parametrize("backend", ["cvxopt", "cholespy"])
+def test_an_indefinite_matrix_is_refused_alike(backend):
+    pytest.importorskip(backend)
+    import scipy.sparse as sp
+
+    K = sp.csr_matrix(np.array([[2.0, 1.0, 0.0], [1.0, -3.0, 0.0], [0.0, 0.0, 1.0]]))
+    with pytest.raises(ValueError, match="not positive definite"):
+        SPDSolver(K, backend=backend)
+
+
 def test_unknown_backend_is_refused(paper_matrix):
     with pytest.raises(ValueError, match="'cholmod'"):
         SPDSolver(paper_matrix[0], backend="cholmod")

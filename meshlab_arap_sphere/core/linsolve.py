@@ -95,7 +95,11 @@ class SPDSolver:
                      np.ascontiguousarray(rows[lower], dtype=np.int64),
                      np.ascontiguousarray(cols[lower], dtype=np.int64), (self.n, self.n))
         self._factor = cholmod.symbolic(A)
-        cholmod.numeric(A, self._factor)
+        try:
+            cholmod.numeric(A, self._factor)
+        except ArithmeticError as exc:         # the ValueError cholespy raises
+            raise ValueError(f"Matrix is not positive definite! (CHOLMOD stopped at column {exc})") \
+                from None
 
     def solve(self, B):
         """Solve K X = B.
