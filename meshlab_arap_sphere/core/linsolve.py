@@ -12,8 +12,8 @@ import numpy as np
 from .sparse import triplets_of
 
 #: from this many unknowns 'auto' factors with cvxopt's CHOLMOD, supernodal on OpenBLAS
-#: (docs/results.md: 0.47 s against 2.1-2.2 s for cholespy's at igea's 134k rows, 2.5 s against
-#: 11.2 s at 537k; cholespy's also tries METIS orderings and links the reference BLAS).  Its
+#: (docs/results.md: 0.47 s against 1.4-2.2 s for cholespy's at igea's 134k rows, 2.5 s against
+#: 9-11 s at 537k; cholespy's is CHOLMOD's simplicial one and also tries METIS orderings).  Its
 #: back-solves take one right-hand side at a time: x, y, z cost 3x cholespy's one solve
 #: (0.085 s against 0.03 s at 134k), so at 70k rows the 16 solves of a run make it even, and
 #: at 30k (bunny_hr, 34 solves) cholespy is faster
