@@ -75,3 +75,19 @@ def test_an_indefinite_matrix_is_refused_alike(backend):
 def test_unknown_backend_is_refused(paper_matrix):
     with pytest.raises(ValueError, match="'cholmod'"):
         SPDSolver(paper_matrix[0], backend="cholmod")
+
+
+def test_the_refactor_budget_follows_the_backends_cost(load_shared):
+    """cvxopt's factorizations cost about 6 of its back-solves, cholespy's about 40: the certified
+    loop's conjugate gradients, preconditioned with an older factorization, refactor sooner."""
+    pytest.importorskip("cvxopt")
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F = load_shared("fish_low_resolution.obj")
+    U0, _ = initial_map(V, F, "tutte")
+    counts = {}
+    for backend in ("cholespy", "cvxopt"):
+        solver = ArapSphereSolver(V, F, backend=backend)
+        solver.run(U0, mode="certified", max_iterations=60)
+        counts[backend] = solver.factorizations
+    assert counts["cvxopt"] > 1.5 * counts["cholespy"] > 1

@@ -146,7 +146,7 @@ class ArapSphereSolver:
         self._rows = np.repeat(np.arange(self.n), np.diff(self._indptr))
         self.factorizations = 0
         self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
-        self.refactor_budget = 40       # measured: factorization / back-solve = 38 (30k), 66 (134k)
+        self.refactor_budget = None     # None: the backend's linsolve.SOLVES_PER_FACTORIZATION
         self.converged = False
         self.radius = None
         self._precond = None
@@ -223,9 +223,10 @@ class ArapSphereSolver:
         The factorization is of an earlier K (other proxy weights or radius)
         and is used directly when it is of the current K.  It is refreshed
         when the CG iterations since the last factorization exceed
-        ``refactor_budget`` (about the cost of one factorization in
-        back-substitutions: rent-or-buy, never more than twice the best choice
-        in hindsight; a count, not a clock, so that runs are reproducible), or
+        ``refactor_budget`` (default: about the cost of one factorization
+        in back-substitutions with its backend: rent-or-buy, never more than
+        twice the best choice in hindsight; a count, not a clock, so that runs
+        are reproducible), or
         when CG does not reach ``rtol`` (the residual relative to the start's)
         in ``max_cg`` iterations.  CG starts
         at ``x0`` (the current map), so every iterate lowers the quadratic
@@ -241,7 +242,7 @@ class ArapSphereSolver:
         if not converged:
             self._refactor()
             return self._precond.solve(B)
-        if self._cg_since_factor > self.refactor_budget:
+        if self._cg_since_factor > (self.refactor_budget or self._precond.solves_per_factorization):
             self._refactor()
         return X
 

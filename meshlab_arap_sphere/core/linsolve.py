@@ -20,10 +20,15 @@ from .sparse import triplets_of
 SUPERNODAL_MIN_SIZE = 100_000
 
 #: after this many solves with one cvxopt factorization, the matrix is factored again with
-#: cholespy when importable (rent-or-buy: from 134k to 537k rows about 20-35 solves' extra
+#: cholespy when importable (rent-or-buy: from 134k to 537k rows about 20-40 solves' extra
 #: cost equal cholespy's factorization, so a long polish costs at most about twice the best
 #: choice; the default run makes 16-17 solves at the input level)
 SUPERNODAL_SOLVES = 30
+
+#: a factorization's cost in back-solves (of x, y, z), by backend: what conjugate gradients
+#: preconditioned with an older factorization may spend before it pays to refactor (measured:
+#: cholespy 38 at 30k rows, 66 at 134k; cvxopt 5.5 at 134k, 7 at 537k; SuperLU 62 at 134k)
+SOLVES_PER_FACTORIZATION = {"cvxopt": 6, "cholespy": 40, "scipy": 40}
 
 
 def _backend_for(backend, n):
@@ -75,6 +80,11 @@ class SPDSolver:
         else:
             raise ValueError(f"unknown sparse Cholesky backend {backend!r}: "
                              "expected 'auto', 'cvxopt', 'cholespy' or 'scipy'")
+
+    @property
+    def solves_per_factorization(self):
+        """About what one factorization costs in back-solves with the current backend, int."""
+        return SOLVES_PER_FACTORIZATION[self.backend]
 
     def _factor_cholespy(self, rows, cols, values):
         from cholespy import CholeskySolverD, MatrixType
