@@ -34,7 +34,7 @@ setup(
         "scipy>=1.10",
         "fast-simplification>=0.1.7",
         "cholespy>=2.0",
-        "cvxopt>=1.3",         # CHOLMOD's supernodal factorization for meshes of 100k vertices and more
+        "cvxopt>=1.3",         # CHOLMOD's supernodal factorization for meshes of 50k vertices and more
         "numba>=0.59",         # compiled per-triangle kernels (numpy fallback without it)
         "tqdm>=4.60",          # batch progress bar
     ],

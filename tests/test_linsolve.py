@@ -31,6 +31,10 @@ def test_every_backend_solves_the_paper_matrix(paper_matrix, backend):
     assert _relative_residual(K, solver.solve(B), B) < 1e-12
     assert solver.solve(B[:, 1]).shape == (K.shape[0],)
     assert np.allclose(solver.solve(B[:, 1]), solver.solve(B)[:, 1], rtol=0, atol=1e-12)
+    with_zero_column = B * [1.0, 0.0, 1.0]               # cvxopt's sparse right-hand side drops zeros
+    X = solver.solve(with_zero_column)
+    assert X.shape == B.shape and not X[:, 1].any()
+    assert np.allclose(X[:, [0, 2]], solver.solve(B)[:, [0, 2]], rtol=0, atol=1e-12)
 
 
 def test_auto_takes_cvxopt_from_the_size_and_cholespy_below(paper_matrix, monkeypatch):

@@ -12,23 +12,25 @@ import numpy as np
 from .sparse import triplets_of
 
 #: from this many unknowns 'auto' factors with cvxopt's CHOLMOD, supernodal on OpenBLAS
-#: (docs/results.md: 0.47 s against 1.4-2.2 s for cholespy's at igea's 134k rows, 2.5 s against
-#: 9-11 s at 537k; cholespy's is CHOLMOD's simplicial one and also tries METIS orderings).  Its
-#: back-solves take one right-hand side at a time: x, y, z cost 3x cholespy's one solve
-#: (0.085 s against 0.03 s at 134k), so at 70k rows the 16 solves of a run make it even, and
-#: at 30k (bunny_hr, 34 solves) cholespy is faster
-SUPERNODAL_MIN_SIZE = 100_000
+#: (docs/results.md: 0.42-0.46 s against 1.5-1.6 s for cholespy's at igea's 134k rows, 2.5 s
+#: against 9-13 s at 537k; cholespy's is CHOLMOD's simplicial one and also tries METIS
+#: orderings).  Its back-solves of x, y, z cost about twice cholespy's (57 ms against 28 ms at
+#: 134k), so with the 16-17 solves of a default run it is faster from about 50k rows (70k: 0.54 s
+#: against 0.77 s for the factorization and solves), and slower at 30k (bunny_hr, 34 solves:
+#: 0.63 s against 0.38 s)
+SUPERNODAL_MIN_SIZE = 50_000
 
 #: after this many solves with one cvxopt factorization, the matrix is factored again with
-#: cholespy when importable (rent-or-buy: from 134k to 537k rows about 20-40 solves' extra
-#: cost equal cholespy's factorization, so a long polish costs at most about twice the best
-#: choice; the default run makes 16-17 solves at the input level)
-SUPERNODAL_SOLVES = 30
+#: cholespy when importable (rent-or-buy: from 70k to 134k rows about 40 solves' extra cost
+#: equal cholespy's factorization, 77 at 537k, so a long polish costs at most about twice
+#: the best choice; a default run makes 16-17 solves at the input level)
+SUPERNODAL_SOLVES = 40
 
 #: a factorization's cost in back-solves (of x, y, z), by backend: what conjugate gradients
 #: preconditioned with an older factorization may spend before it pays to refactor (measured:
-#: cholespy 38 at 30k rows, 66 at 134k; cvxopt 5.5 at 134k, 7 at 537k; SuperLU 62 at 134k)
-SOLVES_PER_FACTORIZATION = {"cvxopt": 6, "cholespy": 40, "scipy": 40}
+#: cholespy 38 at 30k rows, 66 at 134k; cvxopt 8 at 70k and 134k, 10 at 537k; SuperLU 62 at
+#: 134k)
+SOLVES_PER_FACTORIZATION = {"cvxopt": 8, "cholespy": 40, "scipy": 40}
 
 
 def _backend_for(backend, n):
@@ -58,7 +60,7 @@ class SPDSolver:
         'auto': cvxopt for matrices of at least :data:`SUPERNODAL_MIN_SIZE`
         rows when importable, else cholespy when importable, else scipy.
         A cvxopt factorization is replaced by cholespy's after
-        :data:`SUPERNODAL_SOLVES` solves (cvxopt solves one column at a time).
+        :data:`SUPERNODAL_SOLVES` solves (its solves cost about twice cholespy's).
     """
 
     def __init__(self, K, backend="auto"):
@@ -128,11 +130,12 @@ class SPDSolver:
             self._factor_cholespy(*self._triplets)
             self.backend, self._factor, self._triplets = "cholespy", None, None
         if self.backend == "cvxopt":
-            from cvxopt import cholmod, matrix
+            from cvxopt import cholmod, matrix, sparse
 
-            X = matrix(B.reshape(self.n, -1))
-            cholmod.solve(self._factor, X)
-            return np.array(X).reshape(B.shape)
+            # spsolve hands CHOLMOD the columns in blocks (one pass over the factor for x, y
+            # and z); cvxopt's dense solve loops over them (537k: 0.24-0.44 s against 0.38-0.56 s)
+            X = cholmod.spsolve(self._factor, sparse(matrix(B.reshape(self.n, -1))))
+            return np.array(matrix(X)).reshape(B.shape)
         if self.backend == "cholespy":
             rhs = B.reshape(self.n, -1).copy()
             X = np.empty_like(rhs)
