@@ -3,6 +3,7 @@
 import sys
 
 from ..apps.batch.files import THUMB_SIZE, THUMB_SUFFIX
+from ..apps.batch.limits import default_rule
 from ..apps.batch.scan import MESH_EXTENSIONS
 from ..options import CleaningOptions, MappingOptions
 from .common import (EXIT_INPUTS_FAILED, EXIT_OK, add_option_flags, given_options, positive_float,
@@ -14,7 +15,8 @@ def add_batch_parser(subparsers):
     p = subparsers.add_parser(
         "batch",
         help="map every mesh in a folder tree (parallel, resumable, failure-isolated)",
-        description="Walk INDIR recursively and map every mesh file, each in its own process, "
+        description="Walk INDIR recursively and map every mesh file, in worker processes that "
+                    "are replaced when one crashes, times out or runs out of memory, "
                     "into OUTDIR (same tree): <name>.sphere.ply, <name>.report.json, "
                     "<name>.cleaned.ply when cleaning changed the mesh, and summary.csv/.json. "
                     f"Exit 0 if no input failed (rejected inputs are expected outcomes), "
@@ -30,7 +32,8 @@ def add_batch_parser(subparsers):
     p.add_argument("--resume", action="store_true",
                    help="skip inputs whose outputs are complete and valid (same options)")
     p.add_argument("--timeout", type=positive_float, metavar="SECONDS",
-                   help="per-mesh time limit; the worker is killed and the input marked failed")
+                   help="per-mesh time limit; the worker is killed and the input marked failed "
+                        f"(default: {default_rule()}, far above what valid meshes take)")
     p.add_argument("--max-memory", type=positive_int, metavar="MB",
                    help="per-mesh address-space limit (RLIMIT_AS) of the worker process")
     p.add_argument("--strict", action="store_true",

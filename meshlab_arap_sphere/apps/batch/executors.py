@@ -1,4 +1,8 @@
-"""Where the jobs run: a local thread pool (each job a child process) or a Dask cluster."""
+"""Where the jobs run: a local thread pool or a Dask cluster.
+
+Either way each thread that runs jobs maps them on its own warm worker
+process (:mod:`.warm`); the workers are stopped when the batch ends.
+"""
 from __future__ import annotations
 
 import time
@@ -25,6 +29,7 @@ def run_local(specs, jobs_n, on_done, tick):
         kill_live_workers()
         raise
     pool.shutdown(wait=True)
+    kill_live_workers()
 
 
 def run_dask(specs, address, local_n, on_done, tick, log):
@@ -61,6 +66,12 @@ def run_dask(specs, address, local_n, on_done, tick, log):
             on_done(spec, result)
             tick()
     finally:
+        if cluster is None:
+            try:                              # the warm workers on the cluster's machines
+                client.run(kill_live_workers)
+            except Exception as exc:  # noqa: BLE001 - a scheduler gone by now takes its workers with it
+                log(f"dask: could not stop the warm workers: {type(exc).__name__}: {one_line(exc)}")
         client.close()
         if cluster is not None:
             cluster.close()
+        kill_live_workers()

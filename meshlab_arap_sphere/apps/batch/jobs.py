@@ -1,4 +1,4 @@
-"""Running one job from the batch process: a fresh worker child per mesh.
+"""Running one job from the batch process: on this thread's warm worker.
 
 :func:`run_job` is what the local thread pool and the Dask task call; it
 never raises for a per-mesh problem (crashes, timeouts and garbage become
@@ -6,112 +6,80 @@ never raises for a per-mesh problem (crashes, timeouts and garbage become
 """
 from __future__ import annotations
 
-import json
-import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 
-from .files import one_line, remove, remove_job_temps
-from .worker import RESULT_MARKER, looks_like_memory
+from .files import remove, remove_job_temps
+from .warm import MAX_MESHES, WorkerGone, kill_live_workers, last_line, retire, worker_for
+from .worker import looks_like_memory
 
-_WORKER_CODE = ("import sys\n"
-                "from meshlab_arap_sphere.apps.batch.worker import worker_main\n"
-                "sys.exit(worker_main(sys.argv[1]))\n")
+__all__ = ["run_job", "kill_live_workers"]
 
-_LIVE = set()
-_LIVE_LOCK = threading.Lock()
+#: a worker whose address space passed this share of --max-memory is replaced
+_MEMORY_SHARE = 0.5
+#: lines of a task's log passed on under -v
+_LOG_LINES = 200
 
 
-def _kill_group(proc):
+def _key(spec):
+    return (int(spec.get("threads") or 1), spec.get("max_memory_mb"))
+
+
+def _run_on_worker(spec):
+    """(result dict, worker pid or None, task log) of one spec; the worker may be retired.
+
+    The result's ``seconds`` run from handing the input over to its result.
+    """
+    t0 = time.perf_counter()
     try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-
-
-def kill_live_workers():
-    """SIGKILL the process groups of every worker child still running (on Ctrl-C)."""
-    with _LIVE_LOCK:
-        procs = list(_LIVE)
-    for proc in procs:
-        _kill_group(proc)
-
-
-def _last_line(text):
-    lines = [ln for ln in text.splitlines() if ln.strip()]
-    return one_line(lines[-1])[:300] if lines else ""
+        worker = worker_for(_key(spec))
+    except WorkerGone as exc:
+        return ({"status": "failed", "reason": str(exc), "report": None,
+                 "seconds": time.perf_counter() - t0}, None, "")
+    t0 = time.perf_counter()
+    try:
+        result = worker.run(spec, spec.get("timeout"))
+    except WorkerGone as exc:
+        log = worker.task_log()
+        reason = str(exc)
+        if not reason.startswith("timeout"):
+            tail = last_line(log)
+            if tail and not reason.startswith("crashed"):
+                reason += f": {tail}"
+            if looks_like_memory(log):
+                reason = "out of memory: " + reason
+        elif spec.get("timeout_rule"):
+            reason += f" (the default limit for this file, {spec['timeout_rule']}; --timeout sets another)"
+        retire()
+        return ({"status": "failed", "reason": reason, "report": None,
+                 "seconds": time.perf_counter() - t0}, worker.pid, log)
+    result["seconds"] = time.perf_counter() - t0
+    log = worker.task_log()
+    limit = spec.get("max_memory_mb")
+    vm = result.pop("vm_bytes", None)
+    if (result["status"] != "ok" or worker.meshes >= MAX_MESHES
+            or (limit and vm and vm > _MEMORY_SHARE * limit * 2 ** 20)):
+        retire()
+    return result, worker.pid, log
 
 
 def run_job(spec):
-    """Run one mesh in a fresh child process and return its result dict.
+    """Map one mesh on this thread's warm worker and return its result dict.
 
     Used by the local thread pool and as the dask task (it then runs on the
     dask worker, with that worker's Python).  Never raises for a per-mesh
-    problem: crashes, timeouts and garbage become ``status == "failed"``.
+    problem: crashes, timeouts and garbage become ``status == "failed"``,
+    and only that input's outputs are removed.
 
     Returns
     -------
     dict
-        ``status``, ``reason``, ``seconds`` (child wall time), ``report`` (path
-        of the report kept, or None), ``returncode``.
+        ``status``, ``reason``, ``seconds`` (wall time from handing the input
+        to the worker to its result, the worker's start-up excluded),
+        ``report`` (path of the report kept, or None), ``worker_pid``, and
+        ``log`` (the worker's output for the input, under ``verbose`` or
+        when it failed).
     """
-    spec = dict(spec, parent_pid=os.getpid())
-    env = os.environ.copy()
-    threads = str(spec.get("threads") or 1)
-    # the compiled kernels (numba) use a thread per core: with N workers on
-    # the machine each gets cores / N, or -j 2 only oversubscribes 2 cores
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        env.setdefault(var, threads)
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, json.dumps(spec)],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, start_new_session=True, env=env)
-    with _LIVE_LOCK:
-        _LIVE.add(proc)
-    timed_out = False
-    try:
-        try:
-            out, err = proc.communicate(timeout=spec.get("timeout"))
-        except subprocess.TimeoutExpired:
-            timed_out = True
-            _kill_group(proc)
-            out, err = proc.communicate()
-    finally:
-        _kill_group(proc)                     # grandchildren, if any
-        with _LIVE_LOCK:
-            _LIVE.discard(proc)
-    seconds = time.perf_counter() - t0
-    out = out.decode("utf-8", "replace")
-    err = err.decode("utf-8", "replace")
-    result = None
-    for line in reversed(out.splitlines()):
-        if line.startswith(RESULT_MARKER):
-            try:
-                result = json.loads(line[len(RESULT_MARKER):])
-            except ValueError:
-                result = None
-            break
-    rc = proc.returncode
-    if timed_out:
-        result = {"status": "failed", "reason": f"timeout: killed after {spec['timeout']:g} s",
-                  "report": None}
-    elif result is None:
-        if rc is not None and rc < 0:
-            try:
-                name = signal.Signals(-rc).name
-            except ValueError:
-                name = f"signal {-rc}"
-            hint = " (out of memory?)" if -rc == signal.SIGKILL else ""
-            reason = f"crashed: worker killed by {name}{hint}"
-        else:
-            tail = _last_line(err)
-            reason = f"worker exited with status {rc} without a result" + (f": {tail}" if tail else "")
-            if looks_like_memory(err):
-                reason = "out of memory: " + reason
-        result = {"status": "failed", "reason": reason, "report": None}
+    result, pid, log = _run_on_worker(spec)
     if result["status"] != "ok":
         remove_job_temps(spec)
         for p in (spec["sphere"], spec["cleaned"], spec.get("thumbnail")):  # no half-set of outputs
@@ -119,6 +87,7 @@ def run_job(spec):
                 remove(p)
         if result.get("report") is None:
             remove(spec["report"])
-    result.update(seconds=seconds, returncode=rc,
-                  stderr_tail=_last_line(err) if result["status"] != "ok" else "")
+    keep_log = spec.get("verbose") or result["status"] == "failed"
+    result.update(worker_pid=pid,
+                  log="\n".join(log.splitlines()[-_LOG_LINES:]) if keep_log else "")
     return result

@@ -4,9 +4,11 @@
   ``<stem>.sphere.ply``, ``<stem>.report.json`` and ``<stem>.cleaned.ply``
   (only when cleaning changed the mesh), with ``--thumbnails`` also
   ``<stem>.thumb.png``.
-* Every mesh runs in its own child process (:mod:`.jobs`, :mod:`.worker`), so
-  a segfault, a timeout or an out-of-memory fails that one input and the
-  batch goes on; the jobs run on a local pool or on Dask (:mod:`.executors`).
+* Meshes are mapped in warm worker processes (:mod:`.jobs`, :mod:`.warm`,
+  :mod:`.worker`) that pay their imports once; a segfault, a timeout (by
+  default :func:`.limits.default_timeout`) or an out-of-memory kills only the
+  worker mapping that input, which fails, and the batch goes on with a fresh
+  worker; the jobs run on a local pool or on Dask (:mod:`.executors`).
 * Status per input: ``ok``, ``rejected`` (not a closed genus-0 mesh, or
   unreadable: an expected outcome), ``failed`` (not certified, crash,
   timeout, out of memory, internal error).
@@ -26,6 +28,7 @@ from ...presets import resolve_script
 from .executors import run_dask, run_local
 from .files import (OUTDIR_MARKER, SUMMARY_CSV, inside, mark_outdir, one_line, remove_leftover_temps,
                     sha256)
+from .limits import default_rule, default_timeout
 from .lock import OutdirLock
 from .progress import Progress
 from .scan import MESH_EXTENSIONS, check_job_paths, plan_jobs, scan_inputs
@@ -167,8 +170,12 @@ def _specs(settings, todo, options, resolved, script, script_record):
     specs = []
     for job in sorted(todo, key=lambda j: (-j.size, j.rel)):
         spec = dataclasses.asdict(job)
+        timeout, rule = settings.timeout, None
+        if timeout is None:
+            timeout = default_timeout(job.size)
+            rule = f"{default_rule()}: {timeout:.0f} s for {job.size / 1e6:.2f} MB"
         spec.update(options=options, resolved_options=resolved, script=script,
-                    script_record=script_record, timeout=settings.timeout,
+                    script_record=script_record, timeout=timeout, timeout_rule=rule,
                     max_memory_mb=settings.max_memory_mb, verbose=settings.verbose,
                     threads=threads, thumbnails=settings.thumbnails)
         specs.append(spec)
@@ -262,6 +269,8 @@ def _execute(settings, specs, rows, meta, outdir, total, n_resumed, t_start, log
         log(f"{spec['rel']}: {result['status']}"
             + (f" ({result['reason']})" if result.get("reason") else "")
             + (f", {result['seconds']:.1f} s" if result.get("seconds") is not None else ""))
+        if settings.verbose and result.get("log"):
+            log(result["log"])
         if time.perf_counter() - last_write[0] > 5.0:   # partial summary for long batches
             flush_summary(False)
             last_write[0] = time.perf_counter()

@@ -1,27 +1,34 @@
-"""The batch worker: a child process that maps one mesh and commits its outputs.
+"""The batch worker: a long-lived child process that maps meshes in turn.
 
-:func:`worker_main` runs in ``python -c`` (see :mod:`.jobs`), in its own
-session: a crash, a timeout or an out-of-memory fails only its input.  The
-commit writes the report last, with the hashes that ``--resume`` checks.
+:func:`serve` runs in ``python -c`` (see :mod:`.warm`), in its own session, so
+that a crash, a time-out or an out-of-memory kills only this process and fails
+only the input it was mapping.  It pays its imports once, then reads one task
+(a job spec, JSON) per line on stdin and answers each with one JSON line on
+the result pipe; while a task runs, its stdout and stderr (Python's and the C
+libraries') go to the task's log file, so nothing else can reach the result
+pipe.  Each commit writes the report last, with the hashes ``--resume`` checks.
 
-Test hook: ``ARAP_SPHERE_TEST_CRASH=<substring>`` in the environment makes the
-worker ``SIGKILL`` itself before mapping any input whose path relative to INDIR
-contains the substring (for the crash-isolation tests only).
+Test hooks, for the isolation tests only: ``ARAP_SPHERE_TEST_CRASH=<substring>``
+in the environment makes the worker ``SIGKILL`` itself, and
+``ARAP_SPHERE_TEST_HANG=<substring>`` makes it hang, before mapping any input
+whose path relative to INDIR contains the substring.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import sys
+import time
 
 from ... import __version__
 from ...errors import ArapSphereError, CertificationError, ThumbnailError
 from ...mesh.io import write_json
 from .files import THUMB_SIZE, file_record, one_line, remove, temp_names
 
-RESULT_MARKER = "@@ARAP_SPHERE_BATCH_RESULT@@"
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
+HANG_HOOK_ENV = "ARAP_SPHERE_TEST_HANG"
 #: faces drawn per thumbnail panel before decimation.
 THUMB_MAX_FACES = 8000
 
@@ -39,32 +46,91 @@ def _die_with_parent(parent_pid):
         os._exit(1)
 
 
-def _emit(result):
-    sys.stdout.write("\n" + RESULT_MARKER + json.dumps(result) + "\n")
-    sys.stdout.flush()
-
-
 def looks_like_memory(text):
     t = text.lower()
     return "bad_alloc" in t or "memoryerror" in t or "out of memory" in t or "cannot allocate" in t
 
 
-def worker_main(spec_json):
-    """Child-process entry: map one mesh, commit its outputs, print one result line.
+def address_space_bytes():
+    """This process's address-space size (VmSize, what RLIMIT_AS limits), or None off Linux."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
 
-    Returns the process exit code (0 ok, 1 rejected, 3 failed); the result
-    itself is a JSON line after :data:`RESULT_MARKER` on stdout.
+
+def serve(config_json):
+    """Child-process entry: map the tasks read from stdin one after another.
+
+    ``config_json`` holds ``parent_pid`` and ``max_memory_mb`` (the
+    address-space limit of the whole process, set before the imports).  The
+    first line on the result pipe is ``{"ready": pid}``; each task's answer
+    is its result dict plus ``vm_bytes``.  Returns 0 when stdin closes.
     """
-    spec = json.loads(spec_json)
-    _die_with_parent(spec.get("parent_pid"))
-    if spec.get("max_memory_mb"):
+    config = json.loads(config_json)
+    _die_with_parent(config.get("parent_pid"))
+    if config.get("max_memory_mb"):
         import resource
-        limit = int(spec["max_memory_mb"]) * 1024 * 1024
+        limit = int(config["max_memory_mb"]) * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    hook = os.environ.get(CRASH_HOOK_ENV)
-    if hook and hook in spec["rel"]:
-        os.kill(os.getpid(), signal.SIGKILL)
+    results = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)                          # stray output between tasks goes to the worker's log
+    from ..pipeline import map_file  # noqa: F401  (the imports every mesh needs, paid once here)
+    _send(results, {"ready": os.getpid()})
+    for line in sys.stdin:
+        task = json.loads(line)
+        with _output_to(task["log"]):
+            result = map_one(task)
+        result["vm_bytes"] = address_space_bytes()
+        _send(results, result)
+    return 0
 
+
+def _send(stream, message):
+    stream.write(json.dumps(message) + "\n")
+    stream.flush()
+
+
+@contextlib.contextmanager
+def _output_to(path):
+    """Send fds 1 and 2 (and sys.stdout/stderr) to ``path`` for the block."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(2)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved, 1)
+        os.dup2(saved, 2)
+        os.close(fd)
+        os.close(saved)
+
+
+def _test_hooks(rel):
+    crash, hang = os.environ.get(CRASH_HOOK_ENV), os.environ.get(HANG_HOOK_ENV)
+    if crash and crash in rel:
+        os.kill(os.getpid(), signal.SIGKILL)
+    while hang and hang in rel:
+        time.sleep(60)
+
+
+def map_one(spec):
+    """Map one input and commit its outputs; return ``{status, reason, report}``.
+
+    Never raises for a problem of the input: rejections, certification
+    failures, out-of-memory and unexpected library errors become the status
+    and its one-line reason.
+    """
+    _test_hooks(spec["rel"])
     verbose = spec.get("verbose", False)
 
     def log(message):
@@ -103,8 +169,7 @@ def worker_main(spec_json):
     finally:
         for p in (tmp_cleaned, tmp_report):
             remove(p)
-    _emit(result)
-    return {"ok": 0, "rejected": 1}.get(result["status"], 3)
+    return result
 
 
 def _run_mapping(spec, tmp_report, tmp_cleaned, log):
