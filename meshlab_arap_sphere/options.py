@@ -19,6 +19,15 @@ import math
 INIT_METHODS = ("auto", "progressive", "conformal", "tutte", "harmonic")
 #: 'certified': the flip-free loop; 'paper': the paper's plain loop, then flip repair
 MODES = ("certified", "paper")
+#: what the polish lowers: 'rigidity' (the paper's measures), 'sampling' (what a remesh needs)
+OBJECTIVES = ("rigidity", "sampling")
+#: the objective of ``arap-sphere remesh`` and the remesh filter when they map the mesh themselves
+REMESH_OBJECTIVE = "sampling"
+#: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
+#: squared L2 stretch, both measured against a curvature-driven density (core/sampling.py;
+#: docs/results.md, the remeshing objective)
+SAMPLING_AREA_WEIGHT = 2.0
+SAMPLING_STRETCH_WEIGHT = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,6 +168,11 @@ class MappingOptions(_Options):
         minimum=0.0, maximum=1.0, max_open=True, metavar="BETA")
     unit_sphere: bool = option(
         False, "map onto the unit sphere instead of the sphere of optimal radius", plugin=False)
+    objective: str = option(
+        "rigidity", "what the polish lowers: rigidity (the paper's D_rigidity with the weights "
+        "below) or sampling (for remeshing: also the inverse map's stretch and the area, against "
+        "a density that grows with the curvature, so a pulled-back icosphere samples every part "
+        "well; a little more D_rigidity)", choices=OBJECTIVES)
     polish: bool = option(
         True, "finish by lowering D_rigidity + w_angle D_angle + w_area D_area (the paper's "
         "measures) through certified maps only; off: the ARAP loop's own map")

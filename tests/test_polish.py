@@ -42,7 +42,7 @@ def test_objective_parts_are_the_measures(fish_loop):
                                   + 0.02 * parts["D_area_toward"], rel=1e-12)
 
 
-@pytest.mark.parametrize("weights", [(0.0, 0.02), (0.3, 0.02), (1.0, 0.5)])
+@pytest.mark.parametrize("weights", [(0.0, 0.02), (0.3, 0.02), (1.0, 0.5), (0.3, 0.5, 2.0)])
 @pytest.mark.parametrize("use_kernels", [True, False])
 def test_gradient_matches_central_differences(fish_loop, weights, use_kernels):
     V, F, U = fish_loop

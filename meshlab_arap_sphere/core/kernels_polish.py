@@ -43,33 +43,37 @@ if HAVE_NUMBA:
             out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
 
     @_jit_serial
-    def _polish_terms_numba(doubled, toward, frob, reference_area, weights, scale, wa, wr,
-                            d_frob, k_area, k_tow):
+    def _polish_terms_numba(doubled, toward, frob, reference_area, weights, scale, wa, wr, ws,
+                            density, d_frob, k_area, k_tow):
         """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow."""
         s2 = scale * scale
-        value = rig_sum = ang_sum = area_sum = d_scale = 0.0
+        value = rig_sum = ang_sum = area_sum = stretch_sum = d_scale = 0.0
         for t in range(doubled.shape[0]):
             w = weights[t]
             ref = reference_area[t]
             det = 0.5 * doubled[t] / ref
-            det_toward = 0.5 * toward[t] / ref
+            rho = density[t]
+            det_toward = 0.5 * toward[t] / (ref * rho)
             fr = frob[t]
             sum_sv = np.sqrt(fr + 2.0 * det)
             rig = s2 * fr - 2.0 * scale * sum_sv + 2.0
             ang = fr / det
             area_c = s2 * det_toward
             area = area_c + 1.0 / area_c
+            stretch = 0.5 * rho * fr / (s2 * det * det)
             rig_sum += w * rig
             ang_sum += w * ang
             area_sum += w * area
-            d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
-            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det))
+            stretch_sum += w * stretch
+            d_frob[t] = w * (s2 - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2 * det * det))
+            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det) - ws * 2.0 * stretch / det)
             k_area[t] = 0.5 * d_det / ref
-            k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / ref
+            k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / (ref * rho)
             d_scale += w * (2.0 * scale * fr - 2.0 * sum_sv
-                            + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward)))
-        value = rig_sum + wa * ang_sum + wr * area_sum
-        return value, rig_sum, ang_sum, area_sum, d_scale
+                            + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward))
+                            - ws * 2.0 * stretch / scale)
+        value = rig_sum + wa * ang_sum + wr * area_sum + ws * stretch_sum
+        return value, rig_sum, ang_sum, area_sum, stretch_sum, d_scale
 
     @_jit_serial
     def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, B):
@@ -237,21 +241,23 @@ def polish_trial(U, D, step, F, g00, g01, g11, margin):
     return trial, (out if feasible else None)
 
 def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
-                 area_weight):
+                 area_weight, stretch_weight=0.0, density=None):
     """Polish objective from per-face geometry (see :class:`~meshlab_arap_sphere.polish.PolishObjective`).
 
     Returns
     -------
     sums : tuple of float
-        (P, D_rigidity, D_angle, D_area*, dP/dscale).
+        (P, D_rigidity, D_angle, D_area*, squared L2 stretch of the inverse map, dP/dscale).
     d_frob, k_area, k_tow : (m,) float64
         Per-face partial derivatives for :func:`polish_gradient` (``k_area``
         without the area matching's global term).
     """
     m = len(doubled)
     d_frob, k_area, k_tow = np.empty(m), np.empty(m), np.empty(m)
+    density = np.ones(m) if density is None else density
     sums = _polish_terms_numba(doubled, toward, frob, reference_area, weights, float(scale),
-                               float(angle_weight), float(area_weight), d_frob, k_area, k_tow)
+                               float(angle_weight), float(area_weight), float(stretch_weight),
+                               density, d_frob, k_area, k_tow)
     return sums, d_frob, k_area, k_tow
 
 

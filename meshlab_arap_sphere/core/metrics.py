@@ -169,6 +169,11 @@ def _distortion_from_singular_values(s1, s2, weights):
     rigidity_term = (s1 - 1.0) ** 2 + (s2 - 1.0) ** 2
     finite = np.isfinite(area_term) & np.isfinite(angle_term)
     area_ratio = np.abs(s1 * s2)  # map area / mesh area of each face
+    # stretch of the inverse map (sphere -> surface; Sander et al. 2001, Praun-Hoppe 2003):
+    # its singular values are 1/s2 >= 1/s1, what an icosphere pulled back samples
+    with np.errstate(divide="ignore"):
+        inverse_sq = 0.5 * (1.0 / (s1 * s1) + 1.0 / (s2 * s2))
+        inverse_max = 1.0 / np.minimum(np.abs(s1), np.abs(s2))
     return {
         "D_area": float(np.sum(w[finite] * area_term[finite])),
         "D_angle": float(np.sum(w[finite] * angle_term[finite])),
@@ -176,6 +181,8 @@ def _distortion_from_singular_values(s1, s2, weights):
         "D_rigidity_worst": float(rigidity_term.max()),
         "collapse_share": float(np.sum(w[area_ratio < COLLAPSE_RATIO])),
         "area_ratio_min": float(area_ratio.min()),
+        "stretch_L2": float(np.sqrt(np.sum(w * inverse_sq))),
+        "stretch_Linf": float(inverse_max.max()),
     }
 
 
@@ -209,8 +216,10 @@ def distortion_metrics(V, F, U, *, area_matched=True):
     dict
         ``D_area``, ``D_angle``, ``D_rigidity``, ``D_rigidity_worst``,
         ``collapse_share`` (mesh-area share of faces whose map area is under
-        1/100 of their mesh area), ``area_ratio_min`` and ``radius`` (mean
-        vertex radius of the rescaled ``U``).
+        1/100 of their mesh area), ``area_ratio_min``, ``stretch_L2`` and
+        ``stretch_Linf`` (the inverse map's L2 and worst stretch, Sander et
+        al.: 1 for an isometry, growing where the sphere undersamples the
+        mesh) and ``radius`` (mean vertex radius of the rescaled ``U``).
     """
     V_unit, box_size = normalised_mesh(np.asarray(V, float))
     U = np.asarray(U, float)

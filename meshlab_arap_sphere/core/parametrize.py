@@ -24,6 +24,7 @@ from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, Po
                      polish_map)
 from .stopping import CRAWLING, crawl_rate
 from .repair import repair_flips
+from .sampling import polish_objective
 from .start import global_start_method, start_map, start_stage
 from .validation import orient_outward, validate_mesh
 
@@ -243,7 +244,7 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
 
     objective = None
     if options.polish and options.mode == "certified":
-        objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
+        objective = polish_objective(V, F, options)
         result = solver.run(U0, short=True, callback=progress, similarity=options.similarity,
                             max_iterations=min(options.max_iterations, shortloop.MAX_ITERATIONS),
                             tolerance=max(options.tolerance, shortloop.TOLERANCE),
@@ -312,7 +313,7 @@ class PolishOutcome:
 
 def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawling=False,
                  resume=None):
-    """Lower D_rigidity + w_angle D_angle + w_area D_area from the loop's certified map.
+    """Lower the polish objective of ``options.objective`` from the loop's certified map.
 
     Through certified maps only (:func:`~meshlab_arap_sphere.core.polish.polish_map`),
     preconditioned with the loop's factorization.  ``options.polish`` False:
@@ -331,18 +332,19 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawlin
     solver = loop.solver
     start, done = (loop.U, 0) if resume is None else (resume.U, resume.info["iterations"])
     U_start = start * (solver.radius / np.linalg.norm(start, axis=1)[:, None])
-    polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(),
-                          angle_weight=options.polish_angle_weight,
-                          area_weight=options.polish_area_weight, log=log,
+    objective = loop.objective or polish_objective(V, F, options)
+    polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(), log=log,
                           max_iterations=DEFAULT_POLISH_ITERATIONS - done,
-                          objective=loop.objective, stop_when_crawling=stop_when_crawling)
+                          objective=objective, stop_when_crawling=stop_when_crawling)
     if resume is not None:
         polished.iterations += done
         polished.objective = resume.history + polished.objective[1:]
     outcome.info = {"iterations": polished.iterations, "converged": polished.converged,
                     "stop_reason": polished.stop_reason,
-                    "angle_weight": float(options.polish_angle_weight),
-                    "area_weight": float(options.polish_area_weight),
+                    "objective": options.objective,
+                    "angle_weight": objective.angle_weight,
+                    "area_weight": objective.area_weight,
+                    "stretch_weight": objective.stretch_weight,
                     "objective_before": polished.objective[0] if polished.objective else None,
                     "objective_after": polished.objective[-1] if polished.objective else None,
                     "used": bool(polished.iterations)}
@@ -403,8 +405,7 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         return loop, polished
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
-    objective = loop.objective or PolishObjective(V, F, options.polish_angle_weight,
-                                                  options.polish_area_weight)
+    objective = loop.objective or polish_objective(V, F, options)
     second_loop = solve_stage(V, F, U0, second_info, full_loop, log, {})
     second_loop.objective = objective
     second = polish_stage(V, F, second_loop, options, log, {})

@@ -77,8 +77,8 @@ class PolishObjective:
         bounding box like the measures).
     F : (m, 3) int64
         Triangles, outward oriented.
-    angle_weight, area_weight : float
-        w_angle and w_area of the module docstring.
+    angle_weight, area_weight, stretch_weight : float
+        w_angle, w_area and w_stretch of the module docstring.
     use_kernels : bool or None
         Use the compiled kernels (True, when numba is installed) or numpy
         (False; the same results to rounding, tested); None: as
@@ -86,7 +86,7 @@ class PolishObjective:
     """
 
     def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
-                 use_kernels=None):
+                 stretch_weight=0.0, density=None, use_kernels=None):
         self.kernels = jit.compiled_module("kernels_polish", len(F), use_kernels)
         self.use_kernels = self.kernels is not None
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
@@ -96,6 +96,7 @@ class PolishObjective:
         self.n, self.m = len(V_unit), len(self.F)
         self.angle_weight = float(angle_weight)
         self.area_weight = float(area_weight)
+        self.stretch_weight = float(stretch_weight)
         a, b, c = (V_unit[self.F[:, k]] for k in range(3))
         e1, e2 = b - a, c - a
         doubled = np.linalg.norm(np.cross(e1, e2), axis=1)
@@ -113,6 +114,8 @@ class PolishObjective:
         self.reference_area = np.where(used, 0.5 * doubled, 1.0)
         self.total_area = float(0.5 * doubled.sum())
         self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
+        self.density = (np.ones(self.m) if density is None
+                        else np.ascontiguousarray(density, dtype=np.float64))
 
     def feasible(self, U):
         """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
@@ -215,13 +218,14 @@ class PolishObjective:
         if self.use_kernels:
             total_image = 0.5 * doubled.sum()
             scale = np.sqrt(self.total_area / total_image)
-            (value, rig, ang, area, d_scale), d_frob, k_area, k_tow = self.kernels.polish_terms(
-                np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
-                np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
-                self.angle_weight, self.area_weight)
+            (value, rig, ang, area, stretch, d_scale), d_frob, k_area, k_tow = \
+                self.kernels.polish_terms(
+                    np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
+                    np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
+                    self.angle_weight, self.area_weight, self.stretch_weight, self.density)
             if parts:
                 return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
-                        "objective": value}
+                        "stretch_L2": float(np.sqrt(stretch)), "objective": value}
             if not gradient:
                 return value, None
             grad = self.kernels.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
@@ -232,30 +236,35 @@ class PolishObjective:
         total_image = image_area.sum()
         scale = np.sqrt(self.total_area / total_image)          # area matching
         det = image_area / self.reference_area                   # s1 s2 before scaling
-        det_toward = 0.5 * toward / self.reference_area
+        rho = self.density
+        det_toward = 0.5 * toward / (self.reference_area * rho)
         sum_sv = np.sqrt(frob + 2.0 * det)                       # s1 + s2 before scaling
         s2_ = scale * scale
         rigidity = s2_ * frob - 2.0 * scale * sum_sv + 2.0       # (c s1 - 1)^2 + (c s2 - 1)^2
         angle = frob / det                                       # s1/s2 + s2/s1
         area_c = s2_ * det_toward
         area = area_c + 1.0 / area_c
+        # the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2, area matched
+        stretch = 0.5 * rho * frob / (s2_ * det * det)
         w = self.weights
-        value = float(np.dot(w, rigidity + self.angle_weight * angle + self.area_weight * area))
+        wa, wr, ws = self.angle_weight, self.area_weight, self.stretch_weight
+        value = float(np.dot(w, rigidity + wa * angle + wr * area + ws * stretch))
         if parts:
             return {"D_rigidity": float(np.dot(w, rigidity)), "D_angle": float(np.dot(w, angle)),
-                    "D_area_toward": float(np.dot(w, area)), "objective": value}
+                    "D_area_toward": float(np.dot(w, area)),
+                    "stretch_L2": float(np.sqrt(np.dot(w, stretch))), "objective": value}
         if not gradient:
             return value, None
-        wa, wr = self.angle_weight, self.area_weight
         # partial derivatives per face
-        d_frob = w * (s2_ - scale / sum_sv + wa / det)
-        d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2)
+        d_frob = w * (s2_ - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2_ * det * det))
+        d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2 - ws * 2.0 * stretch / det)
         d_toward_area = w * wr * (s2_ - 1.0 / (s2_ * det_toward ** 2))   # d/d(det_toward)
         d_scale = float(np.dot(w, 2.0 * scale * frob - 2.0 * sum_sv
-                               + wr * (2.0 * scale * det_toward - 2.0 / (scale ** 3 * det_toward))))
+                               + wr * (2.0 * scale * det_toward - 2.0 / (scale ** 3 * det_toward))
+                               - ws * 2.0 * stretch / scale))
         d_total_image = d_scale * (-0.5 * scale / total_image)
         k_area = (d_det / self.reference_area + d_total_image) * 0.5
-        k_tow = d_toward_area * 0.5 / self.reference_area
+        k_tow = d_toward_area * 0.5 / (self.reference_area * rho)
         grad = self._numpy_gradient(e1, e2, j0, j1, normal, doubled, centroid,
                                     centroid_norm, toward, d_frob, k_area, k_tow)
         # the objective is scale invariant in U: its gradient is tangent
