@@ -1,61 +1,132 @@
 #!/usr/bin/env python3
-"""Remesh and render every mapped mesh; print a Markdown table (issue 6 figures).
+"""Remeshing quality of both objectives on the shared meshes; a Markdown table (issue 24).
 
-usage: python scripts/benchmark_remesh.py SPHERE_DIR [--level 6] [--size 1600x800]
+usage: python scripts/benchmark_remesh.py [MESH ...] [--levels 4 5 6]
+       python scripts/benchmark_remesh.py --tradeoff fish_low_resolution.obj hand_closed.obj
+           [--plot docs/images/sampling_tradeoff.png]
 
-SPHERE_DIR holds ``<stem>.sphere.ply`` and ``<stem>.cleaned.ply`` pairs, as
-written by ``python scripts/benchmark.py --out SPHERE_DIR``.  For each pair:
-``arap-sphere remesh CLEANED --sphere SPHERE --level L`` (vertices, closed
-genus 0, two-sided Hausdorff RMS / max as a fraction of the bounding-box
-diagonal, seconds without the sphere computation) and ``arap-sphere render``
-(seconds, from a decimated copy for large meshes).  A measuring tool, not a test.
+For every mesh (default: every mesh of ../shared/meshes/clean and hard; a
+name is looked up there, a path is taken as it is), cleaned as ``remesh``
+cleans it, and for each objective ('rigidity', what ``run`` writes;
+'sampling', what ``remesh`` computes): the map's D_rigidity, stretch_L2 and
+collapse_share, the seconds ``parametrize`` took (iterations of the polish
+beside them), and for every icosphere level the two-sided Hausdorff RMS / max
+of the remesh in % of the bounding-box diagonal, as ``arap-sphere remesh``
+reports them.  ``--tradeoff`` instead sweeps the sampling objective's
+weights (area and stretch scaled together by 0 to 2) and prints, and with
+``--plot`` draws, D_rigidity against the level-5 remesh RMS.
+A measuring tool, not a test.
 """
 import argparse
-import glob
-import json
 import os
 import pathlib
 import sys
-import tempfile
 import time
+from unittest import mock
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+SHARED = pathlib.Path(os.environ.get("ARAP_SPHERE_SHARED", REPO.parent / "shared")) / "meshes"
+
+
+def mesh_paths(names):
+    if not names:
+        return sorted(p for kind in ("clean", "hard") for p in (SHARED / kind).glob("*.*")
+                      if p.suffix in (".obj", ".off", ".ply") and p.name != "igea_faces.ply")
+    found = []
+    for name in names:
+        path = pathlib.Path(name)
+        if not path.exists():
+            path = next((SHARED / k / name for k in ("clean", "hard") if (SHARED / k / name).exists()),
+                        path)
+        found.append(path)
+    return found
+
+
+def cleaned(path):
+    from meshlab_arap_sphere.mesh.cleaning import clean_mesh
+    from meshlab_arap_sphere.mesh.io import load_mesh
+    V, F = load_mesh(str(path))
+    V, F, _ = clean_mesh(V, F)
+    return V, F
+
+
+def remesh_errors(V, sphere, level):
+    from meshlab_arap_sphere.core.resample import resample_through_sphere
+    from meshlab_arap_sphere.mesh.hausdorff import hausdorff_report
+    V_new, F_new = resample_through_sphere(V, sphere.F, sphere.U, level)
+    hd = hausdorff_report(V, sphere.F, V_new, F_new)
+    return 100 * hd["rms_rel"], 100 * hd["max_rel"]
+
+
+def table(paths, levels):
+    from meshlab_arap_sphere import parametrize
+    cells = " | ".join(f"L{level} RMS / max" for level in levels)
+    print(f"| mesh | objective | D_rigidity | stretch_L2 | collapse | map s (polish it) | {cells} |")
+    print("|---|---|---|---|---|---|" + "---|" * len(levels))
+    for path in paths:
+        V, F = cleaned(path)
+        for objective in ("rigidity", "sampling"):
+            t = time.perf_counter()
+            sphere = parametrize(V, F, objective=objective)
+            seconds = time.perf_counter() - t
+            m = sphere.metrics
+            errors = " | ".join("%.4f / %.3f" % remesh_errors(V, sphere, level) for level in levels)
+            print(f"| {path.stem} | {objective} | {m['D_rigidity']:.3f} | {m['stretch_L2']:.3f} | "
+                  f"{m['collapse_share']:.4f} | {seconds:.2f} ({sphere.polish['iterations']}) | "
+                  f"{errors} |", flush=True)
+
+
+def tradeoff(paths, plot):
+    from meshlab_arap_sphere import options, parametrize
+    from meshlab_arap_sphere.core import sampling
+    scales = (0.0, 0.1, 0.25, 0.5, 1.0, 1.5, 2.0)
+    curves = {}
+    print("| mesh | weight scale | D_rigidity | L5 RMS | L5 max |")
+    print("|---|---|---|---|---|")
+    for path in paths:
+        V, F = cleaned(path)
+        curves[path.stem] = []
+        for scale in scales:
+            with mock.patch.object(sampling, "SAMPLING_AREA_WEIGHT",
+                                   scale * options.SAMPLING_AREA_WEIGHT), \
+                 mock.patch.object(sampling, "SAMPLING_STRETCH_WEIGHT",
+                                   scale * options.SAMPLING_STRETCH_WEIGHT):
+                sphere = parametrize(V, F, objective="sampling")
+            rms, worst = remesh_errors(V, sphere, 5)
+            curves[path.stem].append((sphere.metrics["D_rigidity"], rms))
+            print(f"| {path.stem} | {scale:g} | {sphere.metrics['D_rigidity']:.3f} | {rms:.4f} | "
+                  f"{worst:.3f} |", flush=True)
+    if plot:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
+        for name, points in curves.items():
+            ax.plot([p[0] for p in points], [p[1] for p in points], "o-", label=name)
+            ax.annotate("rigidity", points[0], textcoords="offset points", xytext=(4, 4), fontsize=7)
+            ax.annotate("default", points[4], textcoords="offset points", xytext=(4, 4), fontsize=7)
+        ax.set_xlabel("D_rigidity of the map")
+        ax.set_ylabel("remesh RMS, level 5 (% of bbox diagonal)")
+        ax.set_title("sampling objective: weights x 0 ... 2", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(plot)
+        print(f"wrote {plot}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("spheres", metavar="SPHERE_DIR")
-    ap.add_argument("--level", type=int, default=6)
-    ap.add_argument("--size", default="1600x800")
+    ap.add_argument("meshes", nargs="*", metavar="MESH")
+    ap.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6])
+    ap.add_argument("--tradeoff", action="store_true")
+    ap.add_argument("--plot", metavar="PNG")
     args = ap.parse_args(argv)
-    from meshlab_arap_sphere.cli import main as cli
-
-    out = tempfile.mkdtemp(prefix="arap-remesh-")
-    print("| mesh | V | remesh V | closed genus 0 | RMS / diag | max / diag | remesh s | render s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for sphere in sorted(glob.glob(os.path.join(args.spheres, "*.sphere.ply"))):
-        stem = os.path.basename(sphere)[: -len(".sphere.ply")]
-        cleaned = os.path.join(args.spheres, stem + ".cleaned.ply")
-        if not os.path.exists(cleaned):
-            continue
-        report_path = os.path.join(out, stem + ".remesh.json")
-        t = time.perf_counter()
-        code = cli(["remesh", cleaned, "-o", os.path.join(out, stem + ".remesh.ply"),
-                    "--level", str(args.level), "--sphere", sphere, "--report", report_path])
-        t_remesh = time.perf_counter() - t
-        t = time.perf_counter()
-        cli(["render", cleaned, sphere, "-o", os.path.join(out, stem + ".png"),
-             "--size", args.size])
-        t_render = time.perf_counter() - t
-        if code != 0:
-            print(f"| {stem} | remesh failed (exit {code}) |")
-            continue
-        r = json.loads(open(report_path).read())
-        h = r["hausdorff"]
-        print(f"| {stem} | {r.get('input_vertices', '')} | {r['vertices']} | "
-              f"{'yes' if r.get('genus') == 0 else 'no'} | {100 * h['rms_rel']:.3f} % | "
-              f"{100 * h['max_rel']:.3f} % | {t_remesh:.1f} | {t_render:.1f} |", flush=True)
+    paths = mesh_paths(args.meshes)
+    if args.tradeoff:
+        tradeoff(paths, args.plot)
+    else:
+        table(paths, args.levels)
     return 0
 
 

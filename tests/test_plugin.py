@@ -239,6 +239,7 @@ def test_remesh_filter_listed_with_parameters(capsys):
     print_filter_parameter_list(REMESH)
     out = capsys.readouterr().out
     assert "level : int = 6" in out and "vertices : int = 0" in out
+    assert "objective : str = 'sampling'" in out      # the remesh filter maps for sampling
     ms = MeshSet()
     ms.create_sphere(subdiv=1)
     with pytest.raises(FilterScriptError, match="<= 9"):

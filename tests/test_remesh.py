@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import CAT, HUMAN, data_mesh, shared_mesh
+from conftest import CAT, HUMAN, REPO, data_mesh, shared_mesh
 from meshlab_arap_sphere.cli import main
 from meshlab_arap_sphere.core.resample import (icosphere, icosphere_level_for,
                                                locate_points_on_sphere_map, resample_through_sphere)
@@ -367,3 +367,25 @@ def test_remesh_igea_with_precomputed_sphere(tmp_path):
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["vertices"] == 40962
     assert report["hausdorff"]["rms_rel"] < 0.005 and report["hausdorff"]["max_rel"] < 0.03
+
+
+@pytest.mark.parametrize("objective", [None, "rigidity"])
+def test_remesh_reports_the_map_and_its_objective(tmp_path, capsys, objective):
+    """Without --sphere the map is made for sampling (or as asked) and the report says so."""
+    out, rep = tmp_path / "fish.remesh.ply", tmp_path / "fish.remesh.json"
+    flags = [] if objective is None else ["--objective", objective]
+    code = main(["remesh", str(REPO / "samples" / "fish.obj"), "-o", str(out), "--level", "3",
+                 "--report", str(rep), *flags])
+    assert code == 0
+    line = capsys.readouterr().out.strip()
+    report = json.loads(rep.read_text())
+    expected = objective or "sampling"
+    assert report["objective"] == expected and f"{expected} map: D_rigidity" in line
+    measures = report["map"]
+    assert set(measures) >= {"D_rigidity", "D_angle", "D_area", "stretch_L2", "stretch_Linf",
+                             "collapse_share"}
+    assert measures["collapse_share"] == 0.0 and measures["stretch_Linf"] >= measures["stretch_L2"]
+    if expected == "sampling":      # made for sampling: far less inverse stretch than run's map
+        assert measures["stretch_L2"] < 2.0
+    else:
+        assert measures["D_rigidity"] < 0.45

@@ -10,7 +10,7 @@ import os
 import time
 
 
-from ..core.metrics import certify
+from ..core.metrics import certify, map_report
 from ..core.parametrize import parametrize
 from ..core.resample import resample_through_sphere
 from ..core.validation import check_mesh
@@ -18,13 +18,18 @@ from ..errors import CertificationError, SphereMismatchError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report
 from ..mesh.io import load_mesh, load_sphere_for, save_mesh, write_json
-from ..options import ICOSPHERE_DEFAULT_LEVEL
+from ..options import ICOSPHERE_DEFAULT_LEVEL, REMESH_OBJECTIVE
 
 __all__ = ["remesh_file"]
 
 
+#: the map's measures a remesh report carries
+MAP_MEASURES = ("D_rigidity", "D_angle", "D_area", "stretch_L2", "stretch_Linf", "collapse_share",
+                "area_ratio_min")
+
+
 def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, sphere_path=None,
-                report_path=None, log=None):
+                report_path=None, log=None, objective=REMESH_OBJECTIVE):
     """Load, clean, map (or reuse ``sphere_path``), remesh and write ``output_path``.
 
     Parameters
@@ -37,8 +42,13 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         same vertex count and faces as the cleaned input, same vertex order.
         It must certify (bijective); otherwise :func:`parametrize` is run.
     report_path : str, optional
-        JSON report (Hausdorff distances, sizes, timings).
+        JSON report (Hausdorff distances, sizes, the map's measures and the
+        objective that made it, timings).
     log : callable(str), optional
+    objective : str
+        The polish objective of the map computed when ``sphere_path`` is not
+        given (:class:`~meshlab_arap_sphere.options.MappingOptions`): 'sampling'
+        by default, which samples every part of the surface.
 
     Returns
     -------
@@ -82,12 +92,7 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         timings["sphere_load"] = time.perf_counter() - t
         log(f"reusing the sphere {sphere_path} ({timings['sphere_load']:.2f} s)")
     else:
-        # The loop's own map, not the polished one: the polish trades area
-        # uniformity for angle and rigidity, and an icosphere pulled back
-        # through it samples squeezed fins and fingers sparsely (level 6,
-        # bbox-relative: hand_closed RMS 0.025 % -> 0.095 %, max 0.56 % ->
-        # 1.28 %; fish max 0.71 % -> 1.62 %).
-        sphere = parametrize(V, F, log=log, polish=False)
+        sphere = parametrize(V, F, log=log, objective=objective)
         U, F_map = sphere.U, sphere.F
         timings["parametrize"] = time.perf_counter() - t
         log(f"computed the sphere map ({timings['parametrize']:.2f} s)")
@@ -104,6 +109,7 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
     t = time.perf_counter()
     hd = hausdorff_report(V, F_map, V_new, F_new)
     timings["hausdorff"] = time.perf_counter() - t
+    measures = map_report(V, F_map, U)
     t = time.perf_counter()
     save_mesh(output_path, V_new, F_new)
     timings["save"] = time.perf_counter() - t
@@ -114,6 +120,8 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         "level": int(level), "input_vertices": int(len(V)), "input_faces": int(len(F)),
         "vertices": int(len(V_new)), "faces": int(len(F_new)),
         "genus": int(getattr(facts, "genus", 0)),
+        "objective": None if sphere_path else objective,
+        "map": {key: measures[key] for key in MAP_MEASURES},
         "location": info, "hausdorff": hd, "timings": timings,
     }
     if report_path:

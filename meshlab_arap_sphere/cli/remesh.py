@@ -3,17 +3,20 @@ import argparse
 import os
 
 from ..errors import PathError
-from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
+from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, OBJECTIVES, REMESH_OBJECTIVE,
+                       MappingOptions)
 from .common import EXIT_OK, OUTPUT_EXTENSIONS, check_writable_target, positive_int, prepare_kernels
 
 
 def format_remesh_summary(name, report):
     """One stdout line summarising :func:`remesh_file`'s report."""
-    hd = report["hausdorff"]
+    hd, measures = report["hausdorff"], report["map"]
+    made = f"{report['objective']} map" if report["objective"] else "given sphere"
     return (f"{name}: level {report['level']}, {report['vertices']} vertices, "
             f"{report['faces']} faces, closed genus {report['genus']}, Hausdorff RMS "
-            f"{100 * hd['rms_rel']:.3f}% max {100 * hd['max_rel']:.3f}% of the bbox diagonal, "
-            f"{report['timings']['total']:.1f} s")
+            f"{100 * hd['rms_rel']:.3f}% max {100 * hd['max_rel']:.3f}% of the bbox diagonal; "
+            f"{made}: D_rigidity {measures['D_rigidity']:.4f}, stretch "
+            f"{measures['stretch_L2']:.3f}; {report['timings']['total']:.1f} s")
 
 
 def _level_type(text):
@@ -46,6 +49,10 @@ def add_remesh_parser(subparsers):
     p.add_argument("--sphere", metavar="SPHERE",
                    help="reuse this sphere mesh (from `arap-sphere run`) of the same cleaned "
                         "input instead of computing the map")
+    objective = next(s for s in MappingOptions.specs() if s.name == "objective")
+    p.add_argument("--objective", choices=OBJECTIVES, default=REMESH_OBJECTIVE,
+                   help=f"{objective.help}; only when the map is computed here "
+                        f"(default: {REMESH_OBJECTIVE})")
     p.add_argument("--report", metavar="REPORT.json", help="write a JSON report here")
     p.add_argument("-v", "--verbose", action="store_true", help="progress on stderr")
     p.set_defaults(func=cmd_remesh)
@@ -73,6 +80,6 @@ def cmd_remesh(args, log):
     if args.sphere is None:
         prepare_kernels()
     report = remesh_file(args.input, args.output, level=level, sphere_path=args.sphere,
-                         report_path=args.report, log=log)
+                         report_path=args.report, log=log, objective=args.objective)
     print(format_remesh_summary(os.path.basename(args.input), report), flush=True)
     return EXIT_OK

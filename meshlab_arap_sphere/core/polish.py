@@ -25,6 +25,12 @@ lowers D_angle where the loop leaves it high at a small rigidity cost,
 w_area = 0.02 leaves D_rigidity nearly untouched and keeps collapse_share at
 zero where w_area = 0.001 let hand_closed squeeze 5 % of its area.
 
+The sampling objective (``MappingOptions.objective``, :mod:`.sampling`) adds
+w_stretch times the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2
+(Sander et al. 2001; the energy Praun and Hoppe minimise for remeshing),
+which grows without bound where the sphere squeezes a part, and measures it
+and D_area* against a per-face target density instead of 1.
+
 The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
 then radial projection) whose initial inverse Hessian is the inverse of the
 ARAP matrix K of Eq. 10, the Gauss-Newton Hessian of the same rigidity

@@ -23,6 +23,8 @@ Every function takes the MeshSet first and the resolved parameters as keywords.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pymeshlab
 
@@ -30,6 +32,7 @@ from ..core.arap import ArapSphereSolver
 from ..core.metrics import certify, distortion_metrics, per_face_rigidity
 from ..core.parametrize import parametrize
 from ..core.polish import polish_map
+from ..core.sampling import polish_objective
 from ..core.repair import repair_flips
 from ..core.resample import icosphere_level_for, resample_through_sphere
 from ..core.start import AUTO_START, start_stage
@@ -38,14 +41,17 @@ from ..core.validation import validate_mesh
 from ..errors import CertificationError, FilterScriptError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report
-from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, INIT_METHODS, CleaningOptions,
-                       MappingOptions)
+from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, INIT_METHODS,
+                       REMESH_OBJECTIVE, CleaningOptions, MappingOptions)
 from .filters import Param, option_params, register
 from .layers import (INITIAL_MAP_ATTRIBUTE, SPHERE_ATTRIBUTE, current_arrays, replace_current,
                      set_point_attribute, sphere_of_current, stored_map)
 
 _LOOP = ("mode", "max_iterations", "tolerance", "similarity")
-_POLISH_WEIGHTS = ("polish_angle_weight", "polish_area_weight")
+_POLISH_WEIGHTS = ("objective", "polish_angle_weight", "polish_area_weight")
+#: the remesh filter maps the mesh itself for sampling unless told otherwise
+_REMESH_OBJECTIVE = dataclasses.replace(option_params(MappingOptions, ["objective"])[0],
+                                        default=REMESH_OBJECTIVE)
 _RADIUS = Param("radius", "length", pymeshlab.PureValue(0.0),
                 "sphere radius; 0 = the ARAP-optimal radius; PercentageValue: 100% = bbox diagonal")
 
@@ -107,10 +113,11 @@ def _repair(ms):
 
 
 @register("apply_spherical_measure_polish",
-          f"lower D_rigidity + w D_angle + w' D_area of the certified {SPHERE_ATTRIBUTE!r} map "
-          "in place, through certified maps only",
+          f"lower D_rigidity + w D_angle + w' D_area (objective rigidity) or that and the inverse "
+          f"stretch (objective sampling) of the certified {SPHERE_ATTRIBUTE!r} map in place, "
+          "through certified maps only",
           option_params(MappingOptions, _POLISH_WEIGHTS))
-def _polish(ms, polish_angle_weight, polish_area_weight):
+def _polish(ms, objective, polish_angle_weight, polish_area_weight):
     V, F, U = stored_map(ms, SPHERE_ATTRIBUTE, "apply_spherical_measure_polish",
                          "compute_spherical_parametrization_arap")
     before = certify(U, F)
@@ -119,8 +126,10 @@ def _polish(ms, polish_angle_weight, polish_area_weight):
                                 + "; ".join(before.reasons) + "); run apply_spherical_flip_repair first")
     radius = float(np.linalg.norm(U, axis=1).mean())
     solver = ArapSphereSolver(V, F, radius=radius)
+    options = MappingOptions(objective=objective, polish_angle_weight=polish_angle_weight,
+                             polish_area_weight=polish_area_weight)
     result = polish_map(V, F, U, solve=solver.preconditioner_solve(),
-                        angle_weight=polish_angle_weight, area_weight=polish_area_weight)
+                        objective=polish_objective(V, F, options))
     if result.iterations and certify(result.U, F).certified:
         U = result.U
     set_point_attribute(ms, SPHERE_ATTRIBUTE, U)
@@ -212,12 +221,13 @@ def _summary(sphere, radius):
            Param("vertices", "int", 0,
                  "if > 0: the smallest level with at least this many vertices (overrides level)",
                  minimum=0),
+           _REMESH_OBJECTIVE,
            Param("layer_name", "str", "", "label of the new layer (default: '<label>_remeshed')")])
-def _remesh(ms, level, vertices, layer_name):
+def _remesh(ms, level, vertices, objective, layer_name):
     found = sphere_of_current(ms)
     if found is None:
         V, F = current_arrays(ms)
-        sphere = parametrize(V, F, polish=False)   # even sampling: see apps.remesh.remesh_file
+        sphere = parametrize(V, F, objective=objective)
         V, F, U, where, label = V, sphere.F, sphere.U, "computed", ms.current_mesh().label()
     else:
         V, F, U, where, label = found
