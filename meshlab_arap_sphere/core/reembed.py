@@ -68,7 +68,11 @@ def _mean_value_weights(xy, F, n):
                                            np.einsum("ij,ij->i", u, v)))
         rows += [F[:, a], F[:, a]]
         cols += [F[:, b], F[:, c]]
-        vals += [half_tan / lu, half_tan / lv]
+        # Two corners that project to one point (a Tutte map crushes long thin parts)
+        # have no weight: NaN, as 0/0 was, without numpy's warning; the solve then
+        # fails its finiteness check and the caller tries another pole.
+        vals += [np.divide(half_tan, lu, out=np.full_like(lu, np.nan), where=lu > 0),
+                 np.divide(half_tan, lv, out=np.full_like(lv, np.nan), where=lv > 0)]
     W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(n, n))
     W.sum_duplicates()
