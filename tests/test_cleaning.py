@@ -74,13 +74,13 @@ def test_bad_input_messages(bad_inputs_dirs):
     d = bad_inputs_dirs["legacy_repr"]
     expectations = {
         "reject_empty.obj": (errors.MeshInputError, "empty"),
-        "reject_garbage.ply": (errors.MeshInputError, "cannot be read"),
+        "reject_garbage.ply": (errors.MeshInputError, "PLY header"),
         "reject_genus1_torus.obj": (errors.GenusError, "genus 1"),
-        "reject_nan_vertex.obj": (errors.MeshInputError, "declares 642 vertices but 641"),
+        "reject_nan_vertex.obj": (errors.MeshInputError, r"line 6: vertex 6 has coordinates \[nan"),
         "reject_nonmanifold_vertex.obj": (errors.CleaningError, "sizes 1280, 1280"),
         "reject_open_cap.obj": (errors.OpenBoundaryError, "hole of 44 edges"),
         "reject_two_components.obj": (errors.CleaningError, "sizes 1280, 1280"),
-        "any_bad_index.obj": (errors.MeshInputError, "declares 1281 faces but 1280"),
+        "any_bad_index.obj": (errors.MeshInputError, "refers to vertex 692, which does not exist"),
     }
     for name, (error_type, text) in expectations.items():
         with pytest.raises(error_type, match=text):
@@ -100,7 +100,7 @@ def test_numpy2_repr_files_read_like_legacy_ones(bad_inputs_dirs):
     assert len(V2) == 642 and [s["step"] for s in report.steps] == ["merge_duplicate_vertices"]
 
     with pytest.raises(errors.MeshInputError,
-                       match=r"vertex 6 \(line 6\) has coordinates \[nan, nan, nan\], not finite"):
+                       match=r"line 6: vertex 6 has coordinates \[nan, nan, nan\], not finite"):
         load_mesh(bad_inputs_dirs["as_is"] / "reject_nan_vertex.obj")
     with pytest.raises(errors.MeshInputError,
                        match=r"face 1281 \(line 1923: 'f 1 2 692'\) refers to vertex 692, which does not "
@@ -404,18 +404,17 @@ def test_load_obj_with_wrapped_numbers(tmp_path):
 
 @pytest.mark.parametrize("body, message", [
     ("v np.float64(nan) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
-     r"vertex 1 \(line 1\) has coordinates \[nan, 0.0, 0.0\], not finite numbers \(1 such"),
-    ("v np.float64(0) 0 0\nv 1 np.float64(inf) 0\nv 0 1 0\nf 1 2 3\n", r"vertex 2 \(line 2\).*not finite"),
-    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3 4\n", "more than 3 corners"),
+     r"line 1: vertex 1 has coordinates \[nan, 0.0, 0.0\], not finite numbers \('v np.float64\(nan\) 0 0'; 1 such"),
+    ("v np.float64(0) 0 0\nv 1 np.float64(inf) 0\nv 0 1 0\nf 1 2 3\n", r"line 2: vertex 2 .*not finite"),
     ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "face 1 has 2 corners"),
     ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n",
      r"face 2 \(line 5: 'f 1 2 9'\) refers to vertex 9, which does not exist: the file has 3 vertices"),
     ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", "refers to vertex 0"),
     ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf -4 -1 -2\n", "refers to vertex -4"),
     ("v np.float64(0) 0 0\nf 1 -2 3\nv 1 0 0\nv 0 1 0\n", r"refers to vertex -2, .*\(1 before this face\)"),
-    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 x 3\n", "not an integer"),
+    ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\nf 1 x 3\n", "line 4: face 1 has a corner .* integer indices: 'x'"),
     ("v np.float64(zero) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "not a number"),
-    ("v np.float64(0) 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "fewer than 3 coordinates"),
+    ("v np.float64(0) 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "line 1: vertex 1 has 2 coordinates, not 3"),
     ("v np.float64(0) 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
     ("v np.float64(1) 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n", "same position"),
 ])
@@ -464,8 +463,8 @@ def test_load_errors(tmp_path):
     with pytest.raises(errors.MeshInputError, match="no faces"):
         load_mesh(tmp_path / "pc.obj")
     (tmp_path / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
-    with pytest.raises(errors.MeshInputError, match="more than 3 corners"):
-        load_mesh(tmp_path / "quad.obj")
+    with pytest.warns(UserWarning, match="1 faces with more than 3 corners were triangulated"):
+        assert load_mesh(tmp_path / "quad.obj")[1].tolist() == [[0, 1, 2], [0, 2, 3]]
     garbage = tmp_path / "garbage.ply"
     garbage.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\n" + os.urandom(2000))
     with pytest.raises(errors.MeshInputError) as info:

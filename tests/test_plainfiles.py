@@ -1,4 +1,6 @@
-"""The numpy reader and writer of plain OBJ/OFF/PLY files agree with pymeshlab exactly."""
+"""The package's readers of OBJ/OFF/PLY/STL files and its plain writers agree with pymeshlab
+exactly wherever pymeshlab reads a file right (the dialects it misreads: tests/test_dialects.py)."""
+import re
 import subprocess
 import sys
 
@@ -6,7 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import CLEAN, DATA, DIRTY, HARD, REPO, icosphere
+from meshlab_arap_sphere import errors
 from meshlab_arap_sphere.mesh import plainfiles
+from meshlab_arap_sphere.mesh.filetext import has_wrapped_numbers
 from meshlab_arap_sphere.mesh.io import load_mesh, save_mesh
 
 
@@ -25,22 +29,29 @@ def _mesh_files(bad_dir):
     return shipped + sorted(bad_dir.iterdir()) + shared
 
 
-def test_plain_reader_agrees_with_pymeshlab_on_every_mesh_or_declines(bad_input_dirs):
-    """Bit-identical positions and faces wherever the plain reader answers; it declines
-    (None) wherever pymeshlab fails or reads something else."""
+def test_readers_agree_with_pymeshlab_on_every_mesh(bad_input_dirs):
+    """Bit-identical positions and faces on every mesh both read (triangle meshes); where
+    pymeshlab fails, ours refuses too (the bad inputs: garbage, truncated ...)."""
     answered = 0
     for path in _mesh_files(bad_input_dirs["numpy2"]):
-        if path.suffix.lower() not in plainfiles.PLAIN_FORMATS:
+        if path.suffix.lower() not in plainfiles.READ_FORMATS or path.suffix.lower() == ".stl":
             continue
-        plain = plainfiles.read_plain(path)
+        if has_wrapped_numbers(path):
+            continue                         # pymeshlab reads np.float64(0.5) as 0
         try:
             V, F = _pymeshlab_read(path)
         except Exception:  # noqa: BLE001 - pymeshlab cannot read it: nor may we
-            assert plain is None, path.name
+            with pytest.raises(errors.MeshInputError):
+                plainfiles.read_plain(path)
             continue
-        if plain is not None:
-            answered += 1
-            assert np.array_equal(plain[0], V) and np.array_equal(plain[1], F), path.name
+        try:
+            mesh = plainfiles.read_plain(path)
+        except errors.MeshInputError as exc:
+            # pymeshlab drops what it cannot parse (NaN vertices, missing indices) or misreads it
+            assert path.name.startswith(("reject_", "any_")), exc
+            continue
+        answered += 1
+        assert np.array_equal(mesh.V, V) and np.array_equal(mesh.F, F), path.name
     assert answered >= 6                     # the shipped meshes at least
 
 
@@ -51,29 +62,41 @@ def test_written_files_round_trip_exactly(tmp_path, ext):
     V = V * rng.uniform(0.5, 2.0, size=(len(V), 1)) + np.array([1e-17, -3e5, 7.0])
     path = tmp_path / f"mesh{ext}"
     save_mesh(path, V, F)
-    for U, G in (plainfiles.read_plain(path), _pymeshlab_read(path), load_mesh(path)):
+    mesh = plainfiles.read_plain(path)
+    for U, G in ((mesh.V, mesh.F), _pymeshlab_read(path), load_mesh(path)):
         assert np.array_equal(U, V) and np.array_equal(G, F)
 
 
-@pytest.mark.parametrize("name, text", [
-    ("quads.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"),
-    ("relative.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n"),
-    ("missing.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n"),
-    ("nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
-    ("wrapped.obj", "v np.float64(0.5) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
-    ("lines.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n"),
-    ("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n"),
-    ("polygon.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n"),
-    ("liar.off", "OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n"),
-    ("strips.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+@pytest.mark.parametrize("name, text, expected", [
+    ("quads.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n", [[0, 1, 2], [0, 2, 3]]),
+    ("relative.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n", [[0, 1, 2]]),
+    ("wrapped.obj", "v np.float64(0.5) 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", [[0, 1, 2]]),
+    ("lines.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n", [[0, 1, 2]]),
+    ("polygon.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n", [[0, 1, 2], [0, 2, 3]]),
+    ("strips.ply", "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
                    "property float z\nelement tristrips 1\nproperty list int int vertex_indices\n"
-                   "end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
+                   "end_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n4 0 1 2 3\n", [[0, 1, 2], [2, 1, 3]]),
 ])
-def test_files_the_plain_reader_declines(tmp_path, name, text):
-    """Anything not plain goes to pymeshlab (whose path has the checks and the messages)."""
+def test_files_pymeshlab_was_needed_for_are_read_here(tmp_path, name, text, expected):
+    """What the old plain reader handed to pymeshlab (polygons, relative indices, strips ...)."""
     path = tmp_path / name
     path.write_text(text)
-    assert plainfiles.read_plain(path) is None
+    mesh = plainfiles.read_plain(path)
+    assert mesh.F.tolist() == expected and mesh.polygons == (1 if "4 0 1 2 3" in text and "strips" not in name
+                                                            or "f 1 2 3 4" in text else 0)
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("missing.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", "refers to vertex 4, which does not exist"),
+    ("nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "line 1: vertex 1 has coordinates [nan"),
+    ("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+    ("liar.off", "OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n", "declares 4 vertices and 2 faces"),
+])
+def test_files_the_readers_refuse(tmp_path, name, text, message):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(errors.MeshInputError, match=re.escape(message)):
+        plainfiles.read_plain(path)
 
 
 def test_plain_obj_with_texture_corners_and_comments(tmp_path):
@@ -81,7 +104,8 @@ def test_plain_obj_with_texture_corners_and_comments(tmp_path):
     path.write_text("# comment\nmtllib m.mtl\no thing\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n"
                     "vt 0 0\nvn 0 0 1\ns off\nf 1/1/1 3/1/1 2/1/1\nf 1//1 2//1 4//1\n"
                     "f 2 3 4\nf 1 4 3\n")
-    V, F = plainfiles.read_plain(path)
+    mesh = plainfiles.read_plain(path)
+    V, F = mesh.V, mesh.F
     assert V.shape == (4, 3) and F.tolist() == [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]
     U, G = _pymeshlab_read(path)
     assert np.array_equal(U, V) and np.array_equal(G, F)

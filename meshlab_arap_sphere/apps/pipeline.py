@@ -17,7 +17,7 @@ from .. import __version__
 from ..core.parametrize import parametrize
 from ..errors import CertificationError
 from ..mesh.cleaning import clean_mesh
-from ..mesh.io import OutputSet, jsonable, load_mesh, save_mesh, write_json
+from ..mesh.io import OutputSet, jsonable, read_mesh, save_mesh, write_json
 from ..options import CleaningOptions, MappingOptions
 
 __all__ = ["map_file"]
@@ -82,9 +82,14 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
-    V_in, F_in = load_mesh(input_path)
+    loaded = read_mesh(input_path)
+    V_in, F_in = loaded.V, loaded.F
     timings["load"] = time.perf_counter() - t
-    report["input"].update(vertices=int(len(V_in)), faces=int(len(F_in)))
+    report["input"].update(vertices=int(len(V_in)), faces=int(len(F_in)),
+                           triangulated_polygons=loaded.polygons)
+    triangulated = loaded.triangulation_note(os.path.basename(input_path))
+    if triangulated:
+        warnings.warn(triangulated, stacklevel=2)
     log(f"loaded {input_path}: {len(V_in)} vertices, {len(F_in)} faces ({timings['load']:.2f} s)")
 
     t = time.perf_counter()
@@ -106,6 +111,8 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
     timings.update(sphere.timings)
     changed = cleaned.changed or sphere.reoriented or not np.array_equal(sphere.F, F_in)
     report.update(_sphere_report(sphere, cleaned, changed))
+    if triangulated:
+        report["warnings"] = [triangulated] + report["warnings"]
     moved = _vertices_changed(V_in, V)
     if moved and not cleaned_path:
         message = (f"cleaning changed the vertices ({moved}): OUTPUT's vertices follow the cleaned "

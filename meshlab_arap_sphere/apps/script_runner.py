@@ -7,6 +7,7 @@ and the report are written all or nothing.
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 import pymeshlab
@@ -16,7 +17,7 @@ from ..errors import CertificationError, PathError
 from ..meshlab.meshset import MeshSet
 from ..meshlab.scriptfile import parse_filter_script
 from ..meshlab.scriptrun import run_parsed_script
-from ..mesh.io import OutputSet, jsonable, load_mesh, save_mesh, write_json
+from ..mesh.io import OutputSet, jsonable, read_mesh, save_mesh, write_json
 
 __all__ = ["run_script_file"]
 
@@ -62,7 +63,11 @@ def run_script_file(script, input_path, output_path, *, report_path=None, cleane
     steps = parse_filter_script(script)            # validates everything before any work
     log(f"{os.path.basename(script)}: {len(steps)} steps validated")
 
-    V, F = load_mesh(input_path)
+    loaded = read_mesh(input_path)
+    V, F = loaded.V, loaded.F
+    triangulated = loaded.triangulation_note(os.path.basename(input_path))
+    if triangulated:
+        warnings.warn(triangulated, stacklevel=2)
     ms = MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F),
                 os.path.splitext(os.path.basename(input_path))[0])
@@ -91,7 +96,9 @@ def run_script_file(script, input_path, output_path, *, report_path=None, cleane
                         for s, r in zip(steps, results)],
               "certificate": certificate.as_dict() if certificate else None,
               "mesh_changed_by_cleaning": bool(changed),
-              "vertices": int(len(U)), "faces": int(len(G)), **measures}
+              "vertices": int(len(U)), "faces": int(len(G)),
+              "triangulated_polygons": loaded.polygons, "warnings": [triangulated] if triangulated else [],
+              **measures}
     with OutputSet() as out:
         save_mesh(out.stage(output_path), U, G, face_quality=quality)
         if cleaned_path is not None:

@@ -1,4 +1,5 @@
-"""Reading and writing meshes: plain files with numpy (:mod:`.plainfiles`), the rest with pymeshlab.
+"""Reading and writing meshes: OBJ, OFF, PLY and STL with this package's readers
+(:mod:`.plainfiles`), the other formats with pymeshlab.
 
 Precision kept by :func:`save_mesh`:
 
@@ -14,19 +15,12 @@ Precision kept by :func:`save_mesh`:
 by pymeshlab (measured with pymeshlab 2025.7.post1, double-precision build).
 Faces come back identical for .ply, .obj and .off.
 
+Polygons: the package's readers fan-triangulate faces of more than 3
+corners and count them (:func:`read_mesh`; :func:`load_mesh` warns).
+pymeshlab triangulates the other formats on loading, as MeshLab does.
+
 pymeshlab quirks handled here
 -----------------------------
-* A vertex line pymeshlab cannot parse as finite numbers (``v nan nan nan``)
-  is silently dropped together with its faces, and ``v np.float64(0.1) ...``
-  is read as (0, 0, 0).  A face referring to a missing vertex is silently
-  dropped.  :func:`load_mesh` compares the counts declared in the file (OBJ
-  lines, OFF and PLY headers) with what was read, and rejects a mesh whose
-  vertices all coincide.
-* An OBJ whose ``v`` lines wrap numbers as ``name(number)`` (numpy >= 2's
-  ``repr``: ``v np.float64(0.39) np.float64(-0.2) np.float64(0.1)``) is not
-  given to pymeshlab: :func:`.filetext.read_wrapped_obj` parses its positions and
-  triangles itself (non-finite coordinates, polygons and out-of-range indices
-  are rejected with the fact).
 * A failed pymeshlab call leaves global logger state behind that can later
   crash the interpreter; after every caught pymeshlab exception we run one
   successful filter on the same MeshSet (:func:`reset_after_failure`).
@@ -41,14 +35,15 @@ import os
 import re
 import shutil
 import tempfile
+import warnings
 
 import numpy as np
 
 from ..errors import ArapSphereError, MeshInputError, SphereMismatchError
-from .filetext import declared_counts, has_wrapped_numbers, read_wrapped_obj
 from .plainfiles import PLAIN_FORMATS, read_plain, write_plain
+from .polygons import MeshFile
 
-__all__ = ["load_mesh", "save_mesh", "atomic_output", "atomic_write_text", "atomic_write_bytes",
+__all__ = ["load_mesh", "read_mesh", "save_mesh", "atomic_output", "atomic_write_text", "atomic_write_bytes",
            "write_json", "jsonable", "OutputSet", "reset_after_failure", "SAVE_FORMATS",
            "STAGING_PREFIX", "load_sphere_for"]
 
@@ -111,8 +106,9 @@ def load_mesh(path):
     Parameters
     ----------
     path : str or os.PathLike
-        Any format pymeshlab reads (.ply incl. tristrips, .obj, .off, .stl ...).
-        Texture coordinates and normals are ignored (no seam splitting).
+        .obj, .off, .ply, .stl (this package's readers) or any other format
+        pymeshlab reads. Texture coordinates and normals are ignored (no seam
+        splitting); polygons are fan-triangulated, with a warning.
 
     Returns
     -------
@@ -122,9 +118,29 @@ def load_mesh(path):
     Raises
     ------
     MeshInputError
-        Missing or empty file, unsupported format, unreadable content, no
-        faces (point cloud), polygonal faces, or vertices/faces that
-        pymeshlab silently dropped or could not parse.
+        See :func:`read_mesh`.
+    """
+    mesh = read_mesh(path)
+    if mesh.polygons:
+        warnings.warn(mesh.triangulation_note(os.path.basename(os.fspath(path))), stacklevel=2)
+    return mesh.V, mesh.F
+
+
+def read_mesh(path) -> MeshFile:
+    """The mesh in ``path`` with what reading it did (polygons triangulated), without warning.
+
+    Returns
+    -------
+    MeshFile
+        V (n, 3) float64, F (m, 3) int64, ``polygons`` (faces of more than 3
+        corners that were triangulated), ``reader``.
+
+    Raises
+    ------
+    MeshInputError
+        Missing or empty file, a directory, unsupported format, unreadable
+        content (with the line and token for text formats), no faces (point
+        cloud), non-finite coordinates, or all vertices at one position.
     """
     path = os.fspath(path)
     name = os.path.basename(path)
@@ -134,22 +150,15 @@ def load_mesh(path):
         raise MeshInputError(f"{path}: is a directory, not a mesh file")
     if os.path.getsize(path) == 0:
         raise MeshInputError(f"{name}: the file is empty")
+    mesh = read_plain(path)
+    if mesh is None:
+        mesh = _read_with_pymeshlab(path, name)
+    _refuse_coincident(name, mesh.V)
+    return mesh
 
-    ext = os.path.splitext(path)[1].lower()
-    plain = read_plain(path)
-    if plain is not None:
-        V, F = plain
-        _refuse_coincident(name, V)
-        return V, F
-    if ext == ".obj" and has_wrapped_numbers(path):
-        V, F = read_wrapped_obj(path, name)
-        if len(V) == 0:
-            raise MeshInputError(f"{name}: the file contains no vertices")
-        if len(F) == 0:
-            raise MeshInputError(f"{name}: the file contains {len(V)} vertices but no faces (a point cloud?)")
-        _refuse_coincident(name, V)
-        return V, F
 
+def _read_with_pymeshlab(path, name) -> MeshFile:
+    """MeshFile of a format this package has no reader for (pymeshlab triangulates on loading)."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -164,38 +173,18 @@ def load_mesh(path):
         mesh = ms.current_mesh()
         V = np.array(mesh.vertex_matrix(), dtype=np.float64, order="C")
         F = np.array(mesh.face_matrix(), dtype=np.int64, order="C")
-        n_polygons = None
-        declared_v, declared_f = declared_counts(path, ext)
-        # a PLY of tristrips alone holds triangles only (polygonal_face_list costs 0.3 s
-        # at 270k faces); plain files with faces were read by read_plain already
-        no_polygons = ext == ".ply" and declared_f is None and _ply_has_tristrips(path)
-        if len(F) and not no_polygons:
-            polygons = mesh.polygonal_face_list()
-            n_polygons = len(polygons)
     finally:
         ms.clear()
-
     if len(V) == 0:
         raise MeshInputError(f"{name}: the file contains no vertices")
     if len(F) == 0:
         raise MeshInputError(f"{name}: the file contains {len(V)} vertices but no faces (a point cloud?)")
-    if n_polygons is not None and n_polygons != len(F):
-        n_big = sum(1 for p in polygons if len(p) > 3)
-        raise MeshInputError(
-            f"{name}: {n_big} faces have more than 3 corners (e.g. quads): only triangle meshes are "
-            "accepted; triangulate the mesh first")
-
-    if np.all(np.isfinite(V)):
-        _refuse_coincident(name, V, ": the coordinates could not be read")
-    if declared_v is not None and declared_v != len(V):
-        raise MeshInputError(
-            f"{name}: the file declares {declared_v} vertices but {len(V)} could be read "
-            "(a coordinate is not a finite number?)")
-    if declared_f is not None and declared_f != len(F):
-        raise MeshInputError(
-            f"{name}: the file declares {declared_f} faces but {len(F)} triangles could be read "
-            "(a face refers to a missing vertex?)")
-    return V, F
+    bad = ~np.isfinite(V).all(axis=1)
+    if bad.any():
+        raise MeshInputError(f"{name}: {int(bad.sum())} vertices have coordinates that are not finite "
+                             f"numbers (vertex {int(np.flatnonzero(bad)[0]) + 1}: "
+                             f"{V[bad][0].tolist()})")
+    return MeshFile(V, F, 0, "pymeshlab")
 
 
 def _refuse_coincident(name, V, why=""):
@@ -203,17 +192,6 @@ def _refuse_coincident(name, V, why=""):
     if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
         raise MeshInputError(
             f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}{why}")
-
-
-def _ply_has_tristrips(path):
-    """Whether a PLY header declares a tristrips element (and so triangles only)."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(65536)
-    except OSError:
-        return False
-    end = head.find(b"end_header")
-    return end >= 0 and re.search(rb"^element\s+tristrips\s", head[:end], re.M) is not None
 
 
 def load_sphere_for(V, F, sphere_path):

@@ -10,13 +10,9 @@ import os
 import numpy as np
 
 from ..errors import ArapSphereError
+from .readply import PLY_TYPES as _PLY_TYPES
 
 __all__ = ["read_ply_vertex_attributes"]
-
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-
 
 def read_ply_vertex_attributes(path):
     """Every per-vertex property of a binary .ply, including pymeshlab custom attributes.
