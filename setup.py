@@ -25,9 +25,12 @@ setup(
     license="GPL-3.0-or-later",
     license_files=["LICENSE"],
     python_requires=">=3.11",
-    packages=find_packages(include=["meshlab_arap_sphere", "meshlab_arap_sphere.*"]),
-    # the MeshLab filter-script presets (meshlab_arap_sphere.presets)
-    package_data={"meshlab_arap_sphere": ["filters/*.mlx"]},
+    # the MeshLab filter-script presets (meshlab_arap_sphere.presets): the top-level filters/
+    # folder, the one copy in the repository, installed as meshlab_arap_sphere/filters
+    packages=find_packages(include=["meshlab_arap_sphere", "meshlab_arap_sphere.*"])
+    + ["meshlab_arap_sphere.filters"],
+    package_dir={"meshlab_arap_sphere.filters": "filters"},
+    package_data={"meshlab_arap_sphere.filters": ["*.mlx"]},
     install_requires=[
         "pymeshlab>=2023.12",
         "numpy>=1.24",

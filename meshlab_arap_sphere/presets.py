@@ -1,12 +1,18 @@
-"""The MeshLab filter-script presets shipped in ``meshlab_arap_sphere/filters/`` (package data).
+"""The MeshLab filter-script presets: the repository's top-level ``filters/``, the one copy.
 
-Standard library only: the command line names them in its help.
+``setup.py`` installs that folder as the package data ``meshlab_arap_sphere/filters``;
+in a checkout (or an editable install) the presets are read from ``filters/``
+beside the package. Standard library only: the command line names them in its help.
 """
 import os
 
 #: preset file names, usable wherever a script is taken
 PRESETS = ("sphere_full_chain.mlx", "sphere_raw_scan.mlx", "clean_only.mlx")
-PRESET_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "filters")
+_PACKAGE = os.path.dirname(os.path.abspath(__file__))
+#: the installed package data, else the checkout's top-level folder
+PRESET_DIR = next((d for d in (os.path.join(_PACKAGE, "filters"),
+                               os.path.join(os.path.dirname(_PACKAGE), "filters"))
+                   if os.path.isdir(d)), os.path.join(_PACKAGE, "filters"))
 
 
 def preset_path(name):

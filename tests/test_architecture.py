@@ -176,10 +176,14 @@ def test_option_limits_are_checked_once_for_all_entry_points():
 
 
 def test_presets_have_one_copy(tmp_path):
+    """The presets are the top-level filters/ folder (setup.py installs it as package data)."""
     from meshlab_arap_sphere.presets import PRESET_DIR, PRESETS
 
+    assert sorted(p.name for p in (REPO / "filters").glob("*.mlx")) == sorted(PRESETS)
     shipped = sorted(p.name for p in pathlib.Path(PRESET_DIR).glob("*.mlx"))
     assert shipped == sorted(PRESETS)
+    setup = (REPO / "setup.py").read_text(encoding="utf-8")
+    assert '"meshlab_arap_sphere.filters": "filters"' in setup
     # build/ and dist/ are pip's scratch copies of the package, not sources.
     not_sources = {".git", "tests", "build", "dist"}
     copies = [p for p in REPO.rglob("*.mlx")
