@@ -74,7 +74,7 @@ def test_bad_input_messages(bad_inputs_dirs):
     d = bad_inputs_dirs["legacy_repr"]
     expectations = {
         "reject_empty.obj": (errors.MeshInputError, "empty"),
-        "reject_garbage.ply": (errors.MeshInputError, "PLY header"),
+        "reject_garbage.ply": (errors.MeshInputError, "cannot be read as PLY"),
         "reject_genus1_torus.obj": (errors.GenusError, "genus 1"),
         "reject_nan_vertex.obj": (errors.MeshInputError, r"line 6: vertex 6 has coordinates \[nan"),
         "reject_nonmanifold_vertex.obj": (errors.CleaningError, "sizes 1280, 1280"),

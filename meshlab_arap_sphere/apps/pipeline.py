@@ -82,14 +82,8 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
               "platform": {"python": platform.python_version()}}
 
     t = time.perf_counter()
-    loaded = read_mesh(input_path)
-    V_in, F_in = loaded.V, loaded.F
+    V_in, F_in, triangulated = _load(input_path, report)
     timings["load"] = time.perf_counter() - t
-    report["input"].update(vertices=int(len(V_in)), faces=int(len(F_in)),
-                           triangulated_polygons=loaded.polygons)
-    triangulated = loaded.triangulation_note(os.path.basename(input_path))
-    if triangulated:
-        warnings.warn(triangulated, stacklevel=2)
     log(f"loaded {input_path}: {len(V_in)} vertices, {len(F_in)} faces ({timings['load']:.2f} s)")
 
     t = time.perf_counter()
@@ -130,6 +124,17 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
             write_json(out.stage(report_path), report)
     log(f"wrote {output_path} ({timings['total']:.2f} s in all)")
     return jsonable(report)
+
+
+def _load(input_path, report):
+    """(V, F, the triangulation warning or '') of the input; its counts go into ``report``."""
+    loaded = read_mesh(input_path)
+    report["input"].update(vertices=int(len(loaded.V)), faces=int(len(loaded.F)),
+                           triangulated_polygons=loaded.polygons)
+    triangulated = loaded.triangulation_note(os.path.basename(input_path))
+    if triangulated:
+        warnings.warn(triangulated, stacklevel=3)
+    return loaded.V, loaded.F, triangulated
 
 
 def _stage_meshes(out, sphere, V, output_path, cleaned_path, uv_path, texture, plots_prefix):

@@ -81,13 +81,13 @@ def _header(raw, name):
         raise MeshInputError(f"{name}: not a PLY file (it does not start with 'ply')")
     end = raw.find(b"end_header")
     if end < 0:
-        raise MeshInputError(f"{name}: the PLY header has no 'end_header' line")
+        raise MeshInputError(f"{name}: cannot be read as PLY: the header has no 'end_header' line")
     body = end + len(b"end_header")
     body += 2 if raw[body:body + 2] == b"\r\n" else 1
     try:
         lines = raw[:end].decode("ascii").splitlines()
     except UnicodeDecodeError:
-        raise MeshInputError(f"{name}: the PLY header is not ASCII text") from None
+        raise MeshInputError(f"{name}: cannot be read as PLY: the header is not ASCII text") from None
     order, elements = "missing", []
     for number, line in enumerate(lines[1:], start=2):
         words = line.split()
@@ -105,10 +105,10 @@ def _header(raw, name):
             else:
                 raise KeyError(words[0])
         except (KeyError, IndexError, ValueError):
-            raise MeshInputError(f"{name}: line {number} of the PLY header is not understood: "
+            raise MeshInputError(f"{name}: cannot be read as PLY: header line {number} is not understood: "
                                  f"{show(line.encode())}") from None
     if order == "missing":
-        raise MeshInputError(f"{name}: the PLY header has no 'format' line")
+        raise MeshInputError(f"{name}: cannot be read as PLY: the header has no 'format' line")
     if any(count < 0 for _, count, _ in elements):
         raise MeshInputError(f"{name}: the PLY header declares a negative element count")
     return order, elements, body
