@@ -101,7 +101,7 @@ def test_compiled_lbfgs_recursion_matches_numpy():
     ring buffers wrapped around and after a restart."""
     from meshlab_arap_sphere.core import kernels
     from meshlab_arap_sphere.core import kernels_polish
-    from meshlab_arap_sphere.core.polish import _MEMORY, _Pairs
+    from meshlab_arap_sphere.core.lbfgs import MEMORY as _MEMORY, Pairs as _Pairs
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(3)

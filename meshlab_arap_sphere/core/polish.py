@@ -20,16 +20,13 @@ great circle, where it is about to turn over): with D_angle (which grows as
 ``1 / area`` for a squeezed face) it is the barrier that keeps every face
 positively oriented and non-degenerate, and it stops fingers and ears from
 being squeezed to buy angle (``collapse_share``).  Default weights
-(measured on the ten shared clean meshes, README "Polish"): w_angle = 0.3
-lowers D_angle where the loop leaves it high at a small rigidity cost,
-w_area = 0.02 leaves D_rigidity nearly untouched and keeps collapse_share at
-zero where w_area = 0.001 let hand_closed squeeze 5 % of its area.
+(docs/results.md "Polish"): w_angle = 0.3 lowers D_angle where the loop leaves
+it high at a small rigidity cost, w_area = 0.02 leaves D_rigidity nearly untouched
+and keeps collapse_share at zero (w_area = 0.001 let hand_closed squeeze 5 %).
 
-The sampling objective (``MappingOptions.objective``, :mod:`.sampling`) adds
-w_stretch times the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2
-(Sander et al. 2001; the energy Praun and Hoppe minimise for remeshing),
-which grows without bound where the sphere squeezes a part, and measures it
-and D_area* against a per-face target density instead of 1.
+The sampling objective (:mod:`.sampling`) adds w_stretch (1/s1^2 + 1/s2^2) / 2, the
+inverse map's squared stretch (Sander et al. 2001; Praun-Hoppe's remeshing energy), and
+measures it and D_area* against a per-face target density instead of 1.
 
 The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
 then radial projection) whose initial inverse Hessian is the inverse of the
@@ -50,6 +47,7 @@ import numpy as np
 from ..options import MappingOptions
 from . import jit, turning
 from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
+from .lbfgs import Pairs, dot, tangent
 from .linalg3 import cross_rows
 from .metrics import normalised_mesh
 from .stopping import CONVERGED, early_stop
@@ -69,7 +67,6 @@ DEFAULT_POLISH_TOLERANCE = 1e-5
 #: the stop reasons after which parametrize tries a second start (with stopping.CRAWLING)
 ITERATION_CAP = "iteration cap"
 REFUSED_START = "start has a flipped or degenerate face"
-_MEMORY = 10
 _BACKTRACKS = 40
 
 
@@ -85,6 +82,9 @@ class PolishObjective:
         Triangles, outward oriented.
     angle_weight, area_weight, stretch_weight : float
         w_angle, w_area and w_stretch of the module docstring.
+    density : (m,) float64, optional
+        Target sphere area per unit of mesh area of each face, area-weighted
+        mean 1, against which D_area* and the stretch are measured (None: 1).
     use_kernels : bool or None
         Use the compiled kernels (True, when numba is installed) or numpy
         (False; the same results to rounding, tested); None: as
@@ -149,7 +149,8 @@ class PolishObjective:
         """The terms of P at ``U`` (unit sphere): a dict.
 
         ``D_rigidity``, ``D_angle`` (as :func:`~meshlab_arap_sphere.metrics.distortion_metrics`
-        computes them), ``D_area_toward`` (D_area*) and ``objective`` (P).
+        computes them), ``D_area_toward`` (D_area*), ``stretch_L2`` (the inverse map's, against
+        the density) and ``objective`` (P).
 
         Raises
         ------
@@ -224,11 +225,11 @@ class PolishObjective:
         if self.use_kernels:
             total_image = 0.5 * doubled.sum()
             scale = np.sqrt(self.total_area / total_image)
-            (value, rig, ang, area, stretch, d_scale), d_frob, k_area, k_tow = \
-                self.kernels.polish_terms(
-                    np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
-                    np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
-                    self.angle_weight, self.area_weight, self.stretch_weight, self.density)
+            sums, d_frob, k_area, k_tow = self.kernels.polish_terms(
+                np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
+                np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
+                self.angle_weight, self.area_weight, self.stretch_weight, self.density)
+            value, rig, ang, area, stretch, d_scale = sums
             if parts:
                 return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
                         "stretch_L2": float(np.sqrt(stretch)), "objective": value}
@@ -371,17 +372,17 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the
     # same combination of the pairs' K^{-1} y = K^{-1} grad_new - K^{-1} grad_old:
     # one back-solve per iteration (of the new gradient) instead of two.
-    pairs = _Pairs(len(U), kernels=objective.kernels)
+    pairs = Pairs(len(U), kernels=objective.kernels)
     K_grad = solve(grad)
     history = [value]
     converged, reason, it = False, ITERATION_CAP, 0
     while it < max_iterations:
         direction = pairs.direction(grad, K_grad, U)
-        slope = _dot(grad, direction)
+        slope = dot(grad, direction)
         if not slope < 0:                      # lost descent: restart from K^{-1}
             pairs.clear()
-            direction = -_tangent(K_grad, U)
-            slope = _dot(grad, direction)
+            direction = -tangent(K_grad, U)
+            slope = dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
         found = _armijo(objective, U, direction, value, slope, t)
@@ -408,99 +409,6 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
 def _row_norms(X):
     """(k,) float64 Euclidean norms of the rows of X (k, 3) (2x faster than np.linalg.norm)."""
     return np.sqrt(np.einsum("ij,ij->i", X, X))
-
-
-def _dot(a, b):
-    """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
-    the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
-    its time erratic (bunny_hr 2.1-12 s)."""
-    return float(np.einsum("ij,ij->", a, b))
-
-
-def _tangent(Z, U):
-    """Z projected to the tangent planes of the unit sphere at U: (n, 3)."""
-    return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
-
-
-class _Pairs:
-    """The last ``memory`` L-BFGS pairs s, y, K^{-1} y and 1 / (y . s), in ring buffers.
-
-    ``S, Y, KY`` : (memory + 1, n, 3) float64; ``rows`` the rows in use, oldest
-    first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
-    """
-
-    def __init__(self, n, memory=_MEMORY, kernels=None):
-        self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3)) for _ in range(3))
-        self.rho = np.empty(memory + 1)
-        self.memory = memory
-        self.rows = []
-        self.kernels = kernels
-
-    def clear(self):
-        self.rows = []
-
-    def _spare_row(self):
-        return min(set(range(self.memory + 1)) - set(self.rows))
-
-    def spare(self):
-        """Views (s, y, ky), (n, 3) each, of the row the next pair is written into."""
-        row = self._spare_row()
-        return self.S[row], self.Y[row], self.KY[row]
-
-    def keep_spare(self, rho):
-        """Keep the pair written into :meth:`spare`'s row, dropping the oldest beyond ``memory``."""
-        row = self._spare_row()
-        self.rho[row] = rho
-        self.rows.append(row)
-        if len(self.rows) > self.memory:
-            del self.rows[0]
-
-    def record(self, U, trial, grad, new_grad, K_grad, new_K_grad):
-        """Keep s = trial - U, y = new_grad - grad, K^{-1} y (written in place) if s . y > 0."""
-        s, y, ky = self.spare()
-        np.subtract(trial, U, out=s)
-        np.subtract(new_grad, grad, out=y)
-        sy = _dot(s, y)
-        if sy > 1e-10 * np.sqrt(_dot(s, s) * _dot(y, y)):
-            np.subtract(new_K_grad, K_grad, out=ky)
-            self.keep_spare(1.0 / sy)
-
-    def push(self, s, y, ky, rho):
-        """Keep the pair (s, y, ky, rho), copied."""
-        S, Y, KY = self.spare()
-        S[...], Y[...], KY[...] = s, y, ky
-        self.keep_spare(rho)
-
-    def direction(self, grad, K_grad, U):
-        """-H grad, (n, 3) float64 (see :func:`_lbfgs_direction`)."""
-        if self.kernels is not None:
-            return self.kernels.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
-                                                 self.rho, np.array(self.rows, dtype=np.int64))
-        rows = self.rows
-        return _lbfgs_direction(grad, K_grad, [self.S[r] for r in rows],
-                                [self.Y[r] for r in rows], [self.rho[r] for r in rows],
-                                [self.KY[r] for r in rows], U)
-
-
-def _lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
-    """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected at U).
-
-    ``K_grad`` = K^{-1} grad and ``KY`` the pairs' K^{-1} y: K^{-1} q is their
-    combination, so no back-solve is needed here.
-    """
-    q, K_q = grad.copy(), K_grad.copy()
-    alphas = []
-    for s, y, rho, ky in zip(reversed(S), reversed(Y), reversed(RHO), reversed(KY)):
-        a = rho * _dot(s, q)
-        alphas.append(a)
-        q -= a * y
-        K_q -= a * ky
-    z = _tangent(K_q, U)
-    if S:
-        z *= _dot(S[-1], Y[-1]) / _dot(Y[-1], _tangent(KY[-1], U))
-    for s, y, rho, a in zip(S, Y, RHO, reversed(alphas)):
-        z += (a - rho * _dot(y, z)) * s
-    return -z
 
 
 def _armijo(objective, U, direction, value, slope, t):

@@ -1,0 +1,102 @@
+"""The polish's L-BFGS memory: pairs in ring buffers and the two-loop recursion.
+
+The initial inverse Hessian is gamma K^{-1}, K the ARAP matrix of Eq. 10 (see
+:mod:`.polish`), projected to the tangent planes of the unit sphere.
+"""
+import numpy as np
+
+#: pairs kept
+MEMORY = 10
+
+
+def dot(a, b):
+    """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
+    the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
+    its time erratic (bunny_hr 2.1-12 s)."""
+    return float(np.einsum("ij,ij->", a, b))
+
+
+def tangent(Z, U):
+    """Z projected to the tangent planes of the unit sphere at U: (n, 3)."""
+    return Z - U * np.einsum("ij,ij->i", Z, U)[:, None]
+
+
+class Pairs:
+    """The last ``memory`` L-BFGS pairs s, y, K^{-1} y and 1 / (y . s), in ring buffers.
+
+    ``S, Y, KY`` : (memory + 1, n, 3) float64; ``rows`` the rows in use, oldest
+    first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
+    """
+
+    def __init__(self, n, memory=MEMORY, kernels=None):
+        self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3)) for _ in range(3))
+        self.rho = np.empty(memory + 1)
+        self.memory = memory
+        self.rows = []
+        self.kernels = kernels
+
+    def clear(self):
+        self.rows = []
+
+    def _spare_row(self):
+        return min(set(range(self.memory + 1)) - set(self.rows))
+
+    def spare(self):
+        """Views (s, y, ky), (n, 3) each, of the row the next pair is written into."""
+        row = self._spare_row()
+        return self.S[row], self.Y[row], self.KY[row]
+
+    def keep_spare(self, rho):
+        """Keep the pair written into :meth:`spare`'s row, dropping the oldest beyond ``memory``."""
+        row = self._spare_row()
+        self.rho[row] = rho
+        self.rows.append(row)
+        if len(self.rows) > self.memory:
+            del self.rows[0]
+
+    def record(self, U, trial, grad, new_grad, K_grad, new_K_grad):
+        """Keep s = trial - U, y = new_grad - grad, K^{-1} y (written in place) if s . y > 0."""
+        s, y, ky = self.spare()
+        np.subtract(trial, U, out=s)
+        np.subtract(new_grad, grad, out=y)
+        sy = dot(s, y)
+        if sy > 1e-10 * np.sqrt(dot(s, s) * dot(y, y)):
+            np.subtract(new_K_grad, K_grad, out=ky)
+            self.keep_spare(1.0 / sy)
+
+    def push(self, s, y, ky, rho):
+        """Keep the pair (s, y, ky, rho), copied."""
+        S, Y, KY = self.spare()
+        S[...], Y[...], KY[...] = s, y, ky
+        self.keep_spare(rho)
+
+    def direction(self, grad, K_grad, U):
+        """-H grad, (n, 3) float64 (see :func:`lbfgs_direction`)."""
+        if self.kernels is not None:
+            return self.kernels.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
+                                                 self.rho, np.array(self.rows, dtype=np.int64))
+        rows = self.rows
+        return lbfgs_direction(grad, K_grad, [self.S[r] for r in rows],
+                                [self.Y[r] for r in rows], [self.rho[r] for r in rows],
+                                [self.KY[r] for r in rows], U)
+
+
+def lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
+    """-H grad by the two-loop recursion with H0 = gamma K^{-1} (tangent-projected at U).
+
+    ``K_grad`` = K^{-1} grad and ``KY`` the pairs' K^{-1} y: K^{-1} q is their
+    combination, so no back-solve is needed here.
+    """
+    q, K_q = grad.copy(), K_grad.copy()
+    alphas = []
+    for s, y, rho, ky in zip(reversed(S), reversed(Y), reversed(RHO), reversed(KY)):
+        a = rho * dot(s, q)
+        alphas.append(a)
+        q -= a * y
+        K_q -= a * ky
+    z = tangent(K_q, U)
+    if S:
+        z *= dot(S[-1], Y[-1]) / dot(Y[-1], tangent(KY[-1], U))
+    for s, y, rho, a in zip(S, Y, RHO, reversed(alphas)):
+        z += (a - rho * dot(y, z)) * s
+    return -z
