@@ -147,18 +147,19 @@ def _describe_load(r):
 
 def print_table(loops, batches):
     ref = {i: lp["sum_s"] for i, lp in enumerate(loops)}
-    print("\n| round | run | meshes | wall s | meshes/min | × loop sum | overhead s/mesh | load |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| round | run | meshes | wall s | meshes/min | × loop sum | overhead s/mesh | CPU s | load |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for i, lp in enumerate(loops):
         print(f"| {i + 1} | in-process loop (sum of map_file) | {lp['meshes']} | {lp['sum_s']:.1f} | "
-              f"{lp['meshes'] / lp['sum_s'] * 60:.1f} | 1.00 | 0 | {_describe_load(lp)} |")
+              f"{lp['meshes'] / lp['sum_s'] * 60:.1f} | 1.00 | 0 | {lp['own_cpu_s']:.0f} | {_describe_load(lp)} |")
         for b in batches:
             if b["round"] != i:
                 continue
             ratio = b["wall_s"] / ref[i]
             over = (b["wall_s"] * b["jobs"] - ref[i]) / b["meshes"]
             print(f"| {i + 1} | {b['code']} -j {b['jobs']} | {b['meshes']} | {b['wall_s']:.1f} | "
-                  f"{b['meshes_per_min']:.1f} | {ratio:.2f} | {over:.2f} | {_describe_load(b)} |")
+                  f"{b['meshes_per_min']:.1f} | {ratio:.2f} | {over:.2f} | {b['own_cpu_s']:.0f} | "
+                  f"{_describe_load(b)} |")
 
 
 def main(argv=None):
@@ -174,8 +175,13 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--no-loop", action="store_true", help="skip the in-process reference")
     ap.add_argument("--json", help="write the measurements here")
+    ap.add_argument("--table", help="print the table of an earlier --json file and stop")
     ap.add_argument("extra", nargs="*", help="extra batch options (after --)")
     args = ap.parse_args(argv)
+    if args.table:
+        data = json.loads(pathlib.Path(args.table).read_text())
+        print_table(data["loops"], data["batches"])
+        return 0
 
     codes = [tuple(c.split("=", 1)) for c in args.code]
     sources = pick_meshes(args.shared, args.sets, args.max_vertices, args.meshes)

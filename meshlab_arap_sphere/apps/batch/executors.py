@@ -10,6 +10,7 @@ import time
 from ...errors import BatchError
 from .files import one_line
 from .jobs import kill_live_workers, run_job
+from .warm import stop_idle_workers
 
 
 def run_local(specs, jobs_n, on_done, tick):
@@ -67,8 +68,8 @@ def run_dask(specs, address, local_n, on_done, tick, log):
             tick()
     finally:
         if cluster is None:
-            try:                              # the warm workers on the cluster's machines
-                client.run(kill_live_workers)
+            try:        # this batch's warm workers there (not those another batch is using)
+                client.run(stop_idle_workers)
             except Exception as exc:  # noqa: BLE001 - a scheduler gone by now takes its workers with it
                 log(f"dask: could not stop the warm workers: {type(exc).__name__}: {one_line(exc)}")
         client.close()

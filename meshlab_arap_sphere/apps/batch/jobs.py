@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 
 from .files import remove, remove_job_temps
-from .warm import MAX_MESHES, WorkerGone, kill_live_workers, last_line, retire, worker_for
+from .warm import MAX_MESHES, WorkerGone, kill_live_workers, last_line, release, retire, worker_for
 from .worker import looks_like_memory
 
 __all__ = ["run_job", "kill_live_workers"]
@@ -38,28 +38,34 @@ def _run_on_worker(spec):
     t0 = time.perf_counter()
     try:
         result = worker.run(spec, spec.get("timeout"))
-    except WorkerGone as exc:
-        log = worker.task_log()
-        reason = str(exc)
-        if not reason.startswith("timeout"):
-            tail = last_line(log)
-            if tail and not reason.startswith("crashed"):
-                reason += f": {tail}"
-            if looks_like_memory(log):
-                reason = "out of memory: " + reason
-        elif spec.get("timeout_rule"):
-            reason += f" (the default limit for this file, {spec['timeout_rule']}; --timeout sets another)"
-        retire()
-        return ({"status": "failed", "reason": reason, "report": None,
-                 "seconds": time.perf_counter() - t0}, worker.pid, log)
+    except (WorkerGone, OSError, ValueError) as exc:      # ValueError: not a JSON line
+        worker.kill()
+        result = {"status": "failed", "reason": _gone_reason(exc, worker.task_log(), spec),
+                  "report": None}
     result["seconds"] = time.perf_counter() - t0
     log = worker.task_log()
     limit = spec.get("max_memory_mb")
     vm = result.pop("vm_bytes", None)
+    release(worker)
     if (result["status"] != "ok" or worker.meshes >= MAX_MESHES
             or (limit and vm and vm > _MEMORY_SHARE * limit * 2 ** 20)):
         retire()
     return result, worker.pid, log
+
+
+def _gone_reason(exc, log, spec):
+    """The failure reason of an input whose worker died or was killed."""
+    if not isinstance(exc, WorkerGone):
+        return f"internal error: the worker's answer was unreadable: {type(exc).__name__}: {exc}"
+    reason = str(exc)
+    if reason.startswith("timeout"):
+        if spec.get("timeout_rule"):
+            reason += f" (the default limit for this file, {spec['timeout_rule']}; --timeout sets another)"
+        return reason
+    tail = last_line(log)
+    if tail and not reason.startswith("crashed"):
+        reason += f": {tail}"
+    return "out of memory: " + reason if looks_like_memory(log) else reason
 
 
 def run_job(spec):

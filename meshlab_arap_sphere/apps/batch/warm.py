@@ -59,6 +59,7 @@ class WarmWorker:
         self.dir = tempfile.mkdtemp(prefix="arap-sphere-worker-")
         self.log_path = os.path.join(self.dir, "task.log")
         self.meshes = 0
+        self.busy = True                  # taken by the thread that starts it; see release()
         env = os.environ.copy()
         # the BLAS and numba thread pools: cores / N each, or -j N workers oversubscribe the cores
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -168,14 +169,25 @@ class WarmWorker:
 
 
 def worker_for(key):
-    """This thread's warm worker for ``key``, started if there is none (may raise WorkerGone)."""
+    """This thread's warm worker for ``key``, started if there is none (may raise WorkerGone).
+
+    The worker is busy (not stopped by :func:`stop_idle_workers`) until :func:`release`.
+    """
     worker = getattr(_LOCAL, "worker", None)
-    if worker is not None and (worker.key != key or not worker.alive()):
+    with _LIVE_LOCK:
+        usable = worker in _LIVE and worker.key == key and worker.alive()
+        if usable:
+            worker.busy = True
+    if not usable:
         retire()
-        worker = None
-    if worker is None:
         worker = _LOCAL.worker = WarmWorker(key)
     return worker
+
+
+def release(worker):
+    """Mark ``worker`` idle: the job that used it is over."""
+    with _LIVE_LOCK:
+        worker.busy = False
 
 
 def retire():
@@ -187,8 +199,17 @@ def retire():
 
 
 def kill_live_workers():
-    """SIGKILL every live worker of this process (on Ctrl-C, at the end of a batch)."""
+    """SIGKILL every live worker of this process (on Ctrl-C, at the end of a local batch)."""
     with _LIVE_LOCK:
         workers = list(_LIVE)
     for worker in workers:
+        worker.close()
+
+
+def stop_idle_workers():
+    """Stop the workers of this process that are not mapping (a shared dask worker, after a batch)."""
+    with _LIVE_LOCK:
+        idle = [w for w in _LIVE if not w.busy]
+        _LIVE.difference_update(idle)
+    for worker in idle:
         worker.close()
