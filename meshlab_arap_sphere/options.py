@@ -26,8 +26,8 @@ REMESH_OBJECTIVE = "sampling"
 #: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
 #: squared L2 stretch, both measured against a curvature-driven density (core/sampling.py;
 #: docs/results.md, the remeshing objective)
-SAMPLING_AREA_WEIGHT = 1.0
-SAMPLING_STRETCH_WEIGHT = 0.15
+SAMPLING_AREA_WEIGHT = 1.4
+SAMPLING_STRETCH_WEIGHT = 0.21
 
 
 @dataclasses.dataclass(frozen=True)

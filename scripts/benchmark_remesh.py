@@ -13,7 +13,7 @@ collapse_share, the seconds ``parametrize`` took (iterations of the polish
 beside them), and for every icosphere level the two-sided Hausdorff RMS / max
 of the remesh in % of the bounding-box diagonal, as ``arap-sphere remesh``
 reports them.  ``--tradeoff`` instead sweeps the sampling objective's
-weights (area and stretch scaled together by 0 to 2) and prints, and with
+weights (area and stretch scaled together by 0 to 4) and prints, and with
 ``--plot`` draws, D_rigidity against the level-5 remesh RMS.
 A measuring tool, not a test.
 """
@@ -80,7 +80,7 @@ def table(paths, levels):
 def tradeoff(paths, plot):
     from meshlab_arap_sphere import options, parametrize
     from meshlab_arap_sphere.core import sampling
-    scales = (0.0, 0.1, 0.25, 0.5, 1.0, 1.5, 2.0)
+    scales = (0.0, 0.2, 0.5, 1.0, 2.0, 4.0)
     curves = {}
     print("| mesh | weight scale | D_rigidity | L5 RMS | L5 max |")
     print("|---|---|---|---|---|")
@@ -105,10 +105,11 @@ def tradeoff(paths, plot):
         for name, points in curves.items():
             ax.plot([p[0] for p in points], [p[1] for p in points], "o-", label=name)
             ax.annotate("rigidity", points[0], textcoords="offset points", xytext=(4, 4), fontsize=7)
-            ax.annotate("default", points[4], textcoords="offset points", xytext=(4, 4), fontsize=7)
+            ax.annotate("default", points[scales.index(1.0)], textcoords="offset points",
+                        xytext=(4, 4), fontsize=7)
         ax.set_xlabel("D_rigidity of the map")
         ax.set_ylabel("remesh RMS, level 5 (% of bbox diagonal)")
-        ax.set_title("sampling objective: weights x 0 ... 2", fontsize=9)
+        ax.set_title("sampling objective: its two weights x 0 ... 4", fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(plot)
