@@ -19,6 +19,8 @@ import math
 INIT_METHODS = ("auto", "progressive", "conformal", "tutte", "harmonic")
 #: 'certified': the flip-free loop; 'paper': the paper's plain loop, then flip repair
 MODES = ("certified", "paper")
+#: the written sphere's rotation: 'model' (turned to face like the model), 'start' (the start's)
+FRAMES = ("model", "start")
 #: what the polish lowers: 'rigidity' (the paper's measures), 'sampling' (what a remesh needs)
 OBJECTIVES = ("rigidity", "sampling")
 #: the objective of ``arap-sphere remesh`` and the remesh filter when they map the mesh themselves
@@ -166,6 +168,11 @@ class MappingOptions(_Options):
         0.0, "weight of the as-similar-as-possible term blended into the energy "
         "(0: the paper's energy; about 0.5 lowers the angle distortion)",
         minimum=0.0, maximum=1.0, max_open=True, metavar="BETA")
+    frame: str = option(
+        "model", "the sphere's rotation: model (turned to face like the model, by the rotation "
+        "that best aligns its points with the model's directions from its centre: one shape "
+        "gives one sphere whatever its placement, vertex order or triangulation) or start (as "
+        "the start map left it)", choices=FRAMES)
     unit_sphere: bool = option(
         False, "map onto the unit sphere instead of the sphere of optimal radius", plugin=False)
     objective: str = option(

@@ -19,6 +19,7 @@ from ..errors import CertificationError, InitialMapError
 from ..options import MappingOptions
 from . import jit, shortloop
 from .arap import ArapSphereSolver
+from .frame import model_alignment
 from .metrics import certify, map_report, per_face_rigidity
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, PolishObjective,
                      polish_map)
@@ -443,8 +444,16 @@ def _unit(U):
 # stage 4: the certificate
 
 
+def _in_frame(V, F, U, options):
+    """``U`` turned to face like the model (``options.frame`` 'model', :mod:`.frame`)."""
+    if options.frame != "model":
+        return U
+    R, _ = model_alignment(V, F, U)
+    return U @ R.T
+
+
 def certify_stage(V, F, loop, polished, options, timings=None):
-    """Scale the final map to its radius, certify it and measure it.
+    """Scale the final map to its radius, turn it to its frame, certify it and measure it.
 
     The polished map is certified; if it fails (not expected: every polish
     step keeps each face oriented and non-degenerate) the loop's certified
@@ -464,7 +473,8 @@ def certify_stage(V, F, loop, polished, options, timings=None):
     polish_info, history_polish = polished.info, polished.history
     optimal_radius = polished.optimal_radius
     radius = 1.0 if options.unit_sphere else optimal_radius
-    U = polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None])
+    U = _in_frame(V, F, polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None]),
+                  options)
     certificate = certify(U, F)
     if not certificate.certified and polish_info is not None and polish_info["used"]:
         polish_info.update(used=False, stop_reason="the polished map failed certification: "
@@ -472,7 +482,7 @@ def certify_stage(V, F, loop, polished, options, timings=None):
         history_polish = []
         optimal_radius = float(loop.result.radius)
         radius = 1.0 if options.unit_sphere else optimal_radius
-        U = loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None])
+        U = _in_frame(V, F, loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None]), options)
         certificate = certify(U, F)
     metrics = map_report(V, F, U, certificate)
     timings["certify"] = time.perf_counter() - t

@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import CertificationError
 from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
+from .frame import model_alignment, principal_frame
 
 __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
            "resample_through_sphere"]
@@ -256,7 +257,8 @@ def locate_points_on_sphere_map(U, F, P, *, k=8, tol=1e-9, return_info=False):
 # --------------------------------------------------------------------------
 # resampling
 # --------------------------------------------------------------------------
-def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_info=False):
+def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_info=False,
+                            canonical=True):
     """Pull an icosphere back onto the surface through a sphere map.
 
     Parameters
@@ -272,6 +274,12 @@ def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_in
     return_info : bool
         Also return the point-location info dict (see
         :func:`locate_points_on_sphere_map`) plus ``seconds``.
+    canonical : bool
+        Sample the sphere, turned to face like the model, at the icosphere
+        laid in the model's principal frame (:mod:`.frame`): the remesh then
+        turns with the model whatever the sphere's own rotation, so copies
+        of one shape give remeshes that correspond vertex for vertex.  False:
+        the icosphere as it is, on ``U`` as given.
 
     Returns
     -------
@@ -288,7 +296,13 @@ def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_in
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     S, F_ico = icosphere(level)
+    if canonical:
+        _, axes, ties = principal_frame(V, F)
+        R, _ = model_alignment(V, F, U)
+        S = S @ axes @ R           # in U's own frame: R^T (the icosphere in the model's frame)
     face, bary, info = locate_points_on_sphere_map(U, F, S, return_info=True)
+    if canonical:
+        info["frame_sign_ties"] = ties
     V_new = np.einsum("pi,pid->pd", bary, V[F[face]])
     info["seconds"] = time.perf_counter() - t
     if return_info:
