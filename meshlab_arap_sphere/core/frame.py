@@ -111,3 +111,24 @@ def model_alignment(V, F, U):
     cosines = np.clip(np.einsum("ij,ij->i", sphere @ R.T, target), -1.0, 1.0)
     residual = float(np.degrees(np.sqrt(weights @ np.arccos(cosines) ** 2 / weights.sum())))
     return R, residual
+
+
+def in_frame(V, F, U, frame):
+    """``U`` turned to face like the model when ``frame`` is 'model' (rule 1), else ``U``.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+    frame : str
+        'model' or 'start' (``MappingOptions.frame``).
+
+    Returns
+    -------
+    (n, 3) float64
+    """
+    if frame != "model":
+        return U
+    R, _ = model_alignment(V, F, U)
+    return U @ R.T

@@ -19,7 +19,7 @@ from ..errors import CertificationError, InitialMapError
 from ..options import MappingOptions
 from . import jit, shortloop
 from .arap import ArapSphereSolver
-from .frame import model_alignment
+from .frame import in_frame
 from .metrics import certify, map_report, per_face_rigidity
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, PolishObjective,
                      polish_map)
@@ -145,10 +145,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
           vanishing barrier and a flip-free line search) or 'paper' (the
           plain loop, then flip repair; if local repair fails, the certified
           loop is run).
-        * ``max_iterations``, ``tolerance`` (relative energy change at which
-          a stage stops), ``unit_sphere`` (radius 1 instead of the optimal
-          radius), ``similarity`` (ASAP weight; 0 is the paper's energy).
-        * ``polish``, ``polish_angle_weight``, ``polish_area_weight``
+        * ``max_iterations``, ``tolerance``, ``unit_sphere``, ``similarity``,
+          ``frame`` (:mod:`.frame`); ``objective``, ``polish``, the weights
           (:func:`polish_stage`).
     log : callable(str), optional
         Progress messages.
@@ -444,14 +442,6 @@ def _unit(U):
 # stage 4: the certificate
 
 
-def _in_frame(V, F, U, options):
-    """``U`` turned to face like the model (``options.frame`` 'model', :mod:`.frame`)."""
-    if options.frame != "model":
-        return U
-    R, _ = model_alignment(V, F, U)
-    return U @ R.T
-
-
 def certify_stage(V, F, loop, polished, options, timings=None):
     """Scale the final map to its radius, turn it to its frame, certify it and measure it.
 
@@ -473,8 +463,8 @@ def certify_stage(V, F, loop, polished, options, timings=None):
     polish_info, history_polish = polished.info, polished.history
     optimal_radius = polished.optimal_radius
     radius = 1.0 if options.unit_sphere else optimal_radius
-    U = _in_frame(V, F, polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None]),
-                  options)
+    U = in_frame(V, F, polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None]),
+                 options.frame)
     certificate = certify(U, F)
     if not certificate.certified and polish_info is not None and polish_info["used"]:
         polish_info.update(used=False, stop_reason="the polished map failed certification: "
@@ -482,7 +472,8 @@ def certify_stage(V, F, loop, polished, options, timings=None):
         history_polish = []
         optimal_radius = float(loop.result.radius)
         radius = 1.0 if options.unit_sphere else optimal_radius
-        U = _in_frame(V, F, loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None]), options)
+        U = in_frame(V, F, loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None]),
+                     options.frame)
         certificate = certify(U, F)
     metrics = map_report(V, F, U, certificate)
     timings["certify"] = time.perf_counter() - t
