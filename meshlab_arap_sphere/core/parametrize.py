@@ -1,12 +1,9 @@
 """The arrays-first entry point, ``parametrize(V, F) -> SphereMap``, and its stages.
 
-Chain: validation -> start (initial map, or coarse-to-fine) -> ARAP sphere
-solver + flip repair -> polish on the paper's measures -> certification.
-Each stage is a function of its own (:func:`start_stage`,
-:func:`solve_stage`, :func:`polish_stage`, :func:`certify_stage`) that a
-test can call.  Cleaning (pymeshlab) is not done here: it belongs to the file
-pipeline (:mod:`meshlab_arap_sphere.apps.pipeline`), which hands clean arrays
-to this function.
+Chain: validation -> start (initial map, or coarse-to-fine) -> ARAP sphere solver + flip
+repair -> polish -> frame and certification.  Each stage is a function a test can call
+(:func:`start_stage`, :func:`solve_stage`, :func:`polish_stage`, :func:`certify_stage`).
+Cleaning belongs to the file pipeline (:mod:`meshlab_arap_sphere.apps.pipeline`).
 """
 import dataclasses
 import time
