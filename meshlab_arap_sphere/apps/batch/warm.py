@@ -31,6 +31,7 @@ STARTUP_LIMIT_S = 300.0
 #: inputs one worker maps before it is replaced (a bound on slow leaks)
 MAX_MESHES = 100
 
+
 def last_line(text):
     """The last non-blank line of ``text``, on one line, at most 300 characters."""
     lines = [ln for ln in text.splitlines() if ln.strip()]
@@ -43,7 +44,11 @@ _LOCAL = threading.local()
 
 
 class WorkerGone(Exception):
-    """The worker process ended or went silent; ``reason`` says how (one line)."""
+    """The worker process ended, did not start or went past a time limit.
+
+    Internal to the batch (never leaves :func:`.jobs.run_job`): its message
+    is the one-line failure reason of the input.
+    """
 
 
 class WarmWorker:
