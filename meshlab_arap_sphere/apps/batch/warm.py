@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import select
-import shutil
 import signal
 import subprocess
 import sys
@@ -61,8 +60,9 @@ class WarmWorker:
     def __init__(self, key):
         self.key = key
         threads, max_memory_mb = key
-        self.dir = tempfile.mkdtemp(prefix="arap-sphere-worker-")
-        self.log_path = os.path.join(self.dir, "task.log")
+        # the worker's stderr and stdout, restarted for each task: a file already unlinked,
+        # so that nothing is left behind however the batch ends
+        self.log = tempfile.TemporaryFile()
         self.meshes = 0
         self.busy = True                  # taken by the thread that starts it; see release()
         env = os.environ.copy()
@@ -70,10 +70,9 @@ class WarmWorker:
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
             env.setdefault(var, str(threads))
         config = {"parent_pid": os.getpid(), "max_memory_mb": max_memory_mb}
-        with open(os.path.join(self.dir, "worker.log"), "wb") as err:
-            self.proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, json.dumps(config)],
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err,
-                                         start_new_session=True, env=env)
+        self.proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, json.dumps(config)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
+                                     start_new_session=True, env=env)
         self._buffer = b""
         with _LIVE_LOCK:
             _LIVE.add(self)
@@ -81,7 +80,7 @@ class WarmWorker:
             self.pid = self._read(time.monotonic() + STARTUP_LIMIT_S, "starting",
                                   f"worker did not start within {STARTUP_LIMIT_S:g} s")["ready"]
         except WorkerGone as exc:
-            tail = last_line(self.startup_log())
+            tail = last_line(self.task_log())
             self.close()
             raise WorkerGone(f"{exc}" + (f": {tail}" if tail else "")) from None
 
@@ -92,7 +91,6 @@ class WarmWorker:
             Seconds from sending to the result; past them the worker is killed.
         """
         self.meshes += 1
-        task = dict(task, log=self.log_path)
         try:
             self.proc.stdin.write((json.dumps(task) + "\n").encode("utf-8"))
             self.proc.stdin.flush()
@@ -102,19 +100,13 @@ class WarmWorker:
         return self._read(deadline, "mapping",
                           f"timeout: killed after {timeout:g} s" if timeout is not None else "")
 
-    def task_log(self):
-        """The last task's stdout and stderr, as text ('' if none)."""
+    def task_log(self, limit=1 << 16):
+        """The end (``limit`` bytes) of what the worker printed since its last task began, as text."""
         try:
-            with open(self.log_path, "rb") as fh:
-                return fh.read().decode("utf-8", "replace")
-        except OSError:
-            return ""
-
-    def startup_log(self):
-        try:
-            with open(os.path.join(self.dir, "worker.log"), "rb") as fh:
-                return fh.read().decode("utf-8", "replace")
-        except OSError:
+            fd = self.log.fileno()
+            size = os.fstat(fd).st_size
+            return os.pread(fd, limit, max(0, size - limit)).decode("utf-8", "replace")
+        except (OSError, ValueError):                  # ValueError: closed
             return ""
 
     def _read(self, deadline, doing, late):
@@ -168,9 +160,9 @@ class WarmWorker:
             _LIVE.discard(self)
 
     def close(self):
-        """Stop the worker and delete its folder of logs."""
+        """Stop the worker and close its log."""
         self.kill()
-        shutil.rmtree(self.dir, ignore_errors=True)
+        self.log.close()
 
 
 def worker_for(key):

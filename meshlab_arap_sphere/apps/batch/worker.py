@@ -4,9 +4,9 @@
 that a crash, a time-out or an out-of-memory kills only this process and fails
 only the input it was mapping.  It pays its imports once, then reads one task
 (a job spec, JSON) per line on stdin and answers each with one JSON line on
-the result pipe; while a task runs, its stdout and stderr (Python's and the C
-libraries') go to the task's log file, so nothing else can reach the result
-pipe.  Each commit writes the report last, with the hashes ``--resume`` checks.
+the result pipe.  Its stdout and stderr (Python's and the C libraries') go
+to a log file the batch reads, emptied when each task begins, so nothing else
+can reach the result pipe.  Each commit writes the report last, with the hashes ``--resume`` checks.
 
 Test hooks, for the isolation tests only: ``ARAP_SPHERE_TEST_CRASH=<substring>``
 in the environment makes the worker ``SIGKILL`` itself, and
@@ -15,7 +15,6 @@ whose path relative to INDIR contains the substring.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -78,13 +77,15 @@ def serve(config_json):
         limit = int(config["max_memory_mb"]) * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     results = os.fdopen(os.dup(1), "w", encoding="utf-8")
-    os.dup2(2, 1)                          # stray output between tasks goes to the worker's log
+    os.dup2(2, 1)                          # fd 2 is the log file (see .warm)
     from ..pipeline import map_file  # noqa: F401  (the imports every mesh needs, paid once here)
     _send(results, {"ready": os.getpid()})
     for line in sys.stdin:
         task = json.loads(line)
-        with _output_to(task["log"]):
-            result = map_one(task)
+        _restart_log()
+        result = map_one(task)
+        sys.stdout.flush()
+        sys.stderr.flush()
         result["vm_bytes"] = address_space_bytes()
         _send(results, result)
     return 0
@@ -95,24 +96,12 @@ def _send(stream, message):
     stream.flush()
 
 
-@contextlib.contextmanager
-def _output_to(path):
-    """Send fds 1 and 2 (and sys.stdout/stderr) to ``path`` for the block."""
+def _restart_log():
+    """Empty the log file that fds 1 and 2 share, so that it holds only the next task's output."""
     sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(2)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        os.dup2(fd, 1)
-        os.dup2(fd, 2)
-        yield
-    finally:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.dup2(saved, 1)
-        os.dup2(saved, 2)
-        os.close(fd)
-        os.close(saved)
+    os.ftruncate(2, 0)
+    os.lseek(2, 0, os.SEEK_SET)          # fds 1 and 2 share the offset: one open file
 
 
 def _test_hooks(rel):
