@@ -17,9 +17,9 @@ importing only those below it::
 __version__ = "0.1.0"
 
 _LAZY = {
-    "parametrize": ("core.parametrize", "parametrize"),
-    "SphereMap": ("core.parametrize", "SphereMap"),
-    "ArapSphereSolver": ("core.arap", "ArapSphereSolver"),
+    "parametrize": ("core.solve.parametrize", "parametrize"),
+    "SphereMap": ("core.solve.parametrize", "SphereMap"),
+    "ArapSphereSolver": ("core.solve.arap", "ArapSphereSolver"),
     "MappingOptions": ("options", "MappingOptions"),
     "CleaningOptions": ("options", "CleaningOptions"),
     "MeshSet": ("meshlab.meshset", "MeshSet"),

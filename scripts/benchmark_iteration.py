@@ -40,8 +40,8 @@ def main(argv=None):
     import numpy as np
 
     from meshlab_arap_sphere.core import kernels
-    from meshlab_arap_sphere.core.arap import ArapSphereSolver
-    from meshlab_arap_sphere.core.initial import initial_map
+    from meshlab_arap_sphere.core.solve.arap import ArapSphereSolver
+    from meshlab_arap_sphere.core.start_map.initial import initial_map
     from meshlab_arap_sphere.mesh.io import load_mesh
 
     meshes = args.meshes or ["bunny_hr.obj"]

@@ -52,7 +52,7 @@ def cleaned(path):
 
 
 def remesh_errors(V, sphere, level):
-    from meshlab_arap_sphere.core.resample import resample_through_sphere
+    from meshlab_arap_sphere.core.products.resample import resample_through_sphere
     from meshlab_arap_sphere.mesh.hausdorff import hausdorff_report
     V_new, F_new = resample_through_sphere(V, sphere.F, sphere.U, level)
     hd = hausdorff_report(V, sphere.F, V_new, F_new)

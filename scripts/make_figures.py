@@ -31,7 +31,7 @@ def main(argv=None):
     from meshlab_arap_sphere import parametrize
     from meshlab_arap_sphere.mesh.cleaning import clean_mesh
     from meshlab_arap_sphere.mesh.io import load_mesh
-    from meshlab_arap_sphere.core.resample import resample_through_sphere
+    from meshlab_arap_sphere.core.products.resample import resample_through_sphere
     from meshlab_arap_sphere.apps.render import render_map
 
     size = tuple(int(x) for x in args.size.split("x"))

@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 
 from .. import __version__
-from ..core.parametrize import parametrize
+from ..core.solve.parametrize import parametrize
 from ..errors import CertificationError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.io import OutputSet, jsonable, read_mesh, save_mesh, write_json

@@ -1,7 +1,7 @@
 """Remeshing a mesh file through its sphere map (``arap-sphere remesh``).
 
 Load and clean the input, map it (or reuse a sphere written earlier), pull an
-icosphere back through the map (:mod:`meshlab_arap_sphere.core.resample`)
+icosphere back through the map (:mod:`meshlab_arap_sphere.core.products.resample`)
 and write the result with its two-sided Hausdorff distance to the input.
 """
 from __future__ import annotations
@@ -10,10 +10,10 @@ import os
 import time
 
 
-from ..core.metrics import certify, map_report
-from ..core.parametrize import parametrize
-from ..core.resample import resample_through_sphere
-from ..core.validation import check_mesh
+from ..core.geometry.metrics import certify, map_report
+from ..core.solve.parametrize import parametrize
+from ..core.products.resample import resample_through_sphere
+from ..core.geometry.validation import check_mesh
 from ..errors import CertificationError, SphereMismatchError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report

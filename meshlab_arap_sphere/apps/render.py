@@ -335,7 +335,7 @@ def render_map(path, V, F, U, *, size=DEFAULT_SIZE, name=None, view=DEFAULT_VIEW
     """
     import numpy as np
 
-    from ..core.metrics import distortion_metrics, per_face_rigidity
+    from ..core.geometry.metrics import distortion_metrics, per_face_rigidity
 
     V = np.asarray(V, dtype=np.float64)
     U = np.asarray(U, dtype=np.float64)
@@ -377,7 +377,7 @@ def write_plots(prefix, V, F, U, energy, *, size=(800, 500)):
     """
     import numpy as np
 
-    from ..core.metrics import distortion_metrics, per_face_rigidity
+    from ..core.geometry.metrics import distortion_metrics, per_face_rigidity
 
     matplotlib, Figure, FigureCanvasAgg = require_matplotlib()
     dpi = 100

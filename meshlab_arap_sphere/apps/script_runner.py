@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 import pymeshlab
 
-from ..core.metrics import certify, map_report
+from ..core.geometry.metrics import certify, map_report
 from ..errors import CertificationError, PathError
 from ..meshlab.meshset import MeshSet
 from ..meshlab.scriptfile import parse_filter_script

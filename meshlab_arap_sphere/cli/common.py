@@ -46,7 +46,7 @@ def make_log(verbose):
 
 
 def _compile_kernels_if_needed():
-    from ..core.warmup import kernels_ready, warm_up
+    from ..core.compiled.warmup import kernels_ready, warm_up
 
     if not kernels_ready():
         print("compiling the numba kernels (first run after installing only, about 20 s)",
@@ -58,10 +58,10 @@ def prepare_kernels(now=False):
     """Compile the numba kernels if this is the first run after installing, and say so.
 
     That happens before the first mesh that uses them is mapped (small meshes are
-    mapped without numba, :mod:`..core.jit`); ``now``: here (before a batch starts its
+    mapped without numba, :mod:`..core.compiled.jit`); ``now``: here (before a batch starts its
     workers, so that they do not all compile at once).
     """
-    from ..core import jit
+    from ..core.compiled import jit
 
     jit.on_first_compiled_use(_compile_kernels_if_needed)
     if now:

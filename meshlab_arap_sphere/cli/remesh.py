@@ -62,7 +62,7 @@ def add_remesh_parser(subparsers):
 def cmd_remesh(args, log):
     """Run ``arap-sphere remesh``; return the exit code (0)."""
     from ..apps.remesh import remesh_file
-    from ..core.resample import icosphere_level_for
+    from ..core.products.resample import icosphere_level_for
 
     if not os.path.isfile(args.input):
         raise PathError(f"input file not found: {args.input}")

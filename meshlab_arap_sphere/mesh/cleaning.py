@@ -24,7 +24,7 @@ from ..errors import (
     NotTriangulatedError,
 )
 from ..options import CleaningOptions
-from ..core.validation import (
+from ..core.geometry.validation import (
     _coerce_faces,
     _coerce_vertices,
     _edge_table,

@@ -1,7 +1,7 @@
 """Texture files of a sphere map: an .obj with longitude/latitude wedge texture
 coordinates (and its material and checker image), and a minimal PNG writer.
 
-The coordinates themselves are :func:`meshlab_arap_sphere.core.uv.sphere_wedge_uv`.
+The coordinates themselves are :func:`meshlab_arap_sphere.core.products.uv.sphere_wedge_uv`.
 Every file is written atomically.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import os
 import struct
 import zlib
 
-from ..core.uv import checker_image, sphere_wedge_uv
+from ..core.products.uv import checker_image, sphere_wedge_uv
 from ..errors import MeshInputError
 from .io import atomic_write_bytes
 

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pymeshlab
 
-from ..core.metrics import certify
+from ..core.geometry.metrics import certify
 from ..errors import FilterScriptError, InvalidMeshError
 
 #: Custom per-vertex point attribute holding the sphere position of every vertex.

@@ -24,7 +24,7 @@ writes custom attributes to *binary* .ply (``save_current_mesh(path,
 :func:`meshlab_arap_sphere.mesh.plyattr.read_ply_vertex_attributes` is the
 reader.  The per-face rigidity distortion is the face quality of both layers,
 and ``texcoords=True`` adds per-wedge longitude/latitude texture coordinates
-(:func:`meshlab_arap_sphere.core.uv.sphere_wedge_uv`: seam and poles handled
+(:func:`meshlab_arap_sphere.core.products.uv.sphere_wedge_uv`: seam and poles handled
 per face).
 """
 from __future__ import annotations

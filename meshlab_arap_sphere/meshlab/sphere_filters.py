@@ -10,7 +10,7 @@
     Local repair of flipped faces of the current layer's sphere map.
 ``apply_spherical_measure_polish``
     Lower the paper's distortion measures of the current layer's certified
-    sphere map, through certified maps only (:mod:`meshlab_arap_sphere.core.polish`).
+    sphere map, through certified maps only (:mod:`meshlab_arap_sphere.core.solve.polish`).
 ``generate_spherical_parametrization_arap``
     The whole chain; adds a new layer holding the certified sphere.
 ``generate_resampled_icosphere_through_sphere``
@@ -28,16 +28,16 @@ import dataclasses
 import numpy as np
 import pymeshlab
 
-from ..core.arap import ArapSphereSolver
-from ..core.metrics import certify, distortion_metrics, per_face_rigidity
-from ..core.parametrize import parametrize
-from ..core.polish import polish_map
-from ..core.sampling import polish_objective
-from ..core.repair import repair_flips
-from ..core.resample import icosphere_level_for, resample_through_sphere
-from ..core.start import AUTO_START, start_stage
-from ..core.uv import sphere_wedge_uv
-from ..core.validation import validate_mesh
+from ..core.solve.arap import ArapSphereSolver
+from ..core.geometry.metrics import certify, distortion_metrics, per_face_rigidity
+from ..core.solve.parametrize import parametrize
+from ..core.solve.polish import polish_map
+from ..core.solve.sampling import polish_objective
+from ..core.solve.repair import repair_flips
+from ..core.products.resample import icosphere_level_for, resample_through_sphere
+from ..core.start_map.start import AUTO_START, start_stage
+from ..core.products.uv import sphere_wedge_uv
+from ..core.geometry.validation import validate_mesh
 from ..errors import CertificationError, FilterScriptError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report

@@ -184,7 +184,7 @@ def _write_thumbnail(spec, cleaned, report):
     :data:`THUMB_MAX_FACES` faces for drawing.
     """
     try:
-        from ...core.metrics import per_face_rigidity
+        from ...core.geometry.metrics import per_face_rigidity
         from ..render import (colour_scale, decimate_for_display, display_rotation,
                               load_mesh_and_sphere, render_panels)
 

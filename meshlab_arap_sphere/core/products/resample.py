@@ -16,9 +16,9 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import CertificationError
-from ..options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
-from .frame import model_alignment, principal_frame
+from ...errors import CertificationError
+from ...options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
+from ..geometry.frame import model_alignment, principal_frame
 
 __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
            "resample_through_sphere"]

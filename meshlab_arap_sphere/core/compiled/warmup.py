@@ -13,8 +13,9 @@ import sys
 
 import numpy as np
 
-from . import (collapse, jit, kernels, kernels_graph, kernels_polish, kernels_tetra, orient,
-               placement)
+from ..start_map import collapse, placement
+from . import jit, kernels, kernels_graph, kernels_polish, kernels_tetra
+from ..geometry import orient
 
 #: the modules whose numba functions are cached on disk
 COMPILED = (kernels, kernels_polish, kernels_graph, kernels_tetra, orient, collapse, placement)
@@ -50,12 +51,14 @@ def _writable(folder):
         return False
 
 
-def _clear_cache_files(folder):
-    """Remove numba's cache files of :data:`COMPILED` (a cached function that calls another
-    module's compiled function is not recompiled when only the callee changes)."""
+def _clear_cache_files(folder=None):
+    """Remove numba's cache files of :data:`COMPILED` from ``folder``, or (None) from the
+    cache folder beside each module (a cached function that calls another module's compiled
+    function is not recompiled when only the callee changes)."""
     for module in COMPILED:
-        stem = pathlib.Path(module.__file__).stem
-        for path in folder.glob(f"{stem}.*.nb[ic]"):
+        source = pathlib.Path(module.__file__)
+        where = source.parent / "__pycache__" if folder is None else folder
+        for path in where.glob(f"{source.stem}.*.nb[ic]"):
             try:
                 path.unlink()
             except OSError:
@@ -64,12 +67,12 @@ def _clear_cache_files(folder):
 
 def warm_up():
     """Compile every kernel afresh by mapping a 162-vertex ellipsoid; write the marker."""
-    from .parametrize import parametrize
-    from .resample import icosphere
+    from ..solve.parametrize import parametrize
+    from ..products.resample import icosphere
 
     marker = _marker()
     if marker is not None and marker.parent.is_dir():
-        _clear_cache_files(marker.parent)
+        _clear_cache_files()
     V, F = icosphere(2)
     with jit.forced():
         parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)

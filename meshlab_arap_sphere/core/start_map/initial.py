@@ -27,13 +27,13 @@ import time
 
 import numpy as np
 
-from ..errors import InitialMapError
-from .charts import (inverse_stereographic, inverse_stereographic_from_south, rotation_to_north,
+from ...errors import InitialMapError
+from ..geometry.charts import (inverse_stereographic, inverse_stereographic_from_south, rotation_to_north,
                      stereographic_from_south)
-from .faces import defect_counts, degenerate_faces, face_orientation, flipped_count, flipped_faces
-from .laplacians import cotan_laplacian, uniform_laplacian
-from .linsolve import SPDSolver as _SPDSolver
-from .sparse import csr_from_triplets, triplets_of
+from ..geometry.faces import defect_counts, degenerate_faces, face_orientation, flipped_count, flipped_faces
+from ..geometry.laplacians import cotan_laplacian, uniform_laplacian
+from ..geometry.linsolve import SPDSolver as _SPDSolver
+from ..geometry.sparse import csr_from_triplets, triplets_of
 
 METHODS = ("conformal", "tutte", "harmonic")
 #: the method ``init='auto'`` and the plugin's initial-map filter use

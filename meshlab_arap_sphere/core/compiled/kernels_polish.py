@@ -8,7 +8,7 @@ when numba is installed (the polish has a numpy path of its own).
 import numpy as np
 
 from .kernels import HAVE_NUMBA
-from .turning import halvings_before
+from ..solve.turning import halvings_before
 
 if HAVE_NUMBA:
     from numba import njit

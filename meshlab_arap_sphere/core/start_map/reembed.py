@@ -23,9 +23,9 @@ fold left (a sliver turned over) starts the next pass.
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import HierarchyError
-from .charts import inverse_stereographic, rotation_to_north
-from .faces import folded_faces
+from ...errors import HierarchyError
+from ..geometry.charts import inverse_stereographic, rotation_to_north
+from ..geometry.faces import folded_faces
 
 #: the global re-embedding is a sparse LU of the whole mesh: not tried above
 #: this many vertices (~1 s and 0.8 GB at 119k vertices, over 7 GB at 477k)

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .kernels import HAVE_NUMBA
+from ..compiled.kernels import HAVE_NUMBA
 
 if HAVE_NUMBA:
     from numba import njit

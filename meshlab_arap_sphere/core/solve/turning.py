@@ -25,7 +25,7 @@ every search (a pass over the faces, 18 ms at 328k).
 """
 import numpy as np
 
-from .linalg3 import cross_rows
+from ..geometry.linalg3 import cross_rows
 
 
 def turning_cubics(U, D, F):

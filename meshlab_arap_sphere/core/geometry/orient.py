@@ -28,7 +28,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from .kernels import HAVE_NUMBA
+from ..compiled.kernels import HAVE_NUMBA
 
 if HAVE_NUMBA:
     from numba import njit

@@ -12,8 +12,8 @@ give the same results to rounding.
 """
 import numpy as np
 
-from .linalg3 import cofactor3, det3, inverse3, polar_rotations
-from .tetrahedra import reference_tetrahedra
+from ..geometry.linalg3 import cofactor3, det3, inverse3, polar_rotations
+from ..geometry.tetrahedra import reference_tetrahedra
 
 
 def jacobians(U, F, G):

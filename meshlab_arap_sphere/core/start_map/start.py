@@ -24,10 +24,10 @@ requested start fails, the others are tried in turn, and the report's
 """
 import time
 
-from ..errors import HierarchyError, InitialMapError
-from ..options import MappingOptions
-from . import jit
-from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, doubled_areas
+from ...errors import HierarchyError, InitialMapError
+from ...options import MappingOptions
+from ..compiled import jit
+from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, doubled_areas
 from .initial import DEFAULT_METHOD, initial_map, tutte_map
 
 #: 'auto' means this start (for the meshes mapped with the compiled kernels)

@@ -35,15 +35,15 @@ import time
 
 import numpy as np
 
-from ..errors import InitialMapError
-from ..options import MappingOptions
-from . import jit
-from .arap import ArapSphereSolver
+from ...errors import InitialMapError
+from ...options import MappingOptions
+from ..compiled import jit
+from ..solve.arap import ArapSphereSolver
 from .decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
-from .faces import bad_faces, doubled_areas
-from .metrics import certify
+from ..geometry.faces import bad_faces, doubled_areas
+from ..geometry.metrics import certify
 from .placement import PLACEMENT_FAILED, place_vertices
-from .polish import polish_map
+from ..solve.polish import polish_map
 
 __all__ = ["OPTIMISERS", "optimisation_schedule", "progressive_start"]
 

@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
-from .faces import DEGENERATE_REL
-from .kernels import HAVE_NUMBA
-from .orient import star_ok
+from ..geometry.faces import DEGENERATE_REL
+from ..compiled.kernels import HAVE_NUMBA
+from ..geometry.orient import star_ok
 
 if HAVE_NUMBA:
     from numba import njit

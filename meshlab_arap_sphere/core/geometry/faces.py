@@ -9,7 +9,7 @@ margin before the final certificate.
 """
 import numpy as np
 
-from . import jit
+from ..compiled import jit
 
 #: a face of a sphere map is degenerate when its doubled area is at most this
 #: fraction of the largest doubled area (the checker's threshold)
@@ -89,7 +89,7 @@ def flipped_faces(U, F):
 def flipped_count(U, F):
     """Number of :func:`flipped_faces` (compiled for the meshes :mod:`.jit` compiles for), int."""
     if jit.compiled_for(len(F)):
-        from . import kernels
+        from ..compiled import kernels
 
         return kernels.negative_det_count(U, F)
     return int(np.sum(flipped_faces(U, F)))

@@ -14,9 +14,9 @@ certified solver.
 """
 import numpy as np
 
-from .faces import bad_faces
-from .laplacians import uniform_laplacian
-from .linsolve import SPDSolver
+from ..geometry.faces import bad_faces
+from ..geometry.laplacians import uniform_laplacian
+from ..geometry.linsolve import SPDSolver
 
 
 def repair_flips(F, U, *, max_rounds=12, first_rings=1):

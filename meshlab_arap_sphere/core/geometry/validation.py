@@ -25,7 +25,7 @@ import numpy as np
 
 from .faces import mesh_degenerate_faces
 from .sparse import connected_components
-from ..errors import (
+from ...errors import (
     DegenerateFaceError,
     EmptyMeshError,
     FaceIndexError,

@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from .linalg3 import polar_rotations
+from ..geometry.linalg3 import polar_rotations
 
 try:  # pragma: no cover - exercised through both branches in the tests
     if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):

@@ -12,19 +12,20 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import CertificationError, InitialMapError
-from ..options import MappingOptions
-from . import jit, shortloop
+from ...errors import CertificationError, InitialMapError
+from ...options import MappingOptions
+from ..compiled import jit
+from . import shortloop
 from .arap import ArapSphereSolver
-from .frame import in_frame
-from .metrics import certify, map_report, per_face_rigidity
+from ..geometry.frame import in_frame
+from ..geometry.metrics import certify, map_report, per_face_rigidity
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, PolishObjective,
                      polish_map)
 from .stopping import CRAWLING, crawl_rate
 from .repair import repair_flips
 from .sampling import polish_objective
-from .start import global_start_method, start_map, start_stage
-from .validation import orient_outward, validate_mesh
+from ..start_map.start import global_start_method, start_map, start_stage
+from ..geometry.validation import orient_outward, validate_mesh
 
 
 @dataclasses.dataclass

@@ -10,7 +10,7 @@ starts and the flip repair, which slice Laplacians, still use scipy.
 """
 import numpy as np
 
-from . import jit
+from ..compiled import jit
 
 
 class CsrMatrix:

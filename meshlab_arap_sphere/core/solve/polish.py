@@ -44,12 +44,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..options import MappingOptions
-from . import jit, turning
-from .faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
+from ...options import MappingOptions
+from ..compiled import jit
+from . import turning
+from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .lbfgs import Pairs, dot, tangent
-from .linalg3 import cross_rows
-from .metrics import normalised_mesh
+from ..geometry.linalg3 import cross_rows
+from ..geometry.metrics import normalised_mesh
 from .stopping import CONVERGED, early_stop
 
 #: weights of D_angle and of the area barrier D_area* (MappingOptions; docs/results.md "Polish")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame import vertex_areas
+from ..geometry.frame import vertex_areas
 
 #: the degree used when none is asked for: 289 functions per coordinate
 DEFAULT_DEGREE = 16

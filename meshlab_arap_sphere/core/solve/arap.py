@@ -40,14 +40,14 @@ import time
 
 import numpy as np
 
-from ..options import MappingOptions
-from . import jit, kernels_numpy
-from .bounded import minimize_bounded
-from .linalg3 import cofactor3, det3
-from .linsolve import SPDSolver, preconditioned_cg
-from .sparse import CsrMatrix, csr_pattern
+from ...options import MappingOptions
+from ..compiled import jit, kernels_numpy
+from ..geometry.bounded import minimize_bounded
+from ..geometry.linalg3 import cofactor3, det3
+from ..geometry.linsolve import SPDSolver, preconditioned_cg
+from ..geometry.sparse import CsrMatrix, csr_pattern
 from .shortloop import iterate_accelerated
-from .tetrahedra import triangle_layouts
+from ..geometry.tetrahedra import triangle_layouts
 
 #: the loop's defaults are the chain's (MappingOptions)
 _DEFAULTS = MappingOptions()

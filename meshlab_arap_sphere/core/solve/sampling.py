@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_WEIGHT
-from .linalg3 import cross_rows
-from .metrics import normalised_mesh
+from ...options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_WEIGHT
+from ..geometry.linalg3 import cross_rows
+from ..geometry.metrics import normalised_mesh
 from .polish import PolishObjective
 
 #: the density follows (kappa^2 + floor^2)^EXPONENT, kappa in 1 / (unit bounding box)

@@ -32,8 +32,8 @@ import time
 import numpy as np
 
 from .collapse import decimate_kernel
-from .kernels import HAVE_NUMBA
-from .orient import orient_det_float, orient_sign
+from ..compiled.kernels import HAVE_NUMBA
+from ..geometry.orient import orient_det_float, orient_sign
 
 if HAVE_NUMBA:
     from numba import njit
