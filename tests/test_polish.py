@@ -422,3 +422,32 @@ def test_a_resumed_polish_counts_on_from_where_it_stopped(fish_loop):
     assert resumed.history[:2] == [5.0, 4.0]
     assert len(resumed.history) == 2 + resumed.info["iterations"] - done
     assert certify(resumed.U, F).certified
+
+
+def test_a_third_start_when_the_second_stalls_too(fish_loop, monkeypatch):
+    """When the second start's polish stalls as well, the next global start is tried and
+    the lowest objective kept (Y.off on an AMD EPYC: conformal 3.11, harmonic 0.667)."""
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F, _ = fish_loop
+    rough, _ = initial_map(V, F, "tutte")
+    F, options, loop, polished = _stages_from_start(V, F, rough, polish=True)
+    polished.U = loop.U
+    polished.info["stop_reason"] = "iteration cap"
+    real_polish_stage, built = stages.polish_stage, []
+
+    def stalling_polish_stage(V_, F_, loop_, options_, *args, **kwargs):
+        outcome = real_polish_stage(V_, F_, loop_, options_, *args, **kwargs)
+        built.append(loop_.init.get("used"))
+        if loop_.init.get("used") == "conformal":        # the second start stalls too
+            outcome.info["stop_reason"] = "iteration cap"
+        return outcome
+
+    monkeypatch.setattr(stages, "polish_stage", stalling_polish_stage)
+    kept_loop, kept = stages.second_start_stage(V, F, loop, polished, options)
+    assert built == ["conformal", "harmonic"]
+    assert kept_loop.init["used"] in ("conformal", "harmonic")
+    assert certify(kept.U, F).certified
+    objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
+    assert objective(_unit(kept.U), gradient=False)[0] < objective(_unit(loop.U), gradient=False)[0]

@@ -8,7 +8,6 @@ Cleaning belongs to the file pipeline (:mod:`meshlab_arap_sphere.apps.pipeline`)
 import dataclasses
 import time
 import warnings
-from typing import Optional
 
 import numpy as np
 
@@ -17,102 +16,16 @@ from ...options import MappingOptions
 from ..compiled import jit
 from . import shortloop
 from .arap import ArapSphereSolver
+from .outcomes import LoopOutcome, PolishOutcome, SphereMap
 from ..geometry.frame import in_frame
 from ..geometry.metrics import certify, map_report, per_face_rigidity
-from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START, PolishObjective,
+from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START,
                      polish_map)
 from .stopping import CRAWLING, crawl_rate
 from .repair import repair_flips
 from .sampling import polish_objective
 from ..start_map.start import global_start_method, start_map, start_stage
 from ..geometry.validation import orient_outward, validate_mesh
-
-
-@dataclasses.dataclass
-class SphereMap:
-    """A certified spherical parametrization.
-
-    Attributes
-    ----------
-    U : (n, 3) float64
-        Sphere positions, centred at the origin, radius ``radius``.
-    F : (m, 3) int64
-        Faces of the map: the input's, reversed if the input was inward.
-    radius : float
-        Sphere radius in the input's units (1.0 with ``unit_sphere``).
-    optimal_radius : float
-        The radius minimising the ARAP energy (paper Sec. 6.2) of the final
-        map, input units.
-    metrics : dict
-        Distortion measures (paper Sec. 8.1, mesh scaled to a unit bounding
-        box, sphere area matched to the mesh) and the certificate fields.
-    certificate : dict
-    history : dict
-        ``energy`` (paper energy per iteration), ``total_energy``, ``radius``,
-        ``polish`` (the polish objective per polish iteration).
-    iterations : int
-    init : dict
-        Which initial map was requested and used, and why it fell back.
-    repair : dict
-    polish : dict
-        Iterations, objective before/after, why it stopped; ``None`` when off.
-    reoriented : bool
-        Whether the input faces were reversed (inward-facing input).
-    timings : dict
-        Seconds per stage.
-    warnings : list of str
-        "Works but suspicious" findings (also issued as Python warnings).
-    mesh_facts : dict
-        What validation measured (Euler characteristic, genus, signed volume, ...).
-    options : MappingOptions
-        The options the map was made with.
-    """
-
-    U: np.ndarray
-    F: np.ndarray
-    radius: float
-    optimal_radius: float
-    metrics: dict
-    certificate: dict
-    history: dict
-    iterations: int
-    init: dict
-    repair: dict
-    reoriented: bool
-    timings: dict
-    warnings: list = dataclasses.field(default_factory=list)
-    mesh_facts: dict = dataclasses.field(default_factory=dict)
-    polish: Optional[dict] = None
-    options: Optional[MappingOptions] = None
-
-
-@dataclasses.dataclass
-class LoopOutcome:
-    """What :func:`solve_stage` hands on: the solver, its result, the loop's certified map.
-
-    Attributes
-    ----------
-    solver : ArapSphereSolver
-        Holds the factorization the polish reuses.
-    result : ArapResult
-        Histories merged over every run of the loop.
-    U : (n, 3) float64
-        The loop's map after flip repair (bijective).
-    repair : dict
-        What flip repair did.
-    init : dict
-        The start's info (updated if the solver refused the start).
-    objective : PolishObjective or None
-        The polish's P for this mesh and the options' weights when the loop
-        used it (the short loop's handover); the polish reuses it.
-    """
-
-    solver: ArapSphereSolver
-    result: object
-    U: np.ndarray
-    repair: dict
-    init: dict
-    objective: Optional[PolishObjective] = None
 
 
 def _noop(_message):
@@ -286,28 +199,6 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
 # stage 3: the polish, and a second start when it stalls
 
 
-@dataclasses.dataclass
-class PolishOutcome:
-    """What :func:`polish_stage` hands to the certificate.
-
-    Attributes
-    ----------
-    U : (n, 3) float64
-        The polished map (the loop's when the polish is off or did nothing).
-    info : dict or None
-        Iterations, objective before/after, stop reason; None when off.
-    history : list of float
-        The polish objective per iteration.
-    optimal_radius : float
-        The paper's optimal radius (Sec. 6.2) of ``U``, input units.
-    """
-
-    U: np.ndarray
-    info: Optional[dict]
-    history: list
-    optimal_radius: float
-
-
 def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawling=False,
                  resume=None):
     """Lower the polish objective of ``options.objective`` from the loop's certified map.
@@ -371,7 +262,9 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     report's ``init`` names both, ``timings['second_start']`` holds the
     second attempt's seconds.  When the first start was that global map
     ('auto' on a small mesh, or requested), the second start is the
-    progressive one; a polish that refused its start is replaced by it.
+    progressive one; a polish that refused its start is replaced by it.  If the
+    kept polish stalled after the second start too, the next global start of
+    :data:`GLOBAL_FALLBACKS` is tried the same way (``init['third_start']``).
 
     Returns
     -------
@@ -380,13 +273,33 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         The kept candidate's.
     """
     timings = {} if timings is None else timings
-    info = polished.info
-    if info is None or options.mode != "certified" or info["stop_reason"] not in SECOND_START_AFTER:
-        return loop, polished
-    t = time.perf_counter()
     method = global_start_method(options.init)
     if loop.init.get("used") == method:
         method = "progressive"          # the first start was that global map ('auto', small mesh)
+    first_used = loop.init.get("used")
+    loop, polished, tried = _other_start(V, F, loop, polished, options, method, log, timings,
+                                         "second_start")
+    # the kept polish stalled after the second start too: one more global start (Y.off on
+    # an AMD EPYC: conformal D_rigidity 3.11 at the 2000-iteration cap, harmonic 0.667 in 229)
+    third = next((m for m in GLOBAL_FALLBACKS if m not in (method, first_used)), None)
+    if tried and third is not None:
+        loop, polished, _ = _other_start(V, F, loop, polished, options, third, log, timings,
+                                         "third_start")
+    return loop, polished
+
+
+#: the global starts a stalled polish falls back to, in turn
+GLOBAL_FALLBACKS = ("conformal", "harmonic")
+
+
+def _other_start(V, F, loop, polished, options, method, log, timings, key):
+    """The full certified loop and the polish from ``method``'s start when ``polished`` stalled;
+    the lower objective kept, what was not kept recorded as ``loop.init[key]``.  Returns
+    (loop, polished, whether ``method`` was tried)."""
+    info = polished.info
+    if not info or options.mode != "certified" or info.get("stop_reason") not in SECOND_START_AFTER:
+        return loop, polished, False
+    t = time.perf_counter()
     log(f"the polish stopped ({info['stop_reason']}, {info['iterations']} iterations): trying "
         f"the {method} start with the full certified loop")
     try:
@@ -395,11 +308,11 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         else:
             U0, second_info = start_map(V, F, method)
     except InitialMapError as exc:
-        loop.init["second_start"] = {"used": None, "kept": False, "reason": str(exc)}
-        timings["second_start"] = time.perf_counter() - t
+        loop.init[key] = {"used": None, "kept": False, "reason": str(exc)}
+        timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
         if info["stop_reason"] == CRAWLING:     # no other map: the first polish goes on
             polished = polish_stage(V, F, loop, options, log, resume=polished)
-        return loop, polished
+        return loop, polished, True
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
     objective = loop.objective or polish_objective(V, F, options)
@@ -415,15 +328,15 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
         keep = second_value < first_value
     log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
         f"{'kept' if keep else 'not kept'}")
-    timings["second_start"] = time.perf_counter() - t
+    timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
     if keep:
         second_info["first_start"] = {"objective": first_value, "stop_reason": info["stop_reason"],
                                       "used": loop.init.get("used"), "kept": False}
         second_loop.init = second_info
-        return second_loop, second
-    loop.init["second_start"] = {"used": second_info.get("used"), "kept": False,
-                                 "objective": second_value, "first_objective": first_value}
-    return loop, polished
+        return second_loop, second, True
+    loop.init[key] = {"used": second_info.get("used"), "kept": False,
+                      "objective": second_value, "first_objective": first_value}
+    return loop, polished, True
 
 
 def _crawl_allowance(info, history):
