@@ -9,6 +9,7 @@ NaN or infinite coordinate is refused with its line and value.
 from __future__ import annotations
 
 import re
+import warnings
 
 import numpy as np
 
@@ -104,6 +105,9 @@ def floats(tokens, where, blob=None) -> np.ndarray:
     """
     if len(tokens) == 0:
         return np.zeros(0)
+    values = parsed_at_once(blob, len(tokens), np.float64)
+    if values is not None:
+        return values
     try:
         values = np.asarray(tokens, dtype=bytes).astype(np.float64)
         if b"_" not in (b"".join(tokens) if blob is None else blob):   # numpy reads '1_0' as 10
@@ -114,6 +118,21 @@ def floats(tokens, where, blob=None) -> np.ndarray:
         if not (NUMBER.fullmatch(token) or NON_FINITE.fullmatch(token)):
             raise MeshInputError(f"{where(i)}: {show(token)} is not a number")
     return np.array([_non_finite(t) if NON_FINITE.fullmatch(t) else float(t) for t in tokens])
+
+
+def parsed_at_once(blob, count, dtype):
+    """``blob``'s ``count`` whitespace-separated numbers in one C pass, or None to check them
+    one by one: when the blob is not given, holds a character the pass would read
+    differently from the strict rules ('_', hexadecimal 'x'), or does not parse to its end."""
+    if blob is None or b"_" in blob or b"x" in blob or b"X" in blob:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            values = np.fromstring(blob, dtype=dtype, sep=" ")
+        except ValueError:
+            return None
+    return values if len(values) == count else None
 
 
 def _non_finite(token: bytes) -> float:
@@ -127,6 +146,9 @@ def integers(tokens, where, blob=None) -> np.ndarray:
     """(k,) int64 of ``tokens``, each a strict decimal integer (see :func:`floats`)."""
     if len(tokens) == 0:
         return np.zeros(0, dtype=np.int64)
+    values = parsed_at_once(blob, len(tokens), np.int64)
+    if values is not None:
+        return values
     try:
         values = np.asarray(tokens, dtype=bytes).astype(np.int64)
         if b"_" not in (b"".join(tokens) if blob is None else blob):

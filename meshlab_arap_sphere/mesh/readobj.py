@@ -17,7 +17,7 @@ import re
 import numpy as np
 
 from ..errors import MeshInputError
-from .filetext import Text, floats, integers, row_lengths, show, unwrap_numbers
+from .filetext import Text, floats, integers, parsed_at_once, row_lengths, show, unwrap_numbers
 from .polygons import MeshFile, fan_triangles
 
 __all__ = ["read_obj"]
@@ -25,6 +25,9 @@ __all__ = ["read_obj"]
 _LEADING_BLANKS = re.compile(rb"^ +", re.M)
 _CORNER = re.compile(rb"[+-]?\d+(?:/[+-]?\d*(?:/[+-]?\d+)?)?")
 _CORNER_CHARS = b"0123456789 \n/+-"
+#: what follows a corner's vertex index, and a corner with three slashes or more
+_AFTER_VERTEX = re.compile(rb"/[^ \n]*")
+_THIRD_SLASH = re.compile(rb"/[^ \n/]*/[^ \n/]*/")
 _STRINGS = getattr(np, "strings", np.char)          # numpy >= 2's string ufuncs, or numpy 1's
 
 
@@ -125,6 +128,13 @@ def _corners(lines):
                             f"{show(b'f' + bodies[k])}")
     if blob.translate(None, _CORNER_CHARS):
         _refuse_corner(lines)
+    plain = blob
+    if b"/" in blob and _slashes_well_placed(blob):     # keep each corner's vertex index
+        plain = _AFTER_VERTEX.sub(b"", blob)
+    if b"/" not in plain:
+        values = parsed_at_once(plain, int(lengths.sum()), np.int64)
+        if values is not None:
+            return values, lengths
     tokens = np.array(blob.split(), dtype=bytes)
     if b"/" in blob:
         # at most two '/' in a corner, which starts with its vertex index (characters checked above)
@@ -136,6 +146,12 @@ def _corners(lines):
         return integers(tokens, lambda i: "", blob), lengths
     except MeshInputError:
         _refuse_corner(lines)
+
+
+def _slashes_well_placed(blob):
+    """Whether no corner of the face rows' ``blob`` starts or ends with '/' or has three."""
+    return not (blob[:1] == b"/" or blob[-1:] == b"/" or b" /" in blob or b"\n/" in blob
+                or b"/ " in blob or b"/\n" in blob or _THIRD_SLASH.search(blob))
 
 
 def _refuse_junk(lines):
