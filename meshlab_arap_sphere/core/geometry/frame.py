@@ -31,13 +31,22 @@ from .linalg3 import cross_rows
 SKEW_TIE = 1e-3
 
 
-def vertex_areas(V, F):
-    """(n,) float64: a third of the area of the faces around each vertex."""
+def vertex_area_weights(V, F):
+    """Mesh area carried by each vertex (a third of every incident face).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Returns
+    -------
+    (n,) float64
+        Non-negative, summing to 1.
+    """
     doubled = np.linalg.norm(cross_rows(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    areas = np.zeros(len(V))
-    for k in range(3):
-        np.add.at(areas, F[:, k], doubled / 6.0)
-    return areas
+    weights = np.bincount(F.ravel(), weights=np.repeat(doubled / 6.0, 3), minlength=len(V))
+    return weights / weights.sum()
 
 
 def principal_frame(V, F):
@@ -57,8 +66,7 @@ def principal_frame(V, F):
     ties : list of int
         Axes whose sign the third moment could not decide.
     """
-    weights = vertex_areas(V, F)
-    weights /= weights.sum()
+    weights = vertex_area_weights(V, F)
     centre = weights @ V
     X = V - centre
     moments = (X * weights[:, None]).T @ X
@@ -100,7 +108,7 @@ def model_alignment(V, F, U):
         the map is from the radial projection.
     """
     V = np.asarray(V, dtype=np.float64)
-    weights = vertex_areas(V, F)
+    weights = vertex_area_weights(V, F)
     target = V - (weights @ V) / weights.sum()
     target /= np.maximum(np.linalg.norm(target, axis=1), 1e-300)[:, None]
     sphere = np.asarray(U, dtype=np.float64)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry.frame import vertex_areas
+from ..geometry.frame import vertex_area_weights
 
 #: the degree used when none is asked for: 289 functions per coordinate
 DEFAULT_DEGREE = 16
@@ -53,8 +53,7 @@ def sphere_vertex_weights(U, F):
     """(n,) float64: each vertex's share of the sphere's area (a third of its faces'), sum 1."""
     P = np.asarray(U, dtype=np.float64)
     P = P / np.linalg.norm(P, axis=1)[:, None]
-    weights = vertex_areas(P, np.asarray(F, dtype=np.int64))
-    return weights / weights.sum()
+    return vertex_area_weights(P, np.asarray(F, dtype=np.int64))
 
 
 def fit_harmonics(V, U, degree=DEFAULT_DEGREE, weights=None):

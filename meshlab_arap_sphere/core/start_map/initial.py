@@ -28,9 +28,11 @@ import time
 import numpy as np
 
 from ...errors import InitialMapError
-from ..geometry.charts import (inverse_stereographic, inverse_stereographic_from_south, rotation_to_north,
-                     stereographic_from_south)
-from ..geometry.faces import defect_counts, degenerate_faces, face_orientation, flipped_count, flipped_faces
+from ..geometry.charts import (inverse_stereographic, inverse_stereographic_from_south,
+                               rotation_to_north, stereographic_from_south)
+from ..geometry.faces import (defect_counts, degenerate_faces, face_orientation, flipped_count,
+                              flipped_faces)
+from ..geometry.frame import vertex_area_weights
 from ..geometry.laplacians import cotan_laplacian, uniform_laplacian
 from ..geometry.linsolve import SPDSolver as _SPDSolver
 from ..geometry.sparse import csr_from_triplets, triplets_of
@@ -42,24 +44,6 @@ DEFAULT_METHOD = "conformal"
 
 def _face_doubled_areas(P, F):
     return np.linalg.norm(np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1)
-
-
-def vertex_area_weights(V, F):
-    """Mesh area carried by each vertex (a third of every incident face).
-
-    Parameters
-    ----------
-    V : (n, 3) float64
-    F : (m, 3) int64
-
-    Returns
-    -------
-    (n,) float64
-        Non-negative, summing to 1.
-    """
-    third = _face_doubled_areas(V, F) / 6.0
-    w = np.bincount(F.ravel(), weights=np.repeat(third, 3), minlength=len(V))
-    return w / w.sum()
 
 
 # --------------------------------------------------------------------------
