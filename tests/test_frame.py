@@ -55,7 +55,9 @@ def test_the_written_sphere_faces_like_the_model():
     sphere = parametrize(V @ _rotation(1).T, F)            # a sphere maps to itself, turned
     U = sphere.U / np.linalg.norm(sphere.U, axis=1)[:, None]
     assert np.abs(U - V @ _rotation(1).T).max() < 1e-6
+    assert sphere.frame["frame"] == "model" and sphere.frame["residual_degrees"] < 1e-4
     start = parametrize(V @ _rotation(1).T, F, frame="start")
+    assert start.frame == {"frame": "start"}
     R, residual = model_alignment(V @ _rotation(1).T, F, start.U)
     assert residual < 1e-4
     assert np.allclose(start.U @ R.T, sphere.U, atol=1e-9)

@@ -161,7 +161,7 @@ def _sphere_report(sphere, cleaned, changed):
         energy_history=sphere.history["energy"],
         total_energy_history=sphere.history["total_energy"],
         radius_history=sphere.history["radius"], repair=sphere.repair,
-        polish=sphere.polish, polish_history=sphere.history["polish"],
+        polish=sphere.polish, polish_history=sphere.history["polish"], frame=sphere.frame,
         warnings=sphere.warnings, mesh_facts=cleaned.facts,
         certificate=sphere.certificate,
         metrics={k: v for k, v in sphere.metrics.items() if k not in sphere.certificate},

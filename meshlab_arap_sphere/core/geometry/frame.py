@@ -134,9 +134,12 @@ def in_frame(V, F, U, frame):
 
     Returns
     -------
-    (n, 3) float64
+    U : (n, 3) float64
+    info : dict
+        ``frame``, and for 'model' the ``rotation`` applied (3x3, rows) and
+        ``residual_degrees`` (:func:`model_alignment`).
     """
     if frame != "model":
-        return U
-    R, _ = model_alignment(V, F, U)
-    return U @ R.T
+        return U, {"frame": frame}
+    R, residual = model_alignment(V, F, U)
+    return U @ R.T, {"frame": frame, "rotation": R.tolist(), "residual_degrees": residual}

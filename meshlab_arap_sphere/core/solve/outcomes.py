@@ -51,6 +51,8 @@ class SphereMap:
         What validation measured (Euler characteristic, genus, signed volume, ...).
     options : MappingOptions
         The options the map was made with.
+    frame : dict
+        The sphere's rotation (:func:`~meshlab_arap_sphere.core.geometry.frame.in_frame`).
     """
 
     U: np.ndarray
@@ -69,6 +71,7 @@ class SphereMap:
     mesh_facts: dict = dataclasses.field(default_factory=dict)
     polish: Optional[dict] = None
     options: Optional[MappingOptions] = None
+    frame: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass

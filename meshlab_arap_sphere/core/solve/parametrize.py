@@ -374,8 +374,8 @@ def certify_stage(V, F, loop, polished, options, timings=None):
     polish_info, history_polish = polished.info, polished.history
     optimal_radius = polished.optimal_radius
     radius = 1.0 if options.unit_sphere else optimal_radius
-    U = in_frame(V, F, polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None]),
-                 options.frame)
+    U, frame = in_frame(V, F, polished.U * (radius / np.linalg.norm(polished.U, axis=1)[:, None]),
+                        options.frame)
     certificate = certify(U, F)
     if not certificate.certified and polish_info is not None and polish_info["used"]:
         polish_info.update(used=False, stop_reason="the polished map failed certification: "
@@ -383,8 +383,8 @@ def certify_stage(V, F, loop, polished, options, timings=None):
         history_polish = []
         optimal_radius = float(loop.result.radius)
         radius = 1.0 if options.unit_sphere else optimal_radius
-        U = in_frame(V, F, loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None]),
-                     options.frame)
+        U, frame = in_frame(V, F, loop.U * (radius / np.linalg.norm(loop.U, axis=1)[:, None]),
+                            options.frame)
         certificate = certify(U, F)
     metrics = map_report(V, F, U, certificate)
     timings["certify"] = time.perf_counter() - t
@@ -399,7 +399,7 @@ def certify_stage(V, F, loop, polished, options, timings=None):
                  "radius": list(map(float, result.radius_history)),
                  "polish": list(map(float, history_polish))},
         iterations=int(result.iterations), init=loop.init, repair=loop.repair,
-        reoriented=False, timings=timings, polish=polish_info, options=options)
+        reoriented=False, timings=timings, polish=polish_info, options=options, frame=frame)
 
 
 def _large_triangle_warning(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
