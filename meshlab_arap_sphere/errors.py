@@ -107,3 +107,8 @@ class MissingDependencyError(ArapSphereError):
 
 class ThumbnailError(ArapSphereError):
     """A batch map succeeded but its ``--thumbnails`` render could not be written."""
+
+
+class WorkerLostError(BatchError):
+    """A batch worker process ended, did not start, or went past a time limit; the message is
+    the failure reason of the input it was mapping (it never leaves the batch's job runner)."""

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import time
 
+from ...errors import WorkerLostError
 from .files import remove, remove_job_temps
-from .warm import MAX_MESHES, WorkerGone, kill_live_workers, last_line, release, retire, worker_for
+from .warm import MAX_MESHES, kill_live_workers, last_line, release, retire, worker_for
 from .worker import looks_like_memory
 
 __all__ = ["run_job", "kill_live_workers"]
@@ -32,13 +33,13 @@ def _run_on_worker(spec):
     t0 = time.perf_counter()
     try:
         worker = worker_for(_key(spec))
-    except WorkerGone as exc:
+    except WorkerLostError as exc:
         return ({"status": "failed", "reason": str(exc), "report": None,
                  "seconds": time.perf_counter() - t0}, None, "")
     t0 = time.perf_counter()
     try:
         result = worker.run(spec, spec.get("timeout"))
-    except (WorkerGone, OSError, ValueError) as exc:      # ValueError: not a JSON line
+    except (WorkerLostError, OSError, ValueError) as exc:      # ValueError: not a JSON line
         worker.kill()
         result = {"status": "failed", "reason": _gone_reason(exc, worker.task_log(), spec),
                   "report": None}
@@ -55,7 +56,7 @@ def _run_on_worker(spec):
 
 def _gone_reason(exc, log, spec):
     """The failure reason of an input whose worker died or was killed."""
-    if not isinstance(exc, WorkerGone):
+    if not isinstance(exc, WorkerLostError):
         return f"internal error: the worker's answer was unreadable: {type(exc).__name__}: {exc}"
     reason = str(exc)
     if reason.startswith("timeout"):

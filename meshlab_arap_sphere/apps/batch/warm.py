@@ -21,6 +21,8 @@ import tempfile
 import threading
 import time
 
+from ...errors import WorkerLostError
+
 _WORKER_CODE = ("import sys\n"
                 "from meshlab_arap_sphere.apps.batch.worker import serve\n"
                 "sys.exit(serve(sys.argv[1]))\n")
@@ -40,14 +42,6 @@ def last_line(text):
 _LIVE = set()
 _LIVE_LOCK = threading.Lock()
 _LOCAL = threading.local()
-
-
-class WorkerGone(Exception):
-    """The worker process ended, did not start or went past a time limit.
-
-    Internal to the batch (never leaves :func:`.jobs.run_job`): its message
-    is the one-line failure reason of the input.
-    """
 
 
 class WarmWorker:
@@ -79,13 +73,13 @@ class WarmWorker:
         try:
             self.pid = self._read(time.monotonic() + STARTUP_LIMIT_S, "starting",
                                   f"worker did not start within {STARTUP_LIMIT_S:g} s")["ready"]
-        except WorkerGone as exc:
+        except WorkerLostError as exc:
             tail = last_line(self.task_log())
             self.close()
-            raise WorkerGone(f"{exc}" + (f": {tail}" if tail else "")) from None
+            raise WorkerLostError(f"{exc}" + (f": {tail}" if tail else "")) from None
 
     def run(self, task, timeout):
-        """Send one task and return its result dict; raise WorkerGone (the worker is then dead).
+        """Send one task and return its result dict; raise WorkerLostError (the worker is then dead).
 
         timeout : float or None
             Seconds from sending to the result; past them the worker is killed.
@@ -110,16 +104,16 @@ class WarmWorker:
             return ""
 
     def _read(self, deadline, doing, late):
-        """The next JSON line from the worker; WorkerGone on end of file, or ``late`` past the deadline."""
+        """The next JSON line from the worker; WorkerLostError on end of file, or ``late`` past the deadline."""
         fd = self.proc.stdout.fileno()
         while b"\n" not in self._buffer:
             wait = None if deadline is None else deadline - time.monotonic()
             if wait is not None and (wait <= 0 or not select.select([fd], [], [], wait)[0]):
                 self.kill()
-                raise WorkerGone(late)
+                raise WorkerLostError(late)
             data = os.read(fd, 1 << 16)
             if not data:
-                raise WorkerGone(self._death(doing))
+                raise WorkerLostError(self._death(doing))
             self._buffer += data
         line, self._buffer = self._buffer.split(b"\n", 1)
         return json.loads(line)
@@ -166,7 +160,7 @@ class WarmWorker:
 
 
 def worker_for(key):
-    """This thread's warm worker for ``key``, started if there is none (may raise WorkerGone).
+    """This thread's warm worker for ``key``, started if there is none (may raise WorkerLostError).
 
     The worker is busy (not stopped by :func:`stop_idle_workers`) until :func:`release`.
     """
