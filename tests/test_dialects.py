@@ -156,6 +156,12 @@ VALID = {
         head="# exported\r\nmtllib a.mtl\r\no thing\r\ng group\r\nusemtl m\r\ns 1").encode(),
     "corners_vt_vn.obj": lambda: ("vt 0 0\nvn 0 0 1\n" + obj_text(
         V0, F0, f_line="f {0}/1/1 {1}/1/1 {2}/1/1")).replace("f 1/1/1", "f 1//1").encode(),
+    "corners_v_vn.obj": lambda: ("vn 0 0 1\n" + obj_text(
+        V0, F0, f_line="f {0}//1 {1}//1 {2}//1")).encode(),
+    "corners_v_vt.obj": lambda: ("vt 0 0\n" + obj_text(
+        V0, F0, f_line="f {0}/1 {1}/1 {2}/1")).encode(),
+    "corners_v_vt_vn.obj": lambda: ("vt 0 0\nvn 0 0 1\n" + obj_text(
+        V0, F0, f_line="f {0}/1/-1 {1}/1/-1 {2}/1/-1")).encode(),
     "relative_indices.obj": lambda: obj_text(V0, F0 - len(V0) - 1).encode(),
     "vertex_colours.obj": lambda: obj_text(V0, F0, v_line="v {} {} {} 0.5 0.25 1").encode(),
     "continued_lines.obj": lambda: obj_text(V0, F0, v_line="v {} \\\n{} {}",

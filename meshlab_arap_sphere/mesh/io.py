@@ -189,7 +189,7 @@ def _read_with_pymeshlab(path, name) -> MeshFile:
 
 def _refuse_coincident(name, V, why=""):
     """MeshInputError when all of the (n, 3) vertices ``V`` (n > 1) are at one position."""
-    if len(V) > 1 and np.ptp(V, axis=0).max() == 0.0:
+    if len(V) > 1 and not (V != V[0]).any():            # np.ptp(axis=0) is 10x slower
         raise MeshInputError(
             f"{name}: all {len(V)} vertices are at the same position {V[0].tolist()}{why}")
 

@@ -78,7 +78,7 @@ def fan_triangles(corners, counts) -> np.ndarray:
     counts = np.asarray(counts, dtype=np.int64)
     corners = np.asarray(corners, dtype=np.int64)
     if np.all(counts == 3):
-        return corners.reshape(-1, 3).copy()
+        return np.ascontiguousarray(corners).reshape(-1, 3)
     first = np.cumsum(counts) - counts                  # offset of each face's first corner
     per_face = counts - 2
     face = np.repeat(np.arange(len(counts)), per_face)

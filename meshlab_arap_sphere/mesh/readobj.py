@@ -25,9 +25,6 @@ __all__ = ["read_obj"]
 _LEADING_BLANKS = re.compile(rb"^ +", re.M)
 _CORNER = re.compile(rb"[+-]?\d+(?:/[+-]?\d*(?:/[+-]?\d+)?)?")
 _CORNER_CHARS = b"0123456789 \n/+-"
-#: what follows a corner's vertex index, and a corner with three slashes or more
-_AFTER_VERTEX = re.compile(rb"/[^ \n]*")
-_THIRD_SLASH = re.compile(rb"/[^ \n/]*/[^ \n/]*/")
 _STRINGS = getattr(np, "strings", np.char)          # numpy >= 2's string ufuncs, or numpy 1's
 
 
@@ -128,13 +125,9 @@ def _corners(lines):
                             f"{show(b'f' + bodies[k])}")
     if blob.translate(None, _CORNER_CHARS):
         _refuse_corner(lines)
-    plain = blob
-    if b"/" in blob and _slashes_well_placed(blob):     # keep each corner's vertex index
-        plain = _AFTER_VERTEX.sub(b"", blob)
-    if b"/" not in plain:
-        values = parsed_at_once(plain, int(lengths.sum()), np.int64)
-        if values is not None:
-            return values, lengths
+    values = _vertex_indices_at_once(blob, int(lengths.sum()))
+    if values is not None:
+        return values, lengths
     tokens = np.array(blob.split(), dtype=bytes)
     if b"/" in blob:
         # at most two '/' in a corner, which starts with its vertex index (characters checked above)
@@ -148,10 +141,34 @@ def _corners(lines):
         _refuse_corner(lines)
 
 
-def _slashes_well_placed(blob):
-    """Whether no corner of the face rows' ``blob`` starts or ends with '/' or has three."""
-    return not (blob[:1] == b"/" or blob[-1:] == b"/" or b" /" in blob or b"\n/" in blob
-                or b"/ " in blob or b"/\n" in blob or _THIRD_SLASH.search(blob))
+def _vertex_indices_at_once(blob, count):
+    """The vertex index of each of the ``count`` corners in the face rows' ``blob``, parsed in
+    one C pass, or None (then each corner is checked on its own).
+
+    Without '/', every token is an index.  With '/', every corner must be written alike, with
+    the same number of '/' (v/vt, v/vt/vn or v//vn; none starting or ending with '/'): the
+    '/' become blanks and every corner's first number is its vertex.
+    """
+    if b"/" not in blob:
+        return parsed_at_once(blob, count, np.int64)
+    if (blob[:1] == b"/" or blob[-1:] == b"/" or b" /" in blob or b"\n/" in blob
+            or b"/ " in blob or b"/\n" in blob):
+        return None
+    chars = np.frombuffer(blob, dtype=np.uint8)
+    blank = chars <= 32
+    starts = np.flatnonzero(~blank[1:] & blank[:-1]) + 1
+    if not blank[0]:
+        starts = np.r_[0, starts]
+    per_corner = np.bincount(np.searchsorted(starts, np.flatnonzero(chars == 47), side="right") - 1,
+                             minlength=len(starts))
+    slashes, doubled = int(per_corner[0]), blob.count(b"//")
+    if len(starts) != count or slashes not in (1, 2) or np.any(per_corner != slashes):
+        return None
+    if slashes == 2 and doubled not in (0, count):     # v/vt/vn beside v//vn
+        return None
+    stride = 3 if slashes == 2 and doubled == 0 else 2
+    values = parsed_at_once(blob.replace(b"/", b" "), stride * count, np.int64)
+    return None if values is None else values[::stride].copy()
 
 
 def _refuse_junk(lines):

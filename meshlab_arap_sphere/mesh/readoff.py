@@ -13,7 +13,7 @@ import re
 import numpy as np
 
 from ..errors import MeshInputError
-from .filetext import Text, floats, integers, row_lengths, show
+from .filetext import Text, floats, integers, parsed_at_once, row_lengths, show
 from .polygons import MeshFile, from_polygons
 
 __all__ = ["read_off", "OFF_KEYWORD"]
@@ -56,8 +56,12 @@ def read_off(raw: bytes, name: str) -> MeshFile:
             f"{name}: the header declares {n_v} vertices and {n_f} faces, but "
             f"{len(used) - counts_at - 1} lines follow it (a count that lies, or a record over "
             "several lines?)")
-    V = _vertices(table, counts_at + 1, n_v)
-    corners, k = _faces(table, counts_at + 1 + n_v, n_f)
+    fast = _triangles_at_once(table, counts_at + 1, n_v, n_f)
+    if fast is not None:
+        V, corners, k = fast
+    else:
+        V = _vertices(table, counts_at + 1, n_v)
+        corners, k = _faces(table, counts_at + 1 + n_v, n_f)
     return from_polygons(name, V, corners, k, lambda i: f"line {table.line(counts_at + 1 + n_v + i)}")
 
 
@@ -66,15 +70,29 @@ class _Table:
 
     def __init__(self, text):
         self.text = text
-        lengths = row_lengths(text.data, text.data.count(b"\n") + 1)
+        newlines = np.flatnonzero(np.frombuffer(text.data, dtype=np.uint8) == 10)
+        lengths = row_lengths(text.data, len(newlines) + 1)
         self.used = np.flatnonzero(lengths > 0)
         self.lengths = lengths[self.used]
         self.first = (np.cumsum(lengths) - lengths)[self.used]
-        self.tokens = np.array(text.data.split(), dtype=bytes)
+        self.starts = np.r_[0, newlines + 1]          # byte offset of every row of ``data``
+        self._tokens = None
+
+    @property
+    def tokens(self):
+        """All the file's tokens, (k,) bytes: built when a check needs them one by one."""
+        if self._tokens is None:
+            self._tokens = np.array(self.text.data.split(), dtype=bytes)
+        return self._tokens
+
+    def offset(self, r):
+        """Byte offset in ``data`` where non-blank row ``r`` begins (the end for r past the last)."""
+        return int(self.starts[self.used[r]]) if r < len(self.used) else len(self.text.data)
 
     def row(self, r):
         """The tokens of non-blank row ``r``."""
-        return self.tokens[self.first[r]:self.first[r] + self.lengths[r]]
+        end = self.starts[self.used[r] + 1] if self.used[r] + 1 < len(self.starts) else None
+        return self.text.data[self.offset(r):end].split()
 
     def line(self, r):
         return self.text.line_of_row(int(self.used[r]))
@@ -93,6 +111,24 @@ class _Table:
             return f"{self.text.name}: line {self.line(r0 + k)}: {what} {k + 1}"
 
         return self.tokens[start:stop], first - start, lengths, where
+
+
+def _triangles_at_once(table, r0, n_v, n_f):
+    """(V, corners, corner counts) parsed in one C pass each when every vertex row holds 3
+    numbers and every face row 3 and three indices, all finite and well formed; else None,
+    and the token-by-token readers below check the rows and name what is wrong."""
+    vertex_rows, face_rows = table.lengths[r0:r0 + n_v], table.lengths[r0 + n_v:r0 + n_v + n_f]
+    if not (np.all(vertex_rows == 3) and np.all(face_rows == 4)):
+        return None
+    data, middle = table.text.data, table.offset(r0 + n_v)
+    V = parsed_at_once(data[table.offset(r0):middle], 3 * n_v, np.float64)
+    faces = parsed_at_once(data[middle:], 4 * n_f, np.int64)
+    if V is None or faces is None or not np.isfinite(V).all():
+        return None
+    faces = faces.reshape(-1, 4)
+    if not np.all(faces[:, 0] == 3):
+        return None
+    return V.reshape(-1, 3), faces[:, 1:].ravel(), faces[:, 0]
 
 
 def _vertices(table, r0, n):

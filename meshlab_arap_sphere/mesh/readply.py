@@ -68,10 +68,11 @@ def read_ply(raw: bytes, name: str) -> MeshFile:
             raise MeshInputError(f"{name}: face {k + 1}{reader.where('face', k)} has {counts[k]} "
                                  "corners, a face needs at least 3")
         where = (lambda k: reader.where("face", k).strip(" ()")) if isinstance(reader, _Ascii) else None
-        return from_polygons(name, V, corners.astype(np.int64), counts, where)
+        # one pass from the file's strided index field to flat int64 corners
+        return from_polygons(name, V, corners.astype(np.int64).reshape(-1), counts, where)
     strips = values.get("tristrips", {}).get("vertex_indices")
     if strips is not None:
-        return _strip_triangles(name, V, strips[0].astype(np.int64))
+        return _strip_triangles(name, V, strips[0].astype(np.int64).reshape(-1))
     return from_polygons(name, V, np.zeros(0, np.int64), np.zeros(0, np.int64))
 
 
@@ -145,7 +146,7 @@ class _Binary:
             table = np.frombuffer(self.raw, dtype=dtype, count=count, offset=self.offset)
             if all(np.all(table[p[0] + "#n"] == table[p[0] + "#n"][0]) for p in props if len(p) == 3):
                 self.offset += count * dtype.itemsize
-                return {p[0]: (table[p[0]].reshape(-1), table[p[0] + "#n"].astype(np.int64))
+                return {p[0]: (table[p[0]], table[p[0] + "#n"].astype(np.int64))
                         if len(p) == 3 else table[p[0]] for p in props}
         return self._walk(element, count, props)
 
