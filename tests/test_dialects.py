@@ -206,9 +206,7 @@ def test_stl_maps_like_its_float32_twin(capsys, tmp_path, twin, name):
     _same_sphere(report, twin["float32"])
 
 
-@pytest.mark.parametrize("scale", [1e-20, 1e-5, 1e12, pytest.param(1e20, marks=pytest.mark.xfail(
-    strict=True, reason="at 1e20 the polish's first line search finds no decrease (core/polish.py, "
-                        "not this suite's to fix): D_rigidity 0.0420 unpolished against 0.0425"))])
+@pytest.mark.parametrize("scale", [1e-20, 1e-5, 1e12, 1e20])
 def test_huge_and_tiny_coordinates(capsys, tmp_path, twin, scale):
     path = tmp_path / f"scaled_{scale:g}.obj"
     path.write_text(obj_text(V0 * scale, F0))

@@ -92,6 +92,10 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     timings = {"validate": time.perf_counter() - t}
     if reoriented:
         log("input faces point inward: reversed their orientation")
+    scale = working_scale(V)
+    if scale != 1.0:
+        log(f"the mesh is {scale:.3g} across: mapped at unit size, the sphere scaled back")
+        V = V / scale
     if jit.compiled_for(len(F)):
         jit.prepare()                   # compile once after installing, before the clocks start
 
@@ -107,6 +111,32 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     sphere.reoriented = bool(reoriented)
     sphere.warnings = found
     sphere.mesh_facts = facts.as_dict() if facts is not None else {}
+    return _scaled_back(sphere, scale) if scale != 1.0 else sphere
+
+
+#: meshes whose bounding box is larger or smaller than this are mapped at unit size: at
+#: 1e20 the polish's first steps vanish under rounding (it then stopped at once)
+WORKING_SIZE_RANGE = (1e-8, 1e8)
+
+
+def working_scale(V):
+    """1.0, or the power of two (exact to divide by) near the size of ``V`` (n, 3) outside
+    :data:`WORKING_SIZE_RANGE`."""
+    size = float((V.max(axis=0) - V.min(axis=0)).max()) if len(V) else 1.0
+    low, high = WORKING_SIZE_RANGE
+    if not np.isfinite(size) or size <= 0.0 or low <= size <= high:
+        return 1.0
+    return float(2.0 ** np.round(np.log2(size)))
+
+
+def _scaled_back(sphere, scale):
+    """``sphere`` of the mesh divided by ``scale``, in the input's units."""
+    sphere.optimal_radius *= scale
+    if not sphere.options.unit_sphere:
+        sphere.U = sphere.U * scale
+        sphere.radius *= scale
+        sphere.certificate["radius"] *= scale
+        sphere.metrics["radius_mean"] *= scale
     return sphere
 
 
