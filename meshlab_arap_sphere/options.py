@@ -26,7 +26,7 @@ OBJECTIVES = ("rigidity", "sampling")
 #: the objective of ``arap-sphere remesh`` and the remesh filter when they map the mesh themselves
 REMESH_OBJECTIVE = "sampling"
 #: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
-#: squared L2 stretch, both measured against a curvature-driven density (core/sampling.py;
+#: squared L2 stretch, both measured against a curvature-driven density (core/solve/sampling.py;
 #: docs/results.md, the remeshing objective)
 SAMPLING_AREA_WEIGHT = 1.4
 SAMPLING_STRETCH_WEIGHT = 0.21

@@ -1,4 +1,4 @@
-"""The sphere's frame (core/frame.py): one shape gives one sphere and one remesh.
+"""The sphere's frame (core/geometry/frame.py): one shape gives one sphere and one remesh.
 
 Shipped meshes only (tests/data/spot.ply), no ../shared.
 """

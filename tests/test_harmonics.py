@@ -1,4 +1,4 @@
-"""Spherical-harmonic descriptors (core/harmonics.py), on shipped meshes only."""
+"""Spherical-harmonic descriptors (core/products/harmonics.py), on shipped meshes only."""
 import numpy as np
 import pytest
 
