@@ -89,11 +89,12 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
             raise CertificationError(
                 f"{os.path.basename(sphere_path)} is not a certified sphere map: "
                 + "; ".join(cert.reasons))
+        measures = map_report(V, F_map, U, cert)
         timings["sphere_load"] = time.perf_counter() - t
         log(f"reusing the sphere {sphere_path} ({timings['sphere_load']:.2f} s)")
     else:
         sphere = parametrize(V, F, log=log, objective=objective)
-        U, F_map = sphere.U, sphere.F
+        U, F_map, measures = sphere.U, sphere.F, sphere.metrics
         timings["parametrize"] = time.perf_counter() - t
         log(f"computed the sphere map ({timings['parametrize']:.2f} s)")
 
@@ -109,7 +110,6 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
     t = time.perf_counter()
     hd = hausdorff_report(V, F_map, V_new, F_new)
     timings["hausdorff"] = time.perf_counter() - t
-    measures = map_report(V, F_map, U)
     t = time.perf_counter()
     save_mesh(output_path, V_new, F_new)
     timings["save"] = time.perf_counter() - t

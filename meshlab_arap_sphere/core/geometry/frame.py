@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .linalg3 import cross_rows
+from .faces import doubled_areas
 
 #: a third moment under this fraction of (second moment)^(3/2) does not decide an axis' sign
 SKEW_TIE = 1e-3
@@ -44,8 +44,8 @@ def vertex_area_weights(V, F):
     (n,) float64
         Non-negative, summing to 1.
     """
-    doubled = np.linalg.norm(cross_rows(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    weights = np.bincount(F.ravel(), weights=np.repeat(doubled / 6.0, 3), minlength=len(V))
+    weights = np.bincount(F.ravel(), weights=np.repeat(doubled_areas(V, F) / 6.0, 3),
+                          minlength=len(V))
     return weights / weights.sum()
 
 

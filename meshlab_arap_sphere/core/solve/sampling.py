@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_WEIGHT
+from ..geometry.faces import doubled_areas
 from ..geometry.linalg3 import cross_rows
 from ..geometry.metrics import normalised_mesh
 from .polish import PolishObjective
@@ -91,8 +92,7 @@ def sampling_density(V, F, exponent=CURVATURE_EXPONENT, floor=CURVATURE_FLOOR,
     """
     V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
     F = np.asarray(F, dtype=np.int64)
-    area = 0.5 * np.linalg.norm(cross_rows(V_unit[F[:, 1]] - V_unit[F[:, 0]],
-                                           V_unit[F[:, 2]] - V_unit[F[:, 0]]), axis=1)
+    area = 0.5 * doubled_areas(V_unit, F)
     curvature_sq = face_curvature(V_unit, F) ** 2
     for _ in range(_SMOOTHING_PASSES):
         curvature_sq = _smooth_over_vertices(curvature_sq, F, len(V_unit), area)
