@@ -79,6 +79,11 @@ class InitialMapError(ArapSphereError):
     """No initial map without flipped faces could be built."""
 
 
+class HarmonicDegreeError(ArapSphereError, ValueError):
+    """A spherical-harmonic degree the mesh cannot carry: below 0, or with as many
+    coefficients per coordinate as vertices or more (the message gives both counts)."""
+
+
 class CertificationError(ArapSphereError):
     """The computed map could not be certified (flips, degenerate faces, degree != 1)."""
 

@@ -7,11 +7,19 @@ vertices, each weighted by its share of the sphere's area, degree by degree
 (the fit of degree l uses the first (l + 1)^2 functions), so the weighted
 residual never rises with the degree.  Two maps in one frame (:mod:`.frame`)
 give comparable coefficients.
+
+The basis is scipy's (``sph_harm_y``, maintained with scipy, already a
+dependency); ``pyshtools`` would add a compiled dependency for grids this fit
+does not use (the map's vertices are scattered points, not a Driscoll-Healy
+or Gauss-Legendre grid).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
+from ...errors import HarmonicDegreeError
 from ..geometry.frame import vertex_area_weights
 
 #: the degree used when none is asked for: 289 functions per coordinate
@@ -34,7 +42,13 @@ def real_harmonics(P, degree):
         Column l^2 + l + m holds Y_lm (m = -l..l): for m > 0 sqrt(2) (-1)^m Re Y_l^m,
         for m < 0 sqrt(2) (-1)^m Im Y_l^|m|, for m = 0 Y_l^0.
     """
-    from scipy.special import sph_harm_y
+    try:
+        from scipy.special import sph_harm_y
+    except ImportError:                   # scipy < 1.15: the same function, arguments reordered
+        from scipy.special import sph_harm
+
+        def sph_harm_y(l, m, polar, azimuth):
+            return sph_harm(m, l, azimuth, polar)
 
     P = np.asarray(P, dtype=np.float64)
     polar = np.arccos(np.clip(P[:, 2], -1.0, 1.0))
@@ -54,6 +68,51 @@ def sphere_vertex_weights(U, F):
     P = np.asarray(U, dtype=np.float64)
     P = P / np.linalg.norm(P, axis=1)[:, None]
     return vertex_area_weights(P, np.asarray(F, dtype=np.int64))
+
+
+def _degree_check(degree, n):
+    """Raise HarmonicDegreeError unless 0 <= degree and (degree + 1)^2 < n."""
+    top = max(int(np.sqrt(max(n - 1, 0))) - 1, -1)
+    if degree < 0:
+        raise HarmonicDegreeError(f"degree {degree} is below 0 (this mesh of {n} vertices "
+                                  f"carries degrees 0..{top})")
+    count = (int(degree) + 1) ** 2
+    if count >= n:
+        raise HarmonicDegreeError(
+            f"degree {degree} needs {count} coefficients per coordinate; the mesh has {n} "
+            f"vertices (at most degree {top}: (L + 1)^2 < {n})")
+
+
+def _nested_fits(V, U, degree, weights):
+    """The basis, the weights and the least-squares fit of every degree 0..L.
+
+    Returns ``(basis, w, fits)``: basis (n, (L + 1)^2) at the unit vectors of
+    ``U``, w (n,) the normalised weights, and ``fits`` a list whose entry l is
+    the ((l + 1)^2, 3) fit of degree l.  One Cholesky factor of the weighted
+    normal matrix serves every degree (the factor of a leading block is the
+    leading block of the factor): one factorisation, then two triangular
+    solves per degree.
+    """
+    from scipy.linalg import solve_triangular
+
+    V = np.asarray(V, dtype=np.float64)
+    _degree_check(degree, len(V))
+    P = np.asarray(U, dtype=np.float64)
+    P = P / np.linalg.norm(P, axis=1)[:, None]
+    w = np.full(len(V), 1.0 / len(V)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    basis = real_harmonics(P, degree)
+    weighted = basis * w[:, None]
+    try:
+        factor = np.linalg.cholesky(weighted.T @ basis)
+    except np.linalg.LinAlgError:
+        raise HarmonicDegreeError(
+            f"degree {degree}: the {basis.shape[1]} harmonics are linearly dependent at the "
+            f"{len(V)} vertices' sphere points (too few or too clustered); lower the degree") from None
+    projection = solve_triangular(factor, weighted.T @ V, lower=True)
+    fits = [solve_triangular(factor[:(l + 1) ** 2, :(l + 1) ** 2].T, projection[:(l + 1) ** 2],
+                             lower=False) for l in range(degree + 1)]
+    return basis, w, fits
 
 
 def fit_harmonics(V, U, degree=DEFAULT_DEGREE, weights=None):
@@ -80,29 +139,77 @@ def fit_harmonics(V, U, degree=DEFAULT_DEGREE, weights=None):
 
     Raises
     ------
-    ValueError
-        A degree with as many unknowns as vertices or more.
+    HarmonicDegreeError
+        A degree below 0 or with as many unknowns as vertices or more (also a
+        ValueError).
     """
     V = np.asarray(V, dtype=np.float64)
-    count = (degree + 1) ** 2
-    if degree < 0 or count >= len(V):
-        raise ValueError(f"degree {degree} needs {count} coefficients per coordinate; the mesh "
-                         f"has {len(V)} vertices (at most degree {int(np.sqrt(len(V) - 1)) - 1})")
-    P = np.asarray(U, dtype=np.float64)
-    P = P / np.linalg.norm(P, axis=1)[:, None]
-    w = np.full(len(V), 1.0 / len(V)) if weights is None else np.asarray(weights, float)
-    w = w / w.sum()
-    basis = real_harmonics(P, degree)
-    weighted = basis * w[:, None]
-    normal, rhs = weighted.T @ basis, weighted.T @ V
+    basis, w, fits = _nested_fits(V, U, degree, weights)
     residuals = np.empty(degree + 1)
-    coefficients = None
-    for l in range(degree + 1):
-        k = (l + 1) ** 2
-        coefficients = np.linalg.solve(normal[:k, :k], rhs[:k])
-        error = V - basis[:, :k] @ coefficients
+    for l, coefficients in enumerate(fits):
+        error = V - basis[:, :len(coefficients)] @ coefficients
         residuals[l] = np.sqrt(w @ np.einsum("ij,ij->i", error, error))
-    return coefficients, residuals
+    return fits[-1], residuals
+
+
+class HarmonicReport(NamedTuple):
+    """:func:`harmonic_reconstruction_errors`' result (fields documented there)."""
+
+    coefficients: np.ndarray
+    rms_error: np.ndarray
+    max_error: np.ndarray
+    diagonal: float
+
+
+def harmonic_reconstruction_errors(V, U, degree=DEFAULT_DEGREE, weights=None):
+    """The reconstruction error of every degree 0..L, in units of the bounding-box diagonal.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Surface positions.
+    U : (n, 3) float64
+        Their sphere map (any radius, centred at the origin).
+    degree : int
+        L >= 0, (L + 1)^2 < n.
+    weights : (n,) float64, optional
+        Quadrature weights (:func:`sphere_vertex_weights`); None: equal.
+
+    Returns
+    -------
+    HarmonicReport
+        ``coefficients`` ((L + 1)^2, 3) float64: the degree-L fit (as
+        :func:`fit_harmonics`); ``rms_error`` (L + 1,) float64: entry l the
+        weighted RMS distance, at the vertices, between the surface and its
+        own least-squares fit of degree l; ``max_error`` (L + 1,) float64: the
+        largest such distance; both divided by ``diagonal``, the bounding-box
+        diagonal of ``V`` (input units).
+
+    Notes
+    -----
+    Each degree is refitted, not truncated: the fit of degree l is the
+    least-squares fit with the first (l + 1)^2 functions, so ``rms_error``
+    never rises with l (``max_error`` usually falls but need not).  The
+    truncation of the degree-L fit (``reconstruct(c, P, l)``) is the same only
+    where the weighted basis is orthogonal at the vertices; the refits cost no
+    more (one factorisation, :func:`_nested_fits`).
+
+    Raises
+    ------
+    HarmonicDegreeError
+        A degree below 0 or too high for the vertex count.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    basis, w, fits = _nested_fits(V, U, degree, weights)
+    diagonal = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    scale = 1.0 / diagonal if diagonal > 0 else 1.0
+    rms, worst = np.empty(degree + 1), np.empty(degree + 1)
+    for l, coefficients in enumerate(fits):
+        error = V - basis[:, :len(coefficients)] @ coefficients
+        squared = np.einsum("ij,ij->i", error, error)
+        rms[l] = np.sqrt(w @ squared) * scale
+        worst[l] = np.sqrt(squared.max()) * scale
+    return HarmonicReport(fits[-1], rms, worst, diagonal)
 
 
 def reconstruct(coefficients, P, degree=None):
