@@ -39,6 +39,7 @@ import pymeshlab
 
 from ..errors import FilterScriptError
 from . import sphere_filters  # noqa: F401  (registers our filters)
+from . import collection_filters  # noqa: F401,I001  (then the collection ones)
 from .filters import FILTERS
 from .layers import quiet_stderr
 from .scriptfile import parse_filter_script, write_filter_script

@@ -39,6 +39,7 @@ from ..errors import FilterScriptError
 from ..mesh.io import atomic_write_text
 from ..presets import PRESETS, preset_path, resolve_script  # noqa: F401  (re-exported)
 from . import sphere_filters  # noqa: F401  (registers our filters in FILTERS)
+from . import collection_filters  # noqa: F401,I001  (then the collection ones)
 from .filters import FILTERS
 
 __all__ = ["parse_filter_script", "write_filter_script", "native_python_name", "preset_path",

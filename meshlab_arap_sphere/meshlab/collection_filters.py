@@ -1,0 +1,209 @@
+"""Per-mesh filters for collections (issue 26), registered in :data:`.filters.FILTERS`.
+
+``apply_spherical_canonical_rotation``
+    Turn the current layer's certified sphere map to the model's frame (in
+    place: the ``sphere_position`` attribute and the sphere layer alike) and
+    report the rotation, its residual and the frame's sign ties.
+``get_spherical_harmonic_coefficients``
+    Least-squares spherical-harmonic coefficients of x, y, z on the map, to a
+    chosen degree, with the reconstruction error of every degree (RMS and max,
+    fractions of the bounding-box diagonal); optionally written to an .npz file.
+``generate_surface_reconstruction_spherical_harmonics``
+    The surface of the degree-L fit as a NEW layer, on an icosphere (laid as
+    the remesh lays it) or on the sphere map's own faces.
+
+Each works on the map :func:`.layers.sphere_of_current` finds: the current
+layer's ``sphere_position`` attribute, or the current layer being the sphere
+layer of the last ``generate_spherical_parametrization_arap``.  Without one
+they raise FilterScriptError; a degree the mesh cannot carry raises
+HarmonicDegreeError.  Every function takes the MeshSet first and the resolved
+parameters as keywords.
+"""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pymeshlab
+
+from ..core.geometry.frame import model_alignment, principal_frame
+from ..core.geometry.metrics import certify
+from ..core.products.harmonics import (DEFAULT_DEGREE, harmonic_reconstruction_errors,
+                                       reconstruct, sphere_vertex_weights)
+from ..core.products.resample import icosphere
+from ..core.products.uv import sphere_wedge_uv
+from ..errors import FilterScriptError
+from ..mesh.hausdorff import hausdorff_report
+from ..mesh.io import atomic_write_bytes
+from ..options import ICOSPHERE_MAX_LEVEL
+from .filters import Param, register
+from .layers import (INITIAL_MAP_ATTRIBUTE, SPHERE_ATTRIBUTE, current_arrays, replace_current,
+                     sphere_of_current, vertex_point_attribute)
+
+#: the frames apply_spherical_canonical_rotation turns a sphere to
+CANONICAL_FRAMES = ("model", "principal")
+_PRODUCER = "generate_spherical_parametrization_arap"
+
+
+def _sphere_map(ms, filter_name):
+    """(V, F, U, where, label) of the current layer's certified map, else FilterScriptError
+    with what the layer has (:func:`.layers.sphere_of_current`)."""
+    found = sphere_of_current(ms)
+    if found is not None:
+        return found
+    V, F = current_arrays(ms)
+    mesh = ms.current_mesh()
+    U = vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
+    if U is not None and len(U) == len(V):
+        why = "its " + repr(SPHERE_ATTRIBUTE) + " map is not certified (" + \
+              "; ".join(certify(U, F, radius_tol=1e-6).reasons) + ")"
+    else:
+        why = (f"it has no {SPHERE_ATTRIBUTE!r} attribute and is not the sphere layer of the "
+               f"last {_PRODUCER}")
+    raise FilterScriptError(f"{filter_name}: layer {mesh.label()!r} ({len(V)} vertices, "
+                            f"{len(F)} faces) has no certified sphere map: {why}; run {_PRODUCER} "
+                            "first")
+
+
+def _map_layers(ms, where):
+    """(source layer id or None, sphere layer id or None) holding the map found at ``where``."""
+    current, last = ms.current_mesh_id(), ms._last_sphere
+    if where == "sphere layer":
+        return last["source_id"], current
+    if last is not None and last["source_id"] == current:
+        try:
+            ms.mesh(last["sphere_id"])
+            return current, last["sphere_id"]
+        except Exception:  # noqa: BLE001 - the sphere layer was deleted
+            pass
+    return current, None
+
+
+def _rebuild_turned(ms, layer_id, T, what):
+    """Rebuild layer ``layer_id`` with its vertex positions (``what`` 'positions') or its
+    sphere attribute ('attribute') turned by ``T`` (x -> T x), keeping face quality,
+    colours and the initial map, its wedge texture coordinates recomputed from the turned
+    sphere; return the new layer id."""
+    pymeshlab.MeshSet.set_current_mesh(ms, layer_id)
+    mesh = ms.current_mesh()
+    V, F = current_arrays(ms)
+    sphere = vertex_point_attribute(mesh, SPHERE_ATTRIBUTE)
+    if sphere is not None and len(sphere) != len(V):
+        sphere = None
+    if what == "positions":
+        V = V @ T.T
+    elif sphere is not None:
+        sphere = sphere @ T.T
+    extra = {}
+    if mesh.has_face_scalar():
+        extra["f_scalar_array"] = np.array(mesh.face_scalar_array(), dtype=np.float64)
+    if mesh.has_wedge_tex_coord():
+        on_sphere = V if what == "positions" else sphere
+        if on_sphere is not None:
+            extra["w_tex_coords_matrix"] = sphere_wedge_uv(on_sphere, F).reshape(-1, 2)
+    initial = vertex_point_attribute(mesh, INITIAL_MAP_ATTRIBUTE)
+    new = replace_current(ms, V, F, **extra)
+    for name, values in ((SPHERE_ATTRIBUTE, sphere), (INITIAL_MAP_ATTRIBUTE, initial)):
+        if values is not None and len(values) == len(V):
+            new.add_vertex_custom_point_attribute(np.ascontiguousarray(values), name)
+    return ms.current_mesh_id()
+
+
+def _rotation_angle(T):
+    """Degrees a rotation turns by (from its sine and cosine: exact near 0 and 180)."""
+    sine = 0.5 * np.linalg.norm([T[2, 1] - T[1, 2], T[0, 2] - T[2, 0], T[1, 0] - T[0, 1]])
+    return float(np.degrees(np.arctan2(sine, 0.5 * (np.trace(T) - 1.0))))
+
+
+@register("apply_spherical_canonical_rotation",
+          f"turn the current layer's certified sphere map to the model's frame in place (its "
+          f"{SPHERE_ATTRIBUTE!r} attribute and the sphere layer alike); reports the rotation",
+          [Param("frame", "enum", "model",
+                 "model: the rotation that best aligns the sphere's points with the model's "
+                 "directions from its area centroid (the frame every written sphere gets); "
+                 "principal: that, then the model's principal axes as the sphere's x, y, z "
+                 "(the frame a remesh lays its icosphere in)", choices=CANONICAL_FRAMES)])
+def _canonical_rotation(ms, frame):
+    V, F, U, where, _label = _sphere_map(ms, "apply_spherical_canonical_rotation")
+    R, residual = model_alignment(V, F, U)
+    _, axes, ties = principal_frame(V, F)
+    T = axes @ R if frame == "principal" else R
+    was_current = ms.current_mesh_id()
+    source_id, sphere_id = _map_layers(ms, where)
+    new_source = new_sphere = None
+    if sphere_id is not None:
+        new_sphere = _rebuild_turned(ms, sphere_id, T, "positions")
+    if source_id is not None:
+        new_source = _rebuild_turned(ms, source_id, T, "attribute")
+    if sphere_id is not None and source_id is not None:
+        ms._last_sphere = {"sphere_id": new_sphere, "source_id": new_source}
+    pymeshlab.MeshSet.set_current_mesh(ms, new_sphere if was_current == sphere_id else new_source)
+    return {"frame": frame, "rotation": T, "angle_degrees": _rotation_angle(T),
+            "residual_degrees": float(residual), "principal_axes": axes,
+            "frame_sign_ties": list(ties), "sphere": where,
+            "source_layer": -1 if new_source is None else int(new_source),
+            "sphere_layer": -1 if new_sphere is None else int(new_sphere)}
+
+
+def _npz_bytes(report, where, label):
+    buffer = io.BytesIO()
+    np.savez(buffer, coefficients=report.coefficients, rms_error=report.rms_error,
+             max_error=report.max_error, diagonal=report.diagonal,
+             degree=len(report.rms_error) - 1, layer=label, sphere=where,
+             basis="real orthonormal spherical harmonics; row l*l + l + m holds Y_lm "
+                   "(m = -l..l), scipy.special.sph_harm_y; columns x, y, z")
+    return buffer.getvalue()
+
+
+@register("get_spherical_harmonic_coefficients",
+          "least-squares spherical-harmonic coefficients of x, y, z on the current layer's "
+          "certified sphere map, with the reconstruction error of every degree",
+          [Param("degree", "int", DEFAULT_DEGREE,
+                 "largest degree L: (L + 1)^2 coefficients per coordinate, fewer than the "
+                 "vertices", minimum=0),
+           Param("npz_path", "str", "",
+                 "if given: also write coefficients, rms_error, max_error, diagonal and degree "
+                 "to this .npz file (atomically)")])
+def _harmonic_coefficients(ms, degree, npz_path):
+    V, F, U, where, label = _sphere_map(ms, "get_spherical_harmonic_coefficients")
+    report = harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
+    if npz_path:
+        atomic_write_bytes(npz_path, _npz_bytes(report, where, label))
+    return {"degree": int(degree), "coefficients": report.coefficients,
+            "rms_error": report.rms_error, "max_error": report.max_error,
+            "diagonal": report.diagonal, "vertices": int(len(V)), "sphere": where,
+            "npz_path": npz_path}
+
+
+@register("generate_surface_reconstruction_spherical_harmonics",
+          "the surface of the current layer's degree-L spherical-harmonic fit as a NEW layer, "
+          "on an icosphere or on the sphere map's own faces",
+          [Param("degree", "int", 8, "degree L of the fit: (L + 1)^2 coefficients per "
+                 "coordinate, fewer than the vertices", minimum=0),
+           Param("connectivity", "enum", "icosphere",
+                 "icosphere: the icosphere of 'level', laid as the remesh lays it (vertex i "
+                 "at the remesh's vertex i); sphere: the map's own vertices and faces",
+                 choices=("icosphere", "sphere")),
+           Param("level", "int", 4, "icosphere level: 10*4^level+2 vertices", minimum=0,
+                 maximum=ICOSPHERE_MAX_LEVEL),
+           Param("layer_name", "str", "",
+                 "label of the new layer (default: '<label>_harmonics_<degree>')")])
+def _harmonic_reconstruction(ms, degree, connectivity, level, layer_name):
+    V, F, U, where, label = _sphere_map(ms, "generate_surface_reconstruction_spherical_harmonics")
+    report = harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
+    if connectivity == "sphere":
+        P, F_new = U / np.linalg.norm(U, axis=1)[:, None], F
+    else:
+        S, F_new = icosphere(level)
+        _, axes, _ties = principal_frame(V, F)
+        R, _ = model_alignment(V, F, U)
+        P = S @ axes @ R
+    V_new = reconstruct(report.coefficients, P)
+    hd = hausdorff_report(V, F, V_new, F_new)
+    pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=V_new, face_matrix=F_new),
+                               layer_name or f"{label}_harmonics_{degree}")
+    return {"degree": int(degree), "vertices": int(len(V_new)), "faces": int(len(F_new)),
+            "connectivity": connectivity, "rms_error": float(report.rms_error[-1]),
+            "max_error": float(report.max_error[-1]), "hausdorff_rms": float(hd["rms_rel"]),
+            "hausdorff_max": float(hd["max_rel"]), "sphere": where,
+            "reconstructed_layer": int(ms.current_mesh_id())}
