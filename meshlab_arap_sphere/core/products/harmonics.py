@@ -26,6 +26,26 @@ from ..geometry.frame import vertex_area_weights
 DEFAULT_DEGREE = 16
 
 
+#: points per block of scipy's all-degrees evaluation (its complex (L+1, 2L+1, block) table)
+_BLOCK = 8192
+
+
+def _complex_harmonics(degree):
+    """A function (polar, azimuth) -> Y_l^m for l <= degree, m = -l..l, as [l, m] (m mod 2L+1)."""
+    try:
+        from scipy.special import sph_harm_y_all
+    except ImportError:                   # scipy < 1.15: the same values, one (l, m) at a time
+        from scipy.special import sph_harm
+
+        def sph_harm_y_all(L, M, polar, azimuth):
+            table = np.zeros((L + 1, 2 * M + 1, len(polar)), dtype=np.complex128)
+            for l in range(L + 1):
+                for m in range(-l, l + 1):
+                    table[l, m] = sph_harm(m, l, azimuth, polar)
+            return table
+    return lambda polar, azimuth: sph_harm_y_all(degree, degree, polar, azimuth)
+
+
 def real_harmonics(P, degree):
     """The real orthonormal spherical harmonics at unit vectors.
 
@@ -38,28 +58,25 @@ def real_harmonics(P, degree):
 
     Returns
     -------
-    (k, (L + 1)^2) float64
+    (k, (L + 1)^2) float64, column-major
         Column l^2 + l + m holds Y_lm (m = -l..l): for m > 0 sqrt(2) (-1)^m Re Y_l^m,
-        for m < 0 sqrt(2) (-1)^m Im Y_l^|m|, for m = 0 Y_l^0.
+        for m < 0 sqrt(2) (-1)^m Im Y_l^|m|, for m = 0 Y_l^0 (scipy's
+        ``sph_harm_y_all``, in blocks of points).
     """
-    try:
-        from scipy.special import sph_harm_y
-    except ImportError:                   # scipy < 1.15: the same function, arguments reordered
-        from scipy.special import sph_harm
-
-        def sph_harm_y(l, m, polar, azimuth):
-            return sph_harm(m, l, azimuth, polar)
-
     P = np.asarray(P, dtype=np.float64)
     polar = np.arccos(np.clip(P[:, 2], -1.0, 1.0))
     azimuth = np.arctan2(P[:, 1], P[:, 0])
-    basis = np.empty((len(P), (degree + 1) ** 2))
-    for l in range(degree + 1):
-        basis[:, l * l + l] = sph_harm_y(l, 0, polar, azimuth).real
-        for m in range(1, l + 1):
-            value = sph_harm_y(l, m, polar, azimuth) * (np.sqrt(2.0) * (-1.0) ** m)
-            basis[:, l * l + l + m] = value.real
-            basis[:, l * l + l - m] = value.imag
+    evaluate = _complex_harmonics(degree)
+    basis = np.empty((len(P), (degree + 1) ** 2), order="F")
+    for start in range(0, len(P), _BLOCK):
+        rows = slice(start, start + _BLOCK)
+        table = evaluate(polar[rows], azimuth[rows])
+        for l in range(degree + 1):
+            basis[rows, l * l + l] = table[l, 0].real
+            m = np.arange(1, l + 1)
+            value = table[l, 1:l + 1] * (np.sqrt(2.0) * (-1.0) ** m)[:, None]
+            basis[rows, l * l + l + m] = value.real.T
+            basis[rows, l * l + l - m] = value.imag.T
     return basis
 
 
@@ -94,6 +111,7 @@ def _nested_fits(V, U, degree, weights):
     solves per degree.
     """
     from scipy.linalg import solve_triangular
+    from scipy.linalg.blas import dsyrk
 
     V = np.asarray(V, dtype=np.float64)
     _degree_check(degree, len(V))
@@ -102,14 +120,15 @@ def _nested_fits(V, U, degree, weights):
     w = np.full(len(V), 1.0 / len(V)) if weights is None else np.asarray(weights, float)
     w = w / w.sum()
     basis = real_harmonics(P, degree)
-    weighted = basis * w[:, None]
-    try:
-        factor = np.linalg.cholesky(weighted.T @ basis)
+    root = np.sqrt(w)
+    weighted = np.asfortranarray(basis * root[:, None])
+    try:        # the lower triangle of weighted^T weighted (BLAS syrk: half a product's work)
+        factor = np.linalg.cholesky(dsyrk(1.0, weighted, trans=1, lower=1))
     except np.linalg.LinAlgError:
         raise HarmonicDegreeError(
             f"degree {degree}: the {basis.shape[1]} harmonics are linearly dependent at the "
             f"{len(V)} vertices' sphere points (too few or too clustered); lower the degree") from None
-    projection = solve_triangular(factor, weighted.T @ V, lower=True)
+    projection = solve_triangular(factor, weighted.T @ (V * root[:, None]), lower=True)
     fits = [solve_triangular(factor[:(l + 1) ** 2, :(l + 1) ** 2].T, projection[:(l + 1) ** 2],
                              lower=False) for l in range(degree + 1)]
     return basis, w, fits
