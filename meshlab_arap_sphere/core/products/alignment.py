@@ -1,0 +1,511 @@
+"""Aligning the sphere maps of a collection, arrays in and out: one rotation per sphere.
+
+A remesh samples a sphere map at an icosphere (:mod:`.resample`); two
+remeshes correspond vertex for vertex only if their spheres are turned
+alike.  The rule here (see docs/collection.md):
+
+* the rotation ``Q`` of a sphere turns the icosphere into the sphere's own
+  frame: icosphere vertex ``s_i`` samples the map at ``Q s_i``;
+* :func:`align_sphere` finds the ``Q`` whose remesh is closest to a
+  template's remesh (same icosphere), by a spherical ICP: remesh at ``Q``,
+  align the remesh to the template rigidly or with scale (weighted
+  Procrustes), take for every template point the closest point of the
+  aligned surface and that point's position on the sphere, and solve the
+  weighted orthogonal Procrustes rotation between the icosphere directions
+  and those sphere positions; until the rotation changes by less than a
+  tolerance.  It starts from the best of the 24 axis permutations and signs
+  of the canonical frame (:func:`canonical_rotation`), measured on a coarse
+  icosphere;
+* :func:`generalized_procrustes` aligns a whole collection to its mean:
+  align every sphere to the current mean, align every model to it, average,
+  until the mean stops changing; then principal modes.
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..geometry.frame import model_alignment, principal_frame, vertex_area_weights
+from .resample import icosphere, locate_points_on_sphere_map
+
+__all__ = ["ALIGN_LEVEL", "align_sphere", "apply_transform", "canonical_rotation",
+           "closest_points", "generalized_procrustes", "icosphere_weights", "principal_modes",
+           "pull_back", "similarity_transform", "rotation_between"]
+
+#: icosphere level of the ICP iterations (2562 samples); outputs use any level
+ALIGN_LEVEL = 4
+#: icosphere level on which the 24 starts are compared (162 samples)
+START_LEVEL = 2
+#: the closest-point iterations (the start) stop when the rotation turns by less (degrees);
+#: the refinement on the vertex-wise distance when its step is shorter
+ICP_TOL_DEGREES = 0.05
+ROTATION_TOL_DEGREES = 0.01
+#: GPA stops when the mean moves by less (RMS, fraction of its bbox diagonal): far below the
+#: residuals (0.5-3 % on deformed copies), above the refinement's own noise (about 3e-5)
+MEAN_TOL = 1e-4
+
+
+def icosphere_weights(level):
+    """Icosphere vertices with their shares of the sphere's area.
+
+    Parameters
+    ----------
+    level : int >= 0
+
+    Returns
+    -------
+    S : (10 * 4**level + 2, 3) float64
+        Unit vectors (the first ones are those of every lower level).
+    F : (20 * 4**level, 3) int64
+    w : (10 * 4**level + 2,) float64
+        Summing to 1.
+    """
+    S, F = icosphere(level)
+    return S, F, vertex_area_weights(S, F)
+
+
+def canonical_rotation(V, F, U):
+    """The rotation of the icosphere that :func:`.resample.resample_through_sphere` uses.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+        Sphere map of ``(V, F)``, centred at the origin.
+
+    Returns
+    -------
+    Q : (3, 3) float64
+        The icosphere laid in the model's principal frame, in ``U``'s frame:
+        icosphere vertex ``s`` samples ``U`` at ``Q @ s``.
+    """
+    _, axes, _ = principal_frame(V, F)
+    R, _ = model_alignment(V, F, U)
+    return R.T @ axes.T
+
+
+def pull_back(V, F, U, Q, S):
+    """Surface points of the icosphere directions ``S`` turned by ``Q`` on the map ``U``.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+        Bijective sphere map of ``(V, F)``.
+    Q : (3, 3) float64
+        Rotation (:func:`canonical_rotation`).
+    S : (k, 3) float64
+        Unit directions.
+
+    Returns
+    -------
+    (k, 3) float64
+        The remesh's vertices.
+    """
+    face, bary = locate_points_on_sphere_map(U, F, S @ Q.T)
+    return np.einsum("pi,pid->pd", bary, V[F[face]])
+
+
+def rotation_between(A, B, w):
+    """Proper rotation ``Q`` minimising ``sum_i w_i |Q a_i - b_i|^2``.
+
+    Parameters
+    ----------
+    A, B : (k, 3) float64
+    w : (k,) float64
+        Non-negative weights.
+
+    Returns
+    -------
+    (3, 3) float64
+    """
+    left, _, right = np.linalg.svd((B * w[:, None]).T @ A)
+    return left @ np.diag([1.0, 1.0, np.sign(np.linalg.det(left @ right))]) @ right
+
+
+def similarity_transform(X, Y, w, scale=True):
+    """Weighted Procrustes: ``(s, R, t)`` minimising ``sum_i w_i |s R x_i + t - y_i|^2``.
+
+    Parameters
+    ----------
+    X, Y : (k, 3) float64
+        Corresponding points.
+    w : (k,) float64
+        Non-negative weights, summing to 1.
+    scale : bool
+        Fit ``s`` (similarity); False: ``s = 1`` (rigid).
+
+    Returns
+    -------
+    dict
+        ``scale`` (float), ``rotation`` (3, 3) and ``translation`` (3,), float64.
+    """
+    mx, my = w @ X, w @ Y
+    Xc, Yc = X - mx, Y - my
+    left, values, right = np.linalg.svd((Yc * w[:, None]).T @ Xc)
+    signs = np.array([1.0, 1.0, np.sign(np.linalg.det(left @ right))])
+    R = left @ np.diag(signs) @ right
+    s = float(values @ signs / (w @ np.einsum("ij,ij->i", Xc, Xc))) if scale else 1.0
+    return {"scale": s, "rotation": R, "translation": my - s * R @ mx}
+
+
+def apply_transform(X, transform):
+    """(k, 3) float64: ``X`` (k, 3) moved by a :func:`similarity_transform` dict."""
+    return transform["scale"] * X @ transform["rotation"].T + transform["translation"]
+
+
+def _closest_on_triangles(P, A, B, C):
+    """Closest points of triangles ``ABC`` to ``P`` (all (N, 3)): (barycentrics (N, 3), squared
+    distances (N,)); degenerate triangles by their edges."""
+    AB, AC, AP = B - A, C - A, P - A
+    dot = lambda x, y: np.einsum("ij,ij->i", x, y)     # noqa: E731
+    d00, d01, d11, d20, d21 = dot(AB, AB), dot(AB, AC), dot(AC, AC), dot(AP, AB), dot(AP, AC)
+    denom = d00 * d11 - d01 * d01
+    ok = denom > 1e-300 * np.maximum(d00 * d11, 1e-300)
+    safe = np.where(ok, denom, 1.0)
+    v, w = (d11 * d20 - d01 * d21) / safe, (d00 * d21 - d01 * d20) / safe
+    bary = np.stack([1.0 - v - w, v, w], axis=1)
+    inside = ok & (bary.min(axis=1) >= 0.0)
+    best = np.where(inside, ((A + v[:, None] * AB + w[:, None] * AC - P) ** 2).sum(1), np.inf)
+    bary = np.where(inside[:, None], bary, 0.0)
+    corners = (A, B, C)
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        X, Y = corners[i], corners[j]
+        edge = Y - X
+        t = np.clip(dot(P - X, edge) / np.maximum(dot(edge, edge), 1e-300), 0.0, 1.0)
+        dist = ((X + t[:, None] * edge - P) ** 2).sum(1)
+        better = dist < best
+        best = np.where(better, dist, best)
+        edge_bary = np.zeros_like(bary)
+        edge_bary[:, i], edge_bary[:, j] = 1.0 - t, t
+        bary = np.where(better[:, None], edge_bary, bary)
+    return bary, best
+
+
+def closest_points(V, F, P, k=12, tree=None):
+    """Closest surface points of a triangle mesh to query points.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    P : (p, 3) float64
+        Query points.
+    k : int
+        Faces tested per point: those with the ``k`` nearest centroids.
+    tree : scipy.spatial.cKDTree, optional
+        Of the face centroids ``V[F].mean(1)`` (built when not given).
+
+    Returns
+    -------
+    face : (p,) int64
+    bary : (p, 3) float64
+        Barycentrics of the closest point in that face.
+    distance : (p,) float64
+    """
+    k = int(min(k, len(F)))
+    if tree is None:
+        tree = cKDTree(V[F].mean(axis=1))
+    _, cand = tree.query(P, k=k)
+    cand = np.asarray(cand, dtype=np.int64).reshape(len(P), k)
+    tri = V[F[cand.ravel()]]
+    bary, dist = _closest_on_triangles(np.repeat(P, k, axis=0), tri[:, 0], tri[:, 1], tri[:, 2])
+    j = np.argmin(dist.reshape(len(P), k), axis=1)
+    pick = np.arange(len(P)) * k + j
+    return cand[np.arange(len(P)), j], bary[pick], np.sqrt(dist[pick])
+
+
+def _fit(X, T, w, scale):
+    """(transform, RMS distance) of the remesh ``X`` aligned to the template ``T``."""
+    transform = similarity_transform(X, T, w, scale)
+    error = apply_transform(X, transform) - T
+    return transform, float(np.sqrt(w @ np.einsum("ij,ij->i", error, error)))
+
+
+def _octahedral_group():
+    """(24, 3, 3) float64: the proper rotations permuting and flipping the axes."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            G = np.zeros((3, 3))
+            G[np.arange(3), perm] = signs
+            if np.linalg.det(G) > 0:
+                out.append(G)
+    return np.array(out)
+
+
+def best_start(V, F, U, T, scale, Q0=None):
+    """The best of the 24 axis permutations and signs of the canonical rotation.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+    T : (k, 3) float64
+        Template remesh; its first ``10 * 4**START_LEVEL + 2`` points are compared.
+    scale : bool
+    Q0 : (3, 3) float64, optional
+        Default :func:`canonical_rotation`.
+
+    Returns
+    -------
+    Q : (3, 3) float64
+    """
+    S, _, w = icosphere_weights(START_LEVEL)
+    Q0 = canonical_rotation(V, F, U) if Q0 is None else Q0
+    starts = Q0[None] @ _octahedral_group()
+    errors = [_fit(pull_back(V, F, U, Q, S), T[:len(S)], w, scale)[1] for Q in starts]
+    return starts[int(np.argmin(errors))]
+
+
+def align_sphere(V, F, U, T, *, Q=None, scale=True, level=ALIGN_LEVEL, icp_iterations=6,
+                 tol_degrees=ROTATION_TOL_DEGREES, search=True):
+    """The rotation of a sphere map whose remesh best matches a template remesh.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    U : (n, 3) float64
+        Bijective sphere map of ``(V, F)``, centred at the origin.
+    T : (k, 3) float64
+        The template's remesh at an icosphere of level ``level`` or more
+        (only its first ``10 * 4**level + 2`` points are used).
+    Q : (3, 3) float64, optional
+        Start rotation; default :func:`canonical_rotation`.
+    scale : bool
+        Models aligned with scale (similarity) or rigidly.
+    level : int
+        Icosphere level of the iterations.
+    icp_iterations : int
+        Closest-point iterations at most (:func:`_icp`) before the refinement
+        on the vertex-wise distance (:func:`_refine`); 0 refines ``Q`` at once.
+    tol_degrees : float
+        The refinement stops when its step turns the sphere by less.
+    search : bool
+        Start from the best of the 24 axis permutations and signs of ``Q``.
+
+    Returns
+    -------
+    dict
+        ``rotation`` (3, 3) float64 (icosphere vertex ``s`` samples ``U`` at
+        ``rotation @ s``), ``transform`` (the model's :func:`similarity_transform`
+        onto the template), ``residual`` (RMS distance of the aligned remesh
+        to the template over the template's bbox diagonal), ``iterations``
+        (closest-point), ``refinement_steps``.
+    """
+    S, _, w = icosphere_weights(level)
+    T = np.asarray(T, dtype=np.float64)[:len(S)]
+    Q = canonical_rotation(V, F, U) if Q is None else np.asarray(Q, dtype=np.float64)
+    if search:
+        Q = best_start(V, F, U, T, scale, Q)
+    Q, iterations = _icp(V, F, U, Q, S, T, w, scale, icp_iterations)
+    Q, steps = _refine(V, F, U, Q, S, T, w, scale, tol_degrees)
+    transform, rms = _fit(pull_back(V, F, U, Q, S), T, w, scale)
+    return {"rotation": Q, "transform": transform,
+            "residual": rms / float(np.linalg.norm(np.ptp(T, axis=0))),
+            "iterations": iterations, "refinement_steps": steps}
+
+
+def _icp(V, F, U, Q, S, T, w, scale, iterations, tol_degrees=ICP_TOL_DEGREES):
+    """Closest-point iterations: (Q, iterations made).  Each aligns the remesh at ``Q`` to the
+    template, takes for every template point the closest point of the surface so aligned and
+    its position on the sphere, and turns the icosphere onto those positions (Procrustes)."""
+    tree = cKDTree(V[F].mean(axis=1))
+    iteration = 0
+    for iteration in range(1, iterations + 1):
+        transform, _ = _fit(pull_back(V, F, U, Q, S), T, w, scale)
+        # the template in the model's place: (T - t) R / s
+        local = (T - transform["translation"]) @ transform["rotation"] / transform["scale"]
+        face, bary, _ = closest_points(V, F, local, tree=tree)
+        P = np.einsum("pi,pid->pd", bary, U[F[face]])
+        P /= np.linalg.norm(P, axis=1)[:, None]
+        Q_new = rotation_between(S, P, w)
+        turn = np.degrees(np.arccos(np.clip((np.trace(Q_new @ Q.T) - 1.0) / 2.0, -1.0, 1.0)))
+        Q = Q_new
+        if turn < tol_degrees:
+            break
+    return Q, iteration
+
+
+def _turn(axis_angle):
+    """(3, 3) float64: the rotation by the vector ``axis_angle`` (3,) (Rodrigues)."""
+    angle = float(np.linalg.norm(axis_angle))
+    if angle < 1e-300:
+        return np.eye(3)
+    x, y, z = np.asarray(axis_angle) / angle
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
+def _refine(V, F, U, Q, S, T, w, scale, tol_degrees, max_steps=12, h=2e-3):
+    """Gauss-Newton on the vertex-wise distance itself, the model's alignment refitted at every
+    rotation (closest points stop short of it where the shapes differ).  Returns (Q, steps)."""
+    def residual(R):
+        X = pull_back(V, F, U, R, S)
+        return (apply_transform(X, _fit(X, T, w, scale)[0]) - T).ravel()
+
+    root = np.repeat(np.sqrt(w), 3)
+    r = residual(Q) * root
+    step = 0
+    for step in range(1, max_steps + 1):
+        J = np.stack([(residual(_turn(h * e) @ Q) * root - r) / h for e in np.eye(3)], axis=1)
+        delta = -np.linalg.lstsq(J, r, rcond=None)[0]
+        for _ in range(6):                          # halve until the distance falls
+            trial = residual(_turn(delta) @ Q) * root
+            if trial @ trial < r @ r:
+                break
+            delta *= 0.5
+        else:
+            break
+        Q, r = _turn(delta) @ Q, trial
+        if np.degrees(np.linalg.norm(delta)) < tol_degrees:
+            break
+    return Q, step
+
+
+def _mean_shape(aligned, w, scale, sizes):
+    """The average of aligned remeshes, centred; with scale at the average centroid size."""
+    mean = aligned.mean(axis=0)
+    mean -= w @ mean
+    if scale:
+        mean *= np.mean(sizes) / np.sqrt(w @ np.einsum("ij,ij->i", mean, mean))
+    return mean
+
+
+def _centroid_size(X, w):
+    Xc = X - w @ X
+    return float(np.sqrt(w @ np.einsum("ij,ij->i", Xc, Xc)))
+
+
+def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL,
+                           max_iterations=10, tol=MEAN_TOL, modes=5, log=None):
+    """Align a collection of sphere maps to their mean (generalized Procrustes), or to a template.
+
+    Parameters
+    ----------
+    maps : list of (V (n_j, 3) float64, F (m_j, 3) int64, U (n_j, 3) float64)
+        Bijective sphere maps of closed genus-0 meshes.
+    template : (V, F, U) or None
+        A given template's map: every sphere is aligned to its remesh and
+        no mean is iterated.  None: the collection's mean, starting from the
+        first map's canonical remesh.
+    scale : bool
+        Models aligned with scale (similarity) or rigidly.
+    level : int
+        Icosphere level of the outputs (the iterations use ``min(level, ALIGN_LEVEL)``).
+    max_iterations : int
+        GPA rounds at most.
+    tol : float
+        Stop when the mean moves by less (RMS, fraction of its bbox diagonal).
+    modes : int
+        Principal modes kept.
+    log : callable(str), optional
+
+    Returns
+    -------
+    dict
+        ``rotations`` (k, 3, 3) float64, ``transforms`` (list of
+        :func:`similarity_transform` dicts), ``residuals`` (k,) float64 (RMS
+        distance to the mean or template over its bbox diagonal),
+        ``remeshes`` (k, N, 3) float64 (input coordinates), ``correspondence``
+        (k, N, 3) float64 (aligned), ``mean`` (N, 3) float64, ``faces``
+        (2N - 4, 3) int64 (the icosphere's), ``template`` (N, 3) float64 or
+        None, ``modes`` (:func:`principal_modes`), ``rounds``, ``converged``,
+        ``mean_changes`` (list of float).
+    """
+    log = log or (lambda _m: None)
+    S, _, w = icosphere_weights(min(level, ALIGN_LEVEL))
+    Q = [canonical_rotation(V, F, U) for V, F, U in maps]
+    if template is not None:
+        Vt, Ft, Ut = template
+        target = pull_back(Vt, Ft, Ut, canonical_rotation(Vt, Ft, Ut), S)
+    else:
+        target = pull_back(*maps[0], Q[0], S)
+    rounds = 1 if template is not None else max_iterations
+    changes, converged, found = [], template is not None, []
+    for round_ in range(rounds):
+        first = round_ == 0            # later rounds start from the last rotation
+        found = [align_sphere(V, F, U, target, Q=Q[j], scale=scale, level=min(level, ALIGN_LEVEL),
+                              search=first, icp_iterations=6 if first else 0)
+                 for j, (V, F, U) in enumerate(maps)]
+        Q = [f["rotation"] for f in found]
+        if template is not None:
+            break
+        remeshes = [pull_back(V, F, U, Q[j], S) for j, (V, F, U) in enumerate(maps)]
+        aligned = np.array([apply_transform(X, f["transform"]) for X, f in zip(remeshes, found)])
+        mean = _mean_shape(aligned, w, scale, [_centroid_size(X, w) for X in remeshes])
+        # the mean's placement is free: keep it where the last one was
+        mean = apply_transform(mean, similarity_transform(mean, target, w, False))
+        changes.append(float(np.sqrt(w @ ((mean - target) ** 2).sum(1))
+                             / np.linalg.norm(np.ptp(target, axis=0))))
+        log(f"GPA round {round_ + 1}: the mean moved {changes[-1]:.2e} of its diagonal")
+        target = mean
+        if changes[-1] < tol:
+            converged = True
+            break
+    out = _final_outputs(maps, Q, level, scale, template, modes)
+    out.update(rounds=1 if template is not None else len(changes), converged=converged, mean_changes=changes,
+               iterations=[f["iterations"] for f in found],
+               refinement_steps=[f["refinement_steps"] for f in found])
+    return out
+
+
+def _final_outputs(maps, Q, level, scale, template, modes):
+    """The remeshes at ``level`` with the found rotations, aligned to their mean or the template."""
+    S, F_ico, w = icosphere_weights(level)
+    remeshes = np.array([pull_back(V, F, U, Q[j], S) for j, (V, F, U) in enumerate(maps)])
+    target = None
+    if template is not None:
+        Vt, Ft, Ut = template
+        target = pull_back(Vt, Ft, Ut, canonical_rotation(Vt, Ft, Ut), S)
+    reference = target if target is not None else remeshes[0]
+    for _ in range(3 if target is None else 1):        # the mean of the output level's remeshes
+        fits = [_fit(X, reference, w, scale)[0] for X in remeshes]
+        aligned = np.array([apply_transform(X, t) for X, t in zip(remeshes, fits)])
+        if target is None:
+            mean = _mean_shape(aligned, w, scale, [_centroid_size(X, w) for X in remeshes])
+            reference = apply_transform(mean, similarity_transform(mean, reference, w, False))
+    mean = aligned.mean(axis=0) if target is not None else reference
+    against = target if target is not None else mean
+    diagonal = float(np.linalg.norm(np.ptp(against, axis=0)))
+    residuals = np.sqrt(np.einsum("kij,kij->ki", aligned - against, aligned - against) @ w) / diagonal
+    return {"rotations": np.array(Q), "transforms": fits, "residuals": residuals,
+            "remeshes": remeshes, "correspondence": aligned, "mean": mean, "faces": F_ico,
+            "template": target, "modes": principal_modes(aligned, modes)}
+
+
+def principal_modes(aligned, count=5):
+    """Principal modes of aligned shapes in correspondence (PCA of the stacked coordinates).
+
+    Parameters
+    ----------
+    aligned : (k, N, 3) float64
+    count : int
+        Modes kept at most (and at most ``k - 1``).
+
+    Returns
+    -------
+    dict
+        ``mean`` (N, 3) float64, ``modes`` (c, N, 3) float64 (unit norm over
+        all 3N coordinates), ``variances`` (c,) float64, ``explained`` (c,)
+        float64 (fraction of the total variance), ``scores`` (k, c) float64.
+    """
+    k = len(aligned)
+    flat = aligned.reshape(k, -1)
+    mean = flat.mean(axis=0)
+    c = int(max(0, min(count, k - 1)))
+    if c == 0:
+        return {"mean": mean.reshape(-1, 3), "modes": np.zeros((0,) + aligned.shape[1:]),
+                "variances": np.zeros(0), "explained": np.zeros(0), "scores": np.zeros((k, 0))}
+    _, values, right = np.linalg.svd(flat - mean, full_matrices=False)
+    variances = values ** 2 / (k - 1)
+    total = variances.sum()
+    return {"mean": mean.reshape(-1, 3), "modes": right[:c].reshape(c, -1, 3),
+            "variances": variances[:c], "explained": variances[:c] / total if total > 0
+            else np.zeros(c), "scores": (flat - mean) @ right[:c].T}
