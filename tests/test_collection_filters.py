@@ -12,7 +12,7 @@ from meshlab_arap_sphere.core.geometry.frame import model_alignment, principal_f
 from meshlab_arap_sphere.core.geometry.metrics import certify  # noqa: E402
 from meshlab_arap_sphere.core.products.harmonics import (harmonic_reconstruction_errors,  # noqa: E402
                                                          sphere_vertex_weights)
-from meshlab_arap_sphere.errors import FilterScriptError, HarmonicDegreeError  # noqa: E402
+from meshlab_arap_sphere.errors import ArapSphereError, FilterScriptError, HarmonicDegreeError  # noqa: E402
 from meshlab_arap_sphere.meshlab.layers import SPHERE_ATTRIBUTE  # noqa: E402
 
 FISH = REPO / "samples" / "fish.obj"
@@ -162,6 +162,8 @@ def test_degrees_the_mesh_cannot_carry_are_refused(tmp_path):
     with pytest.raises(HarmonicDegreeError):
         ms.get_spherical_harmonic_coefficients(degree=31, npz_path=str(path))
     assert not path.exists() and ms.mesh_number() == 2
+    with pytest.raises(ArapSphereError, match="no_such_folder/fish.npz: cannot write"):
+        ms.get_spherical_harmonic_coefficients(degree=4, npz_path=str(tmp_path / "no_such_folder" / "fish.npz"))
     with pytest.raises(FilterScriptError, match="one of 'model', 'principal'"):
         ms.apply_spherical_canonical_rotation(frame="moments")
 
