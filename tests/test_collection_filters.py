@@ -113,6 +113,29 @@ def test_coefficients_are_those_of_the_arrays_and_saved(fish_start, tmp_path):
     assert ms.mesh_number() == 2                     # a get_ filter adds no layer
 
 
+def test_principal_coefficients_do_not_move_with_the_model(fish_start):
+    """The same map of a turned and moved copy: the same coefficients in the principal frame."""
+    V, F, U = fish_start
+    Q, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    out = []
+    for positions in (V, V @ Q.T + np.array([5.0, -2.0, 0.5])):
+        ms = MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(positions, F), "fish")
+        ms.current_mesh().add_vertex_custom_point_attribute(np.ascontiguousarray(U), SPHERE_ATTRIBUTE)
+        out.append([ms.get_spherical_harmonic_coefficients(degree=8, frame=frame)
+                    for frame in ("layer", "principal")])
+    (layer, principal), (moved_layer, moved_principal) = out
+    assert principal["frame_sign_ties"] == [] and principal["sphere"] == "attribute"
+    scale = np.abs(principal["coefficients"]).max()
+    assert np.allclose(moved_principal["coefficients"], principal["coefficients"], atol=1e-9 * scale)
+    assert not np.allclose(moved_layer["coefficients"], layer["coefficients"], atol=1e-3 * scale)
+    # one fit, turned (each degree's functions turn among themselves); the box is the frame's
+    assert np.allclose(principal["rms_error"] * principal["diagonal"],
+                       layer["rms_error"] * layer["diagonal"], rtol=1e-9)
+    assert np.allclose(moved_principal["rms_error"], principal["rms_error"], rtol=1e-9)
+
+
 @pytest.mark.parametrize("connectivity", ["icosphere", "sphere"])
 def test_reconstruction_is_a_new_layer_closer_at_higher_degree(fish_start, connectivity):
     V, F, U = fish_start

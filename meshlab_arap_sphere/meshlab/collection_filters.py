@@ -145,11 +145,11 @@ def _canonical_rotation(ms, frame):
             "sphere_layer": -1 if new_sphere is None else int(new_sphere)}
 
 
-def _npz_bytes(report, where, label):
+def _npz_bytes(report, where, label, frame):
     buffer = io.BytesIO()
     np.savez(buffer, coefficients=report.coefficients, rms_error=report.rms_error,
              max_error=report.max_error, diagonal=report.diagonal,
-             degree=len(report.rms_error) - 1, layer=label, sphere=where,
+             degree=len(report.rms_error) - 1, layer=label, sphere=where, frame=frame,
              basis="real orthonormal spherical harmonics; row l*l + l + m holds Y_lm "
                    "(m = -l..l), scipy.special.sph_harm_y; columns x, y, z")
     return buffer.getvalue()
@@ -161,18 +161,28 @@ def _npz_bytes(report, where, label):
           [Param("degree", "int", DEFAULT_DEGREE,
                  "largest degree L: (L + 1)^2 coefficients per coordinate, fewer than the "
                  "vertices", minimum=0),
+           Param("frame", "enum", "layer",
+                 "layer: x, y, z of the layer on its sphere as it is turned; principal: the "
+                 "surface about its area centroid in its principal axes, on the sphere turned "
+                 "alike (apply_spherical_canonical_rotation's principal frame): coefficients "
+                 "that do not change when the model is moved or turned", choices=("layer", "principal")),
            Param("npz_path", "str", "",
                  "if given: also write coefficients, rms_error, max_error, diagonal and degree "
                  "to this .npz file (atomically)")])
-def _harmonic_coefficients(ms, degree, npz_path):
+def _harmonic_coefficients(ms, degree, frame, npz_path):
     V, F, U, where, label = _sphere_map(ms, "get_spherical_harmonic_coefficients")
+    ties = []
+    if frame == "principal":
+        centre, axes, ties = principal_frame(V, F)
+        R, _ = model_alignment(V, F, U)
+        V, U = (V - centre) @ axes.T, U @ (axes @ R).T
     report = harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
     if npz_path:
-        atomic_write_bytes(npz_path, _npz_bytes(report, where, label))
+        atomic_write_bytes(npz_path, _npz_bytes(report, where, label, frame))
     return {"degree": int(degree), "coefficients": report.coefficients,
             "rms_error": report.rms_error, "max_error": report.max_error,
             "diagonal": report.diagonal, "vertices": int(len(V)), "sphere": where,
-            "npz_path": npz_path}
+            "frame": frame, "frame_sign_ties": list(ties), "npz_path": npz_path}
 
 
 @register("generate_surface_reconstruction_spherical_harmonics",
