@@ -249,3 +249,94 @@ def test_a_script_step_refused_names_its_line(tmp_path):
     script.write_text(SCRIPT.format(degree=-2, npz=""))
     with pytest.raises(FilterScriptError, match="too_high.mlx: line 12: get_spherical_harmonic_coefficients: parameter degree=-2: must be >= 0"):
         run_filter_script(str(script))
+
+
+# ---------------------------------------------------------------- alignment to a template
+
+ALIGN = "apply_spherical_alignment_to_template"
+SPOT = REPO / "tests" / "data" / "spot.ply"
+
+
+def _with_template(level=3):
+    """A MeshSet holding the fish, mapped, and its remesh at ``level`` (the template), then spot,
+    mapped and current; returns (ms, fish source id, template id)."""
+    ms = MeshSet()
+    ms.load_new_mesh(str(FISH))
+    ms.generate_spherical_parametrization_arap(polish=False, max_iterations=60)
+    fish = ms.sphere_layers()[0]
+    ms.set_current_mesh(fish)
+    ms.generate_resampled_icosphere_through_sphere(level=level)
+    template = ms.current_mesh_id()
+    ms.load_new_mesh(str(SPOT))
+    ms.generate_spherical_parametrization_arap(polish=False, max_iterations=60)
+    return ms, fish, template
+
+
+def test_a_mesh_aligned_to_its_own_remesh_lands_on_it():
+    ms, fish, template = _with_template()
+    ms.set_current_mesh(fish)
+    r = ms.apply_spherical_alignment_to_template(template_layer=template, level=3)
+    assert r["template"] == "icosphere layer" and r["residual"] < 1e-9
+    assert r["scale"] == pytest.approx(1.0) and np.allclose(r["model_rotation"], np.eye(3), atol=1e-9)
+    T = _arrays(ms.mesh(template))[0]
+    aligned, F_aligned = _arrays(ms.mesh(r["aligned_layer"]))
+    assert np.allclose(aligned, T, atol=1e-9) and np.array_equal(F_aligned, _arrays(ms.mesh(template))[1])
+    assert ms.mesh(r["aligned_layer"]).label() == "fish.obj_aligned"
+    # the turned sphere's points are the template's icosphere directions: its principal frame
+    ms.set_current_mesh(r["source_layer"])
+    assert ms.apply_spherical_canonical_rotation(frame="principal")["angle_degrees"] < 1e-6
+
+
+def test_another_shape_is_turned_to_the_template_and_remeshed_in_correspondence():
+    ms, fish, template = _with_template()
+    source, sphere = ms.sphere_layers()
+    U = _arrays(ms.mesh(sphere))[0]
+    r = ms.apply_spherical_alignment_to_template(template_layer=template, level=3, scale=True)
+    assert r["residual"] < 0.1 and r["angle_degrees"] > 0 and r["scale"] > 0
+    assert (r["source_layer"], r["sphere_layer"]) == ms.sphere_layers()
+    U2, F2 = _arrays(ms.mesh(r["sphere_layer"]))
+    assert np.allclose(U2, U @ r["rotation"].T, atol=1e-12) and certify(U2, F2).certified
+    assert ms.current_mesh_id() == r["aligned_layer"] and len(_arrays(ms.current_mesh())[0]) == 642
+    # a mapped template (not a remesh) gives the same alignment, within the ICP's tolerance
+    ms2, fish2, _ = _with_template()
+    r2 = ms2.apply_spherical_alignment_to_template(template_layer=fish2, level=3, remesh=False)
+    assert r2["template"] == "mapped layer" and "aligned_layer" not in r2
+    assert abs(r2["residual"] - r["residual"]) < 0.01 * r["residual"] + 1e-3
+    assert ms2.mesh_number() == 5
+
+
+def test_alignment_refusals_say_what_is_missing():
+    ms, fish, template = _with_template()
+    with pytest.raises(FilterScriptError, match="give template_layer, the id of the template layer"):
+        ms.apply_spherical_alignment_to_template()
+    with pytest.raises(FilterScriptError, match="template_layer=99: no such layer"):
+        ms.apply_spherical_alignment_to_template(template_layer=99)
+    with pytest.raises(FilterScriptError, match="level=0: must be >= 1"):
+        ms.apply_spherical_alignment_to_template(template_layer=template, level=0)
+    with pytest.raises(FilterScriptError, match=f"template layer {template} .* is neither an icosphere "
+                                                "remesh of level 4 or finer"):
+        ms.apply_spherical_alignment_to_template(template_layer=template, level=4)   # a level-3 remesh
+    ms.load_new_mesh(str(FISH))
+    with pytest.raises(FilterScriptError, match="has no certified sphere map"):
+        ms.apply_spherical_alignment_to_template(template_layer=template, level=3)
+
+
+def test_alignment_runs_from_a_script(tmp_path):
+    ms, _, template = _with_template()
+    reference, _, _ = _with_template()
+    expected = reference.apply_spherical_alignment_to_template(template_layer=template, level=3)
+    script = tmp_path / "align.mlx"
+    script.write_text(f"""<!DOCTYPE FilterScript>
+<FilterScript>
+ <pyfilter name="{ALIGN}">
+  <Param name="template_layer" type="RichInt" value="{template}"/>
+  <Param name="level" type="RichInt" value="3"/>
+  <Param name="scale" type="RichBool" value="true"/>
+ </pyfilter>
+</FilterScript>
+""")
+    ms, results = run_filter_script(str(script), ms)
+    assert np.array_equal(results[0]["rotation"], expected["rotation"])
+    assert np.array_equal(_arrays(ms.current_mesh())[0], _arrays(reference.current_mesh())[0])
+    ms.save_filter_script(str(tmp_path / "replay.mlx"))
+    assert f'name="{ALIGN}"' in (tmp_path / "replay.mlx").read_text()

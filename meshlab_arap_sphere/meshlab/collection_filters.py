@@ -11,6 +11,11 @@
 ``generate_surface_reconstruction_spherical_harmonics``
     The surface of the degree-L fit as a NEW layer, on an icosphere (laid as
     the remesh lays it) or on the sphere map's own faces.
+``apply_spherical_alignment_to_template``
+    Turn the current layer's map so that its remesh best matches a template
+    layer's (:func:`~meshlab_arap_sphere.core.products.alignment.align_sphere`:
+    spherical ICP, rigid or with scale); reports the rotation and the residual,
+    and adds the aligned remesh as a NEW layer.
 
 Each works on the map :func:`.layers.sphere_of_current` finds: the current
 layer's ``sphere_position`` attribute, or the current layer being the sphere
@@ -27,12 +32,13 @@ import numpy as np
 import pymeshlab
 
 from ..core.geometry.frame import model_alignment, principal_frame
+from ..core.products.alignment import ALIGN_LEVEL, align_sphere, canonical_rotation, pull_back
 from ..core.geometry.metrics import certify
 from ..core.products.harmonics import (DEFAULT_DEGREE, harmonic_reconstruction_errors,
                                        reconstruct, sphere_vertex_weights)
 from ..core.products.resample import icosphere
 from ..core.products.uv import sphere_wedge_uv
-from ..errors import FilterScriptError
+from ..errors import FilterScriptError, InvalidMeshError
 from ..mesh.hausdorff import hausdorff_report
 from ..mesh.io import atomic_write_bytes
 from ..options import ICOSPHERE_MAX_LEVEL
@@ -217,3 +223,85 @@ def _harmonic_reconstruction(ms, degree, connectivity, level, layer_name):
             "max_error": float(report.max_error[-1]), "hausdorff_rms": float(hd["rms_rel"]),
             "hausdorff_max": float(hd["max_rel"]), "sphere": where,
             "reconstructed_layer": int(ms.current_mesh_id())}
+
+
+def _template_remesh(ms, template_layer, level, filter_name):
+    """(T, how): the template layer's remesh at icosphere ``level`` ('icosphere layer': the
+    layer is one, of that level or finer; 'mapped layer': pulled back through its certified
+    map, laid as the remesh lays it); FilterScriptError naming what the layer is otherwise."""
+    ids = [mesh.id() for mesh in ms]
+    if template_layer < 0:
+        raise FilterScriptError(f"{filter_name}: give template_layer, the id of the template layer "
+                                f"(the layers are {', '.join(map(str, ids))})")
+    if template_layer not in ids:
+        raise FilterScriptError(f"{filter_name}: template_layer={template_layer}: no such layer; the "
+                                f"layers are {', '.join(map(str, ids))}")
+    S, _ = icosphere(level)
+    mesh = ms.mesh(template_layer)
+    mesh.compact()
+    V_t, F_t = np.array(mesh.vertex_matrix(), np.float64), np.array(mesh.face_matrix(), np.int64)
+    finer = next((l for l in range(level, ICOSPHERE_MAX_LEVEL + 1) if len(V_t) == 10 * 4 ** l + 2), None)
+    if finer is not None and np.array_equal(F_t, icosphere(finer)[1]):
+        return V_t[:len(S)], "icosphere layer"
+    current = ms.current_mesh_id()
+    pymeshlab.MeshSet.set_current_mesh(ms, template_layer)
+    try:
+        found = sphere_of_current(ms)
+    except InvalidMeshError:
+        found = None
+    finally:
+        pymeshlab.MeshSet.set_current_mesh(ms, current)
+    if found is None:
+        raise FilterScriptError(
+            f"{filter_name}: template layer {template_layer} ({mesh.label()!r}, {len(V_t)} vertices) "
+            f"is neither an icosphere remesh of level {level} or finer nor a layer with a certified "
+            f"sphere map; run {_PRODUCER} or generate_resampled_icosphere_through_sphere on it first")
+    V, F, U, _where, _label = found
+    return pull_back(V, F, U, canonical_rotation(V, F, U), S), "mapped layer"
+
+
+@register("apply_spherical_alignment_to_template",
+          "turn the current layer's certified sphere map so that its remesh best matches a "
+          "template layer's (spherical ICP); adds the aligned remesh as a NEW layer",
+          [Param("template_layer", "int", -1,
+                 "id of the template layer: an icosphere remesh (generate_resampled_icosphere_"
+                 "through_sphere, level >= 'level') or a layer with a certified sphere map",
+                 minimum=0),
+           Param("scale", "bool", True, "align the models with scale (similarity); false: rigidly"),
+           Param("level", "int", ALIGN_LEVEL, "icosphere level of the alignment and of the "
+                 "aligned remesh: 10*4^level+2 vertices", minimum=1, maximum=ICOSPHERE_MAX_LEVEL),
+           Param("remesh", "bool", True, "add the aligned remesh (vertex i at the template "
+                 "remesh's vertex i) as a new layer"),
+           Param("layer_name", "str", "", "label of the new layer (default: '<label>_aligned')")])
+def _align_to_template(ms, template_layer, scale, level, remesh, layer_name):
+    name = "apply_spherical_alignment_to_template"
+    V, F, U, where, label = _sphere_map(ms, name)
+    T, how = _template_remesh(ms, template_layer, level, name)
+    result = align_sphere(V, F, U, T, scale=scale, level=level)
+    Q = result["rotation"]
+    turn = Q.T                              # the sphere turned so that s samples it where Q s did
+    was_current = ms.current_mesh_id()
+    source_id, sphere_id = _map_layers(ms, where)
+    new_source = new_sphere = None
+    if sphere_id is not None:
+        new_sphere = _rebuild_turned(ms, sphere_id, turn, "positions")
+    if source_id is not None:
+        new_source = _rebuild_turned(ms, source_id, turn, "attribute")
+    if sphere_id is not None and source_id is not None:
+        ms._last_sphere = {"sphere_id": new_sphere, "source_id": new_source}
+    pymeshlab.MeshSet.set_current_mesh(ms, new_sphere if was_current == sphere_id else new_source)
+    out = {"rotation": turn, "angle_degrees": _rotation_angle(turn),
+           "residual": float(result["residual"]), "scale": float(result["transform"]["scale"]),
+           "model_rotation": result["transform"]["rotation"],
+           "model_translation": result["transform"]["translation"],
+           "iterations": int(result["iterations"]),
+           "refinement_steps": int(result["refinement_steps"]), "template": how,
+           "source_layer": -1 if new_source is None else int(new_source),
+           "sphere_layer": -1 if new_sphere is None else int(new_sphere)}
+    if remesh:
+        S, F_ico = icosphere(level)
+        pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=pull_back(V, F, U, Q, S),
+                                                      face_matrix=F_ico),
+                                   layer_name or f"{label}_aligned")
+        out["aligned_layer"] = int(ms.current_mesh_id())
+    return out
