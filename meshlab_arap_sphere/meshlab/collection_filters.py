@@ -115,6 +115,23 @@ def _rebuild_turned(ms, layer_id, T, what):
     return ms.current_mesh_id()
 
 
+def _turn_map(ms, where, T):
+    """Turn the map found at ``where`` by ``T`` in every layer holding it (the sphere layer's
+    positions, the source's attribute; both rebuilt), keep the current layer; return the
+    ``source_layer`` and ``sphere_layer`` ids after (-1: no such layer)."""
+    was_current = ms.current_mesh_id()
+    source_id, sphere_id = _map_layers(ms, where)
+    new_source = new_sphere = -1
+    if sphere_id is not None:
+        new_sphere = _rebuild_turned(ms, sphere_id, T, "positions")
+    if source_id is not None:
+        new_source = _rebuild_turned(ms, source_id, T, "attribute")
+    if sphere_id is not None and source_id is not None:
+        ms._last_sphere = {"sphere_id": new_sphere, "source_id": new_source}
+    pymeshlab.MeshSet.set_current_mesh(ms, new_sphere if was_current == sphere_id else new_source)
+    return {"source_layer": int(new_source), "sphere_layer": int(new_sphere)}
+
+
 def _rotation_angle(T):
     """Degrees a rotation turns by (from its sine and cosine: exact near 0 and 180)."""
     sine = 0.5 * np.linalg.norm([T[2, 1] - T[1, 2], T[0, 2] - T[2, 0], T[1, 0] - T[0, 1]])
@@ -134,21 +151,9 @@ def _canonical_rotation(ms, frame):
     R, residual = model_alignment(V, F, U)
     _, axes, ties = principal_frame(V, F)
     T = axes @ R if frame == "principal" else R
-    was_current = ms.current_mesh_id()
-    source_id, sphere_id = _map_layers(ms, where)
-    new_source = new_sphere = None
-    if sphere_id is not None:
-        new_sphere = _rebuild_turned(ms, sphere_id, T, "positions")
-    if source_id is not None:
-        new_source = _rebuild_turned(ms, source_id, T, "attribute")
-    if sphere_id is not None and source_id is not None:
-        ms._last_sphere = {"sphere_id": new_sphere, "source_id": new_source}
-    pymeshlab.MeshSet.set_current_mesh(ms, new_sphere if was_current == sphere_id else new_source)
     return {"frame": frame, "rotation": T, "angle_degrees": _rotation_angle(T),
             "residual_degrees": float(residual), "principal_axes": axes,
-            "frame_sign_ties": list(ties), "sphere": where,
-            "source_layer": -1 if new_source is None else int(new_source),
-            "sphere_layer": -1 if new_sphere is None else int(new_sphere)}
+            "frame_sign_ties": list(ties), "sphere": where} | _turn_map(ms, where, T)
 
 
 def _npz_bytes(report, where, label, frame):
@@ -280,24 +285,13 @@ def _align_to_template(ms, template_layer, scale, level, remesh, layer_name):
     result = align_sphere(V, F, U, T, scale=scale, level=level)
     Q = result["rotation"]
     turn = Q.T                              # the sphere turned so that s samples it where Q s did
-    was_current = ms.current_mesh_id()
-    source_id, sphere_id = _map_layers(ms, where)
-    new_source = new_sphere = None
-    if sphere_id is not None:
-        new_sphere = _rebuild_turned(ms, sphere_id, turn, "positions")
-    if source_id is not None:
-        new_source = _rebuild_turned(ms, source_id, turn, "attribute")
-    if sphere_id is not None and source_id is not None:
-        ms._last_sphere = {"sphere_id": new_sphere, "source_id": new_source}
-    pymeshlab.MeshSet.set_current_mesh(ms, new_sphere if was_current == sphere_id else new_source)
-    out = {"rotation": turn, "angle_degrees": _rotation_angle(turn),
+    out = _turn_map(ms, where, turn)
+    out |= {"rotation": turn, "angle_degrees": _rotation_angle(turn),
            "residual": float(result["residual"]), "scale": float(result["transform"]["scale"]),
            "model_rotation": result["transform"]["rotation"],
            "model_translation": result["transform"]["translation"],
            "iterations": int(result["iterations"]),
-           "refinement_steps": int(result["refinement_steps"]), "template": how,
-           "source_layer": -1 if new_source is None else int(new_source),
-           "sphere_layer": -1 if new_sphere is None else int(new_sphere)}
+           "refinement_steps": int(result["refinement_steps"]), "template": how}
     if remesh:
         S, F_ico = icosphere(level)
         pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=pull_back(V, F, U, Q, S),
