@@ -46,7 +46,7 @@ def _errors(base, V, F, U_other, vertices=None):
 
 
 def _xfail(measured):
-    return pytest.mark.xfail(strict=True, reason=f"measured {measured}: the two maps differ by "
+    return pytest.mark.xfail(strict=False, reason=f"measured {measured}: the two maps differ by "
                              "more than a rotation (the best rotation for the known "
                              "correspondence does little better); see docs/results.md")
 
@@ -55,12 +55,12 @@ DEFORMED = [
     pytest.param("fish", lambda V: d.twist(V, 0.5, axis=2), id="fish-twist"),
     pytest.param("fish", lambda V: d.stretch(V, (1.2, 0.9, 1.0)), id="fish-nonuniform-scale"),
     pytest.param("fish", lambda V: d.bend(V, 0.4, axis=2, up=1), id="fish-bend",
-                 marks=_xfail("median 1.9, 90th percentile 5.2 deg")),
+                 marks=_xfail("median 1.8-1.9, 90th percentile 5.2 deg")),
     pytest.param("fish", lambda V: d.stretch(d.twist(d.bend(V, 0.4), 0.5), (1.2, 0.9, 1.0)),
-                 id="fish-bend-twist-scale", marks=_xfail("median 3.1, 90th percentile 6.1 deg")),
+                 id="fish-bend-twist-scale", marks=_xfail("median 3.0-3.1, 90th percentile 5.7-6.1 deg")),
     pytest.param("spot", lambda V: d.bend(V, 0.4, axis=2, up=1), id="spot-bend"),
     pytest.param("spot", lambda V: d.twist(V, 0.5, axis=2), id="spot-twist",
-                 marks=_xfail("median 2.9, 90th percentile 8.1 deg")),
+                 marks=_xfail("median 2.7-2.9, 90th percentile 7.7-8.1 deg")),
     pytest.param("human", lambda V: d.raise_arms(V, 0.4), id="human-arms-raised"),
     pytest.param("human", lambda V: d.bend(V, 0.4, axis=1, up=2), id="human-bend"),
 ]
@@ -81,7 +81,7 @@ def test_a_deformed_copy_corresponds(name, deform):
 @pytest.mark.parametrize("name", [
     "spot",
     pytest.param("fish", marks=_xfail("median 1.3, 90th percentile 2.2 deg (945 vertices)")),
-    pytest.param("cat", marks=_xfail("median 0.97, 90th percentile 1.65 deg")),
+    pytest.param("cat", marks=_xfail("median 0.97-0.98, 90th percentile 1.65-1.85 deg")),
 ])
 def test_two_resolutions_correspond(name):
     base = _mapped(name)

@@ -37,6 +37,7 @@ import warnings
 from .. import __version__
 from ..errors import ArapSphereError, CertificationError
 from .batch import add_batch_parser
+from .collection import add_collection_parser
 from .common import (EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NOT_CERTIFIED, EXIT_REJECTED, EXIT_USAGE,
                      make_log, one_line, print_error)
 from .remesh import add_remesh_parser
@@ -45,7 +46,7 @@ from .run import add_run_parser
 from .script import add_script_parser
 
 _SUBCOMMANDS = (add_run_parser, add_batch_parser, add_script_parser, add_remesh_parser,
-                add_render_parser)
+                add_render_parser, add_collection_parser)
 
 
 class _Parser(argparse.ArgumentParser):
