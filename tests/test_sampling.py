@@ -10,7 +10,8 @@ from meshlab_arap_sphere import MappingOptions, parametrize
 from meshlab_arap_sphere.core.metrics import distortion_metrics
 from meshlab_arap_sphere.core.polish import PolishObjective
 from meshlab_arap_sphere.core.resample import icosphere, resample_through_sphere
-from meshlab_arap_sphere.core.sampling import face_curvature, polish_objective, sampling_density
+from meshlab_arap_sphere.core.sampling import (face_curvature, polish_objective, sampling_density,
+                                               sampling_metric)
 from meshlab_arap_sphere.mesh.hausdorff import hausdorff_report
 from meshlab_arap_sphere.mesh.io import load_mesh
 from meshlab_arap_sphere.options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_WEIGHT
@@ -55,6 +56,47 @@ def test_density_is_even_on_a_sphere_and_follows_the_curvature():
     assert density[rim].mean() > 1.5 * density[~rim].mean()
 
 
+def _major_axis_3d(V, F, A):
+    """Unit 3-D direction of each face's larger metric eigenvalue."""
+    e1 = V[F[:, 1]] - V[F[:, 0]]
+    n = np.cross(e1, V[F[:, 2]] - V[F[:, 0]])
+    t1 = e1 / np.linalg.norm(e1, axis=1)[:, None]
+    t2 = np.cross(n / np.linalg.norm(n, axis=1)[:, None], t1)
+    angle = 0.5 * np.arctan2(2 * A[:, 1], A[:, 0] - A[:, 2])
+    return np.cos(angle)[:, None] * t1 + np.sin(angle)[:, None] * t2
+
+
+def test_metric_is_even_on_a_sphere_and_runs_around_a_thin_part():
+    V, F = icosphere(4)
+    A = sampling_metric(V, F)
+    assert np.allclose(A[:, 0] * A[:, 2] - A[:, 1] ** 2, 1.0, atol=1e-12)    # unimodular
+    assert np.abs(A - [1.0, 0.0, 1.0]).max() < 0.05                          # isotropic
+    # a cigar: it curves around its long axis, hardly along it; the metric asks for samples
+    # close together around it, so its larger eigenvalue lies across the axis
+    cigar = V * np.array([4.0, 0.25, 0.25])
+    A = sampling_metric(cigar, F)
+    middle = np.abs(cigar[F].mean(axis=1)[:, 0]) < 2.0
+    ratio = (A[:, 0] + A[:, 2] + np.hypot(A[:, 0] - A[:, 2], 2 * A[:, 1])) / 2
+    assert np.median(ratio[middle] ** 2) > 4.0
+    along = np.abs(_major_axis_3d(cigar, F, A)[middle, 0])
+    assert np.median(along) < 0.1
+    assert np.allclose(sampling_metric(cigar * 3.0 + 1.0, F), A, atol=1e-9)   # scale-free
+
+
+def test_identity_metric_gives_the_isotropic_stretch(human_maps, human):
+    V, F = human
+    U = _unit(human_maps["rigidity"].U)
+    density = sampling_density(V, F)
+    plain = PolishObjective(V, F, 0.3, 1.4, 0.2, density=density, use_kernels=False)
+    for use_kernels in (False, True):
+        metric = PolishObjective(V, F, 0.3, 1.4, 0.2, density=density,
+                                 metric=np.tile([1.0, 0.0, 1.0], (len(F), 1)),
+                                 use_kernels=use_kernels)
+        assert metric(U)[0] == pytest.approx(plain(U)[0], rel=1e-12)
+        assert np.allclose(metric(U)[1], plain(U)[1], rtol=1e-9,
+                           atol=1e-12 * np.abs(plain(U)[1]).max())
+
+
 def test_face_curvature_of_a_sphere_is_its_inverse_radius():
     V, F = icosphere(5)
     curvature = face_curvature(2.0 * V, F)
@@ -74,7 +116,9 @@ def test_sampling_gradient_matches_central_differences(human_maps, human, use_ke
     for _ in range(3):
         D = rng.normal(size=U.shape)
         D -= U * np.einsum("ij,ij->i", D, U)[:, None]
-        D *= 1e-6 / np.abs(D).max()
+        # 1e-7: the anisotropic stretch of the limbs' small faces curves enough that the
+        # difference's own error at 1e-6 is 1.4e-4 (it falls as the step squared)
+        D *= 1e-7 / np.abs(D).max()
         plus, _ = objective(_unit(U + D), gradient=False)
         minus, _ = objective(_unit(U - D), gradient=False)
         assert (plus - minus) / 2 == pytest.approx(np.sum(grad * D), rel=1e-4)

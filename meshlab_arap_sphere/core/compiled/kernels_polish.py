@@ -43,9 +43,10 @@ if HAVE_NUMBA:
             out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
 
     @_jit_serial
-    def _polish_terms_numba(doubled, toward, frob, reference_area, weights, scale, wa, wr, ws,
-                            density, d_frob, k_area, k_tow):
-        """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow."""
+    def _polish_terms_numba(doubled, toward, frob, metric_frob, reference_area, weights, scale,
+                            wa, wr, ws, density, split, d_frob, d_stretch, k_area, k_tow):
+        """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow, and with
+        ``split`` the stretch's partial in its metric_frob into d_stretch (else into d_frob)."""
         s2 = scale * scale
         value = rig_sum = ang_sum = area_sum = stretch_sum = d_scale = 0.0
         for t in range(doubled.shape[0]):
@@ -60,12 +61,16 @@ if HAVE_NUMBA:
             ang = fr / det
             area_c = s2 * det_toward
             area = area_c + 1.0 / area_c
-            stretch = 0.5 * rho * fr / (s2 * det * det)
+            stretch = 0.5 * rho * metric_frob[t] / (s2 * det * det)
             rig_sum += w * rig
             ang_sum += w * ang
             area_sum += w * area
             stretch_sum += w * stretch
-            d_frob[t] = w * (s2 - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2 * det * det))
+            if split:
+                d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
+                d_stretch[t] = w * ws * 0.5 * rho / (s2 * det * det)
+            else:
+                d_frob[t] = w * (s2 - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2 * det * det))
             d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det) - ws * 2.0 * stretch / det)
             k_area[t] = 0.5 * d_det / ref
             k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / (ref * rho)
@@ -74,6 +79,47 @@ if HAVE_NUMBA:
                             - ws * 2.0 * stretch / scale)
         value = rig_sum + wa * ang_sum + wr * area_sum + ws * stretch_sum
         return value, rig_sum, ang_sum, area_sum, stretch_sum, d_scale
+
+    @_jit_serial
+    def _metric_frob_numba(U, F, g00, g01, g11, A, out):
+        """tr(A_t adj(J_t^T J_t)) = A00 |j1|^2 - 2 A01 j0.j1 + A11 |j0|^2 of every face."""
+        for t in range(F.shape[0]):
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, g00[t], g01[t], g11[t])
+            out[t] = (A[t, 0] * (q0 * q0 + q1 * q1 + q2 * q2)
+                      - 2.0 * A[t, 1] * (p0 * q0 + p1 * q1 + p2 * q2)
+                      + A[t, 2] * (p0 * p0 + p1 * p1 + p2 * p2))
+
+    @_jit_serial
+    def _metric_gradient_numba(U, F, g00, g01, g11, A, d_stretch, B):
+        """Adds to B the tangent gradient of sum_t d_stretch_t tr(A_t adj(J_t^T J_t))."""
+        G = np.zeros_like(B)
+        for t in range(F.shape[0]):
+            a, b, c = g00[t], g01[t], g11[t]
+            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, a, b, c)
+            k00, k01, k11 = 2.0 * d_stretch[t] * A[t, 0], 2.0 * d_stretch[t] * A[t, 1], \
+                2.0 * d_stretch[t] * A[t, 2]
+            # d/dj0 = 2 (A11 j0 - A01 j1), d/dj1 = 2 (A00 j1 - A01 j0); j0 = e1 a, j1 = e1 b + e2 c
+            u0, u1, u2 = k11 * p0 - k01 * q0, k11 * p1 - k01 * q1, k11 * p2 - k01 * q2
+            w0, w1, w2 = k00 * q0 - k01 * p0, k00 * q1 - k01 * p1, k00 * q2 - k01 * p2
+            x0, x1, x2 = u0 * a + w0 * b, u1 * a + w1 * b, u2 * a + w2 * b
+            y0, y1, y2 = w0 * c, w1 * c, w2 * c
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            G[i, 0] -= x0 + y0
+            G[i, 1] -= x1 + y1
+            G[i, 2] -= x2 + y2
+            G[j, 0] += x0
+            G[j, 1] += x1
+            G[j, 2] += x2
+            G[k, 0] += y0
+            G[k, 1] += y1
+            G[k, 2] += y2
+        for v in range(U.shape[0]):
+            d = G[v, 0] * U[v, 0] + G[v, 1] * U[v, 1] + G[v, 2] * U[v, 2]
+            B[v, 0] += G[v, 0] - U[v, 0] * d
+            B[v, 1] += G[v, 1] - U[v, 1] * d
+            B[v, 2] += G[v, 2] - U[v, 2] * d
 
     @_jit_serial
     def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, B):
@@ -241,8 +287,11 @@ def polish_trial(U, D, step, F, g00, g01, g11, margin):
     return trial, (out if feasible else None)
 
 def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
-                 area_weight, stretch_weight=0.0, density=None):
+                 area_weight, stretch_weight=0.0, density=None, metric_frob=None):
     """Polish objective from per-face geometry (see :class:`~meshlab_arap_sphere.polish.PolishObjective`).
+
+    ``metric_frob`` (m,): the stretch's tr(A adj(J^T J)) in a target metric A
+    (:func:`metric_frob`); None: ``frob`` (A = I).
 
     Returns
     -------
@@ -251,14 +300,34 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
     d_frob, k_area, k_tow : (m,) float64
         Per-face partial derivatives for :func:`polish_gradient` (``k_area``
         without the area matching's global term).
+    d_stretch : (m,) float64, only with ``metric_frob``
+        The partial in ``metric_frob`` (for :func:`metric_gradient`), then not in ``d_frob``.
     """
     m = len(doubled)
     d_frob, k_area, k_tow = np.empty(m), np.empty(m), np.empty(m)
     density = np.ones(m) if density is None else density
-    sums = _polish_terms_numba(doubled, toward, frob, reference_area, weights, float(scale),
-                               float(angle_weight), float(area_weight), float(stretch_weight),
-                               density, d_frob, k_area, k_tow)
+    split = metric_frob is not None
+    d_stretch = np.empty(m if split else 0)
+    sums = _polish_terms_numba(doubled, toward, frob, metric_frob if split else frob,
+                               reference_area, weights, float(scale), float(angle_weight),
+                               float(area_weight), float(stretch_weight), density, split,
+                               d_frob, d_stretch, k_area, k_tow)
+    if split:
+        return sums, d_frob, k_area, k_tow, d_stretch
     return sums, d_frob, k_area, k_tow
+
+
+def metric_frob(U, F, g00, g01, g11, A):
+    """tr(A_t adj(J_t^T J_t)) of every face, (m,) float64; ``A`` (m, 3) holds (A00, A01, A11)."""
+    out = np.empty(len(F))
+    _metric_frob_numba(U, F, g00, g01, g11, A, out)
+    return out
+
+
+def metric_gradient(U, F, g00, g01, g11, A, d_stretch, B):
+    """Adds to ``B`` (n, 3) the tangent gradient of sum_t d_stretch_t tr(A_t adj(J_t^T J_t))."""
+    _metric_gradient_numba(U, F, g00, g01, g11, A, d_stretch, B)
+    return B
 
 
 def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow):

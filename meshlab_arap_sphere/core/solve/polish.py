@@ -25,8 +25,9 @@ it high at a small rigidity cost, w_area = 0.02 leaves D_rigidity nearly untouch
 and keeps collapse_share at zero (w_area = 0.001 let hand_closed squeeze 5 %).
 
 The sampling objective (:mod:`.sampling`) adds w_stretch (1/s1^2 + 1/s2^2) / 2, the
-inverse map's squared stretch (Sander et al. 2001; Praun-Hoppe's remeshing energy), and
-measures it and D_area* against a per-face target density instead of 1.
+inverse map's squared stretch (Sander et al. 2001; Praun-Hoppe's remeshing energy), in
+a per-face target metric A of determinant 1 (tr(A (J^T J)^-1) / 2; A = I is the plain
+stretch), and measures it and D_area* against a per-face target density instead of 1.
 
 The minimiser is L-BFGS on the unit sphere (steps in the tangent planes,
 then radial projection) whose initial inverse Hessian is the inverse of the
@@ -86,6 +87,10 @@ class PolishObjective:
     density : (m,) float64, optional
         Target sphere area per unit of mesh area of each face, area-weighted
         mean 1, against which D_area* and the stretch are measured (None: 1).
+    metric : (m, 3) float64, optional
+        (A00, A01, A11) of each face's target metric in its reference frame
+        (first axis along its first edge), in which the stretch is measured
+        (None: the identity).
     use_kernels : bool or None
         Use the compiled kernels (True, when numba is installed) or numpy
         (False; the same results to rounding, tested); None: as
@@ -93,7 +98,7 @@ class PolishObjective:
     """
 
     def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
-                 stretch_weight=0.0, density=None, use_kernels=None):
+                 stretch_weight=0.0, density=None, metric=None, use_kernels=None):
         self.kernels = jit.compiled_module("kernels_polish", len(F), use_kernels)
         self.use_kernels = self.kernels is not None
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
@@ -123,6 +128,7 @@ class PolishObjective:
         self.weights = np.where(used, 0.5 * doubled, 0.0) / (0.5 * doubled[used].sum())
         self.density = (np.ones(self.m) if density is None
                         else np.ascontiguousarray(density, dtype=np.float64))
+        self.metric = None if metric is None else np.ascontiguousarray(metric, dtype=np.float64)
 
     def feasible(self, U):
         """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
@@ -199,47 +205,62 @@ class PolishObjective:
                                     self.F, step, max_halvings)
 
     def _evaluate(self, U, gradient, parts=False, geometry=None):
+        if self.use_kernels:
+            return self._evaluate_compiled(U, gradient, parts, geometry)
+        return self._evaluate_numpy(U, gradient, parts)
+
+    @staticmethod
+    def _infeasible(doubled, toward):
+        """A face turned (n . c <= 0) or degenerate (a doubled area within the margin)."""
+        largest = doubled.max() if len(doubled) else 0.0
+        return not (np.all(toward > 0)
+                    and np.all(doubled > POLISH_AREA_MARGIN * DEGENERATE_REL * largest))
+
+    def _evaluate_compiled(self, U, gradient, parts, geometry):
         F = self.F
-        checked = geometry is not None          # the trial kernel checked feasibility
-        if self.use_kernels:
-            U = np.ascontiguousarray(U, dtype=np.float64)
-            if geometry is None:
-                geometry = self.kernels.polish_faces(U, F, self._g00, self._g01, self._g11)
-            doubled, toward, frob = geometry.T
-        else:
-            u0, u1, u2 = (U.take(corner, axis=0) for corner in self._corners)
-            e1, e2 = u1 - u0, u2 - u0
-            normal = cross_rows(e1, e2)
-            doubled = _row_norms(normal)
-            centroid = u0 + u1 + u2
-            centroid_norm = _row_norms(centroid)
-            toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
-            # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
-            j0 = e1 * self._g00[:, None]
-            j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
-            frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
-        if not checked:
-            largest = doubled.max() if len(doubled) else 0.0
-            if not (np.all(toward > 0)
-                    and np.all(doubled > POLISH_AREA_MARGIN * DEGENERATE_REL * largest)):
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        if geometry is None:                    # else the trial kernel checked feasibility
+            geometry = self.kernels.polish_faces(U, F, self._g00, self._g01, self._g11)
+            if self._infeasible(geometry[:, 0], geometry[:, 1]):
                 return np.inf, None
-        if self.use_kernels:
-            total_image = 0.5 * doubled.sum()
-            scale = np.sqrt(self.total_area / total_image)
-            sums, d_frob, k_area, k_tow = self.kernels.polish_terms(
-                np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
-                np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
-                self.angle_weight, self.area_weight, self.stretch_weight, self.density)
-            value, rig, ang, area, stretch, d_scale = sums
-            if parts:
-                return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
-                        "stretch_L2": float(np.sqrt(stretch)), "objective": value}
-            if not gradient:
-                return value, None
-            grad = self.kernels.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
-                                                k_area, 0.5 * d_scale * (-0.5 * scale / total_image),
-                                                k_tow)
-            return value, grad
+        doubled, toward, frob = geometry.T
+        total_image = 0.5 * doubled.sum()
+        scale = np.sqrt(self.total_area / total_image)
+        metric_frob = None if self.metric is None else self.kernels.metric_frob(
+            U, F, self._g00, self._g01, self._g11, self.metric)
+        terms = self.kernels.polish_terms(
+            np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
+            np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
+            self.angle_weight, self.area_weight, self.stretch_weight, self.density, metric_frob)
+        sums, d_frob, k_area, k_tow = terms[:4]
+        value, rig, ang, area, stretch, d_scale = sums
+        if parts:
+            return {"D_rigidity": rig, "D_angle": ang, "D_area_toward": area,
+                    "stretch_L2": float(np.sqrt(stretch)), "objective": value}
+        if not gradient:
+            return value, None
+        grad = self.kernels.polish_gradient(U, F, self._g00, self._g01, self._g11, d_frob,
+                                            k_area, 0.5 * d_scale * (-0.5 * scale / total_image),
+                                            k_tow)
+        if self.metric is not None:
+            self.kernels.metric_gradient(U, F, self._g00, self._g01, self._g11, self.metric,
+                                         terms[4], grad)
+        return value, grad
+
+    def _evaluate_numpy(self, U, gradient, parts):
+        u0, u1, u2 = (U.take(corner, axis=0) for corner in self._corners)
+        e1, e2 = u1 - u0, u2 - u0
+        normal = cross_rows(e1, e2)
+        doubled = _row_norms(normal)
+        centroid = u0 + u1 + u2
+        centroid_norm = _row_norms(centroid)
+        toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
+        if self._infeasible(doubled, toward):
+            return np.inf, None
+        # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
+        j0 = e1 * self._g00[:, None]
+        j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
+        frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
         image_area = 0.5 * doubled
         total_image = image_area.sum()
         scale = np.sqrt(self.total_area / total_image)          # area matching
@@ -252,8 +273,13 @@ class PolishObjective:
         angle = frob / det                                       # s1/s2 + s2/s1
         area_c = s2_ * det_toward
         area = area_c + 1.0 / area_c
-        # the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2, area matched
-        stretch = 0.5 * rho * frob / (s2_ * det * det)
+        # the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2, area matched; in the
+        # target metric A: tr(A adj(J^T J)) / det^2 in place of frob / det^2
+        metric_frob = frob if self.metric is None else (
+            self.metric[:, 0] * np.einsum("ij,ij->i", j1, j1)
+            - 2.0 * self.metric[:, 1] * np.einsum("ij,ij->i", j0, j1)
+            + self.metric[:, 2] * np.einsum("ij,ij->i", j0, j0))
+        stretch = 0.5 * rho * metric_frob / (s2_ * det * det)
         w = self.weights
         wa, wr, ws = self.angle_weight, self.area_weight, self.stretch_weight
         value = float(np.dot(w, rigidity + wa * angle + wr * area + ws * stretch))
@@ -264,7 +290,12 @@ class PolishObjective:
         if not gradient:
             return value, None
         # partial derivatives per face
-        d_frob = w * (s2_ - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2_ * det * det))
+        if self.metric is None:
+            d_stretch = None
+            d_frob = w * (s2_ - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2_ * det * det))
+        else:
+            d_stretch = w * ws * 0.5 * rho / (s2_ * det * det)   # d/d(metric_frob)
+            d_frob = w * (s2_ - scale / sum_sv + wa / det)
         d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2 - ws * 2.0 * stretch / det)
         d_toward_area = w * wr * (s2_ - 1.0 / (s2_ * det_toward ** 2))   # d/d(det_toward)
         d_scale = float(np.dot(w, 2.0 * scale * frob - 2.0 * sum_sv
@@ -274,17 +305,24 @@ class PolishObjective:
         k_area = (d_det / self.reference_area + d_total_image) * 0.5
         k_tow = d_toward_area * 0.5 / (self.reference_area * rho)
         grad = self._numpy_gradient(e1, e2, j0, j1, normal, doubled, centroid,
-                                    centroid_norm, toward, d_frob, k_area, k_tow)
+                                    centroid_norm, toward, d_frob, k_area, k_tow, d_stretch)
         # the objective is scale invariant in U: its gradient is tangent
         # already; the projection removes rounding
         grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
         return value, grad
 
     def _numpy_gradient(self, e1, e2, j0, j1, normal, doubled, centroid, centroid_norm,
-                        toward, d_frob, k_area, k_tow):
+                        toward, d_frob, k_area, k_tow, d_stretch=None):
         # frob = |j0|^2 + |j1|^2 with j0 = e1 g00, j1 = e1 g01 + e2 g11
-        g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
-        g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
+        if d_stretch is None:
+            g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
+            g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
+        else:                               # metric_frob = A00 |j1|^2 - 2 A01 j0.j1 + A11 |j0|^2
+            A00, A01, A11 = (2.0 * d_stretch * a for a in self.metric.T)
+            g_j0 = 2.0 * d_frob[:, None] * j0 + A11[:, None] * j0 - A01[:, None] * j1
+            g_j1 = 2.0 * d_frob[:, None] * j1 + A00[:, None] * j1 - A01[:, None] * j0
+            g_e1 = g_j0 * self._g00[:, None] + g_j1 * self._g01[:, None]
+            g_e2 = g_j1 * self._g11[:, None]
         # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2; toward = n . c^:
         # d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|; both cross products
         # are linear in their second factor, so one a = k_area n^ + k_tow c^ serves both
