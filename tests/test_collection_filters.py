@@ -340,3 +340,20 @@ def test_alignment_runs_from_a_script(tmp_path):
     assert np.array_equal(_arrays(ms.current_mesh())[0], _arrays(reference.current_mesh())[0])
     ms.save_filter_script(str(tmp_path / "replay.mlx"))
     assert f'name="{ALIGN}"' in (tmp_path / "replay.mlx").read_text()
+
+
+def test_the_script_command_runs_them_and_reports_the_coefficients(tmp_path):
+    import json
+
+    from conftest import run_cli
+
+    script = tmp_path / "collection.mlx"
+    script.write_text(SCRIPT.format(degree=6, npz="fish.npz"))
+    proc = run_cli("script", script, FISH, "-o", "smooth.ply", "--report", "report.json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((tmp_path / "report.json").read_text())
+    steps = {step["name"]: step["result"] for step in report["steps"]}
+    coefficients = np.array(steps[COEFFICIENTS]["coefficients"])
+    assert coefficients.shape == (49, 3)
+    assert np.array_equal(np.load(tmp_path / "fish.npz")["coefficients"], coefficients)
+    assert report["vertices"] == 162 == steps[RECONSTRUCT]["vertices"]   # the current layer is written
