@@ -1,4 +1,5 @@
-"""Aligning sphere maps (core/products/alignment.py): correspondences with known ground truth.
+"""Aligning sphere maps (core/products/alignment.py, procrustes.py): correspondences with known
+ground truth.
 
 Shipped meshes only (samples/fish.obj, tests/data), no ../shared.  A mesh and a smoothly
 deformed copy with the same connectivity (tests/deformations.py), or the mesh and its
@@ -15,9 +16,9 @@ import deformations as d
 from meshlab_arap_sphere import parametrize
 from meshlab_arap_sphere.core.geometry.validation import check_mesh
 from meshlab_arap_sphere.core.products.alignment import (
-    ALIGN_LEVEL, align_sphere, apply_transform, canonical_rotation, closest_points,
-    generalized_procrustes, icosphere_weights, principal_modes, pull_back, rotation_between,
-    similarity_transform)
+    ALIGN_LEVEL, SphereLocator, align_sphere, apply_transform, canonical_rotation, closest_points,
+    icosphere_weights, pull_back, rotation_between, similarity_transform)
+from meshlab_arap_sphere.core.products.procrustes import generalized_procrustes, principal_modes
 from meshlab_arap_sphere.mesh.io import load_mesh
 
 from conftest import DATA, REPO
@@ -159,3 +160,15 @@ def test_principal_modes_of_a_known_family():
     assert modes["explained"][0] == pytest.approx(1.0)
     assert abs(np.sum(modes["modes"][0] * direction)) == pytest.approx(1.0)
     assert np.allclose(modes["mean"], base)
+
+
+def test_the_cached_locator_locates_as_the_remesher_does():
+    from meshlab_arap_sphere.core.products.resample import locate_points_on_sphere_map
+
+    V, F, U = _mapped("spot")
+    S, _, _ = icosphere_weights(5)
+    P = S @ d.random_rotation(11).T
+    face, bary = locate_points_on_sphere_map(U, F, P)
+    face_c, bary_c = SphereLocator(U, F).locate(P)
+    assert np.allclose(np.einsum("pi,pid->pd", bary, V[F[face]]),
+                       np.einsum("pi,pid->pd", bary_c, V[F[face_c]]), atol=1e-12)

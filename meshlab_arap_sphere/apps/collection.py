@@ -3,7 +3,7 @@
 1. every mesh of INDIR is mapped by the batch (:mod:`.batch.runner`, warm
    workers or Dask, resumable) into ``OUTDIR/maps`` with the sampling
    objective;
-2. the spheres are aligned (:func:`~meshlab_arap_sphere.core.products.alignment.generalized_procrustes`):
+2. the spheres are aligned (:func:`~meshlab_arap_sphere.core.products.procrustes.generalized_procrustes`):
    to the remesh of a given template, or to the collection's mean;
 3. the outputs are written all or nothing (:class:`~meshlab_arap_sphere.mesh.io.OutputSet`):
    one remesh per mesh (one icosphere connectivity), the mean shape, the
@@ -261,7 +261,7 @@ def _mean_facts(mean, F):
 
 
 def _align(settings, names, maps, template, log):
-    from ..core.products.alignment import generalized_procrustes
+    from ..core.products.procrustes import generalized_procrustes
 
     t = time.perf_counter()
     result = generalized_procrustes(maps, template=template, scale=settings.alignment == "similarity",

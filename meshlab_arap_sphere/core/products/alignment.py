@@ -16,9 +16,8 @@ alike.  The rule here (see docs/collection.md):
   tolerance.  It starts from the best of the 24 axis permutations and signs
   of the canonical frame (:func:`canonical_rotation`), measured on a coarse
   icosphere;
-* :func:`generalized_procrustes` aligns a whole collection to its mean:
-  align every sphere to the current mean, align every model to it, average,
-  until the mean stops changing; then principal modes.
+* :mod:`.procrustes` aligns a whole collection to its mean with these
+  (generalized Procrustes) and computes its principal modes.
 """
 from __future__ import annotations
 
@@ -30,9 +29,9 @@ from scipy.spatial import cKDTree
 from ..geometry.frame import model_alignment, principal_frame, vertex_area_weights
 from .resample import icosphere, locate_points_on_sphere_map
 
-__all__ = ["ALIGN_LEVEL", "align_sphere", "apply_transform", "canonical_rotation",
-           "closest_points", "generalized_procrustes", "icosphere_weights", "principal_modes",
-           "pull_back", "similarity_transform", "rotation_between"]
+__all__ = ["ALIGN_LEVEL", "SphereLocator", "align_sphere", "apply_transform",
+           "canonical_rotation", "closest_points", "icosphere_weights", "pull_back",
+           "similarity_transform", "rotation_between"]
 
 #: icosphere level of the ICP iterations (2562 samples); outputs use any level
 ALIGN_LEVEL = 4
@@ -42,9 +41,6 @@ START_LEVEL = 2
 #: the refinement on the vertex-wise distance when its step is shorter
 ICP_TOL_DEGREES = 0.05
 ROTATION_TOL_DEGREES = 0.01
-#: GPA stops when the mean moves by less (RMS, fraction of its bbox diagonal): far below the
-#: residuals (0.5-3 % on deformed copies), above the refinement's own noise (about 3e-5)
-MEAN_TOL = 1e-4
 
 
 def icosphere_weights(level):
@@ -87,7 +83,58 @@ def canonical_rotation(V, F, U):
     return R.T @ axes.T
 
 
-def pull_back(V, F, U, Q, S):
+class SphereLocator:
+    """Point location on one sphere map with its search structures built once (the
+    alignment pulls back one map many times).
+
+    Parameters
+    ----------
+    U : (n, 3) float64
+        Bijective sphere map, centred at the origin.
+    F : (m, 3) int64
+    k : int
+        Faces tested per point: those with the ``k`` nearest centroids; a point
+        in none of them is located exactly by :func:`.resample.locate_points_on_sphere_map`.
+    """
+
+    def __init__(self, U, F, k=12):
+        self.U = np.asarray(U, dtype=np.float64)
+        self.U = self.U / np.linalg.norm(self.U, axis=1)[:, None]
+        self.F = np.asarray(F, dtype=np.int64)
+        a, b, c = (self.U[self.F[:, i]] for i in range(3))
+        self.cross = np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=1)
+        centroid = a + b + c
+        self.tree = cKDTree(centroid / np.linalg.norm(centroid, axis=1)[:, None])
+        self.k = int(min(k, len(self.F)))
+
+    def _best(self, P, k):
+        """(face, barycentrics, score) of the best of the ``k`` faces with the nearest centroids."""
+        _, cand = self.tree.query(P, k=k)
+        cand = np.asarray(cand, dtype=np.int64).reshape(len(P), k)
+        raw = np.einsum("nd,nkjd->nkj", P, self.cross[cand])
+        total = raw.sum(axis=2)
+        front = total > 0
+        bary = raw / np.where(front, total, 1.0)[..., None]
+        score = np.where(front, bary.min(axis=2), -np.inf)
+        j = np.argmax(score, axis=1)
+        rows = np.arange(len(P))
+        return cand[rows, j], bary[rows, j], score[rows, j]
+
+    def locate(self, P):
+        """(face (p,) int64, barycentrics (p, 3) float64) of the unit directions ``P`` (p, 3)."""
+        face, bary, score = self._best(P, self.k)
+        miss = np.flatnonzero(score < -1e-9)
+        if len(miss):                        # more candidates, then the exact search
+            k = int(min(16 * self.k, len(self.F)))
+            face[miss], bary[miss], score[miss] = self._best(P[miss], k)
+            miss = miss[score[miss] < -1e-9]
+        if len(miss):
+            face[miss], bary[miss] = locate_points_on_sphere_map(self.U, self.F, P[miss])
+        bary = np.clip(bary, 0.0, None)
+        return face, bary / bary.sum(axis=1, keepdims=True)
+
+
+def pull_back(V, F, U, Q, S, locator=None):
     """Surface points of the icosphere directions ``S`` turned by ``Q`` on the map ``U``.
 
     Parameters
@@ -100,13 +147,18 @@ def pull_back(V, F, U, Q, S):
         Rotation (:func:`canonical_rotation`).
     S : (k, 3) float64
         Unit directions.
+    locator : SphereLocator, optional
+        Of ``(U, F)``, for many pull-backs of one map.
 
     Returns
     -------
     (k, 3) float64
         The remesh's vertices.
     """
-    face, bary = locate_points_on_sphere_map(U, F, S @ Q.T)
+    if locator is None:
+        face, bary = locate_points_on_sphere_map(U, F, S @ Q.T)
+    else:
+        face, bary = locator.locate(S @ Q.T)
     return np.einsum("pi,pid->pd", bary, V[F[face]])
 
 
@@ -238,7 +290,7 @@ def _octahedral_group():
     return np.array(out)
 
 
-def best_start(V, F, U, T, scale, Q0=None):
+def best_start(V, F, U, T, scale, Q0=None, locator=None):
     """The best of the 24 axis permutations and signs of the canonical rotation.
 
     Parameters
@@ -251,6 +303,7 @@ def best_start(V, F, U, T, scale, Q0=None):
     scale : bool
     Q0 : (3, 3) float64, optional
         Default :func:`canonical_rotation`.
+    locator : SphereLocator, optional
 
     Returns
     -------
@@ -259,12 +312,12 @@ def best_start(V, F, U, T, scale, Q0=None):
     S, _, w = icosphere_weights(START_LEVEL)
     Q0 = canonical_rotation(V, F, U) if Q0 is None else Q0
     starts = Q0[None] @ _octahedral_group()
-    errors = [_fit(pull_back(V, F, U, Q, S), T[:len(S)], w, scale)[1] for Q in starts]
+    errors = [_fit(pull_back(V, F, U, Q, S, locator), T[:len(S)], w, scale)[1] for Q in starts]
     return starts[int(np.argmin(errors))]
 
 
 def align_sphere(V, F, U, T, *, Q=None, scale=True, level=ALIGN_LEVEL, icp_iterations=6,
-                 tol_degrees=ROTATION_TOL_DEGREES, search=True):
+                 tol_degrees=ROTATION_TOL_DEGREES, search=True, locator=None):
     """The rotation of a sphere map whose remesh best matches a template remesh.
 
     Parameters
@@ -289,6 +342,8 @@ def align_sphere(V, F, U, T, *, Q=None, scale=True, level=ALIGN_LEVEL, icp_itera
         The refinement stops when its step turns the sphere by less.
     search : bool
         Start from the best of the 24 axis permutations and signs of ``Q``.
+    locator : SphereLocator, optional
+        Of ``(U, F)`` (built when not given).
 
     Returns
     -------
@@ -302,24 +357,25 @@ def align_sphere(V, F, U, T, *, Q=None, scale=True, level=ALIGN_LEVEL, icp_itera
     S, _, w = icosphere_weights(level)
     T = np.asarray(T, dtype=np.float64)[:len(S)]
     Q = canonical_rotation(V, F, U) if Q is None else np.asarray(Q, dtype=np.float64)
+    locator = SphereLocator(U, F) if locator is None else locator
     if search:
-        Q = best_start(V, F, U, T, scale, Q)
-    Q, iterations = _icp(V, F, U, Q, S, T, w, scale, icp_iterations)
-    Q, steps = _refine(V, F, U, Q, S, T, w, scale, tol_degrees)
-    transform, rms = _fit(pull_back(V, F, U, Q, S), T, w, scale)
+        Q = best_start(V, F, U, T, scale, Q, locator)
+    Q, iterations = _icp(V, F, U, Q, S, T, w, scale, icp_iterations, locator)
+    Q, steps = _refine(V, F, U, Q, S, T, w, scale, tol_degrees, locator)
+    transform, rms = _fit(pull_back(V, F, U, Q, S, locator), T, w, scale)
     return {"rotation": Q, "transform": transform,
             "residual": rms / float(np.linalg.norm(np.ptp(T, axis=0))),
             "iterations": iterations, "refinement_steps": steps}
 
 
-def _icp(V, F, U, Q, S, T, w, scale, iterations, tol_degrees=ICP_TOL_DEGREES):
+def _icp(V, F, U, Q, S, T, w, scale, iterations, locator, tol_degrees=ICP_TOL_DEGREES):
     """Closest-point iterations: (Q, iterations made).  Each aligns the remesh at ``Q`` to the
     template, takes for every template point the closest point of the surface so aligned and
     its position on the sphere, and turns the icosphere onto those positions (Procrustes)."""
     tree = cKDTree(V[F].mean(axis=1))
     iteration = 0
     for iteration in range(1, iterations + 1):
-        transform, _ = _fit(pull_back(V, F, U, Q, S), T, w, scale)
+        transform, _ = _fit(pull_back(V, F, U, Q, S, locator), T, w, scale)
         # the template in the model's place: (T - t) R / s
         local = (T - transform["translation"]) @ transform["rotation"] / transform["scale"]
         face, bary, _ = closest_points(V, F, local, tree=tree)
@@ -343,11 +399,11 @@ def _turn(axis_angle):
     return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
 
 
-def _refine(V, F, U, Q, S, T, w, scale, tol_degrees, max_steps=12, h=2e-3):
+def _refine(V, F, U, Q, S, T, w, scale, tol_degrees, locator, max_steps=12, h=2e-3):
     """Gauss-Newton on the vertex-wise distance itself, the model's alignment refitted at every
     rotation (closest points stop short of it where the shapes differ).  Returns (Q, steps)."""
     def residual(R):
-        X = pull_back(V, F, U, R, S)
+        X = pull_back(V, F, U, R, S, locator)
         return (apply_transform(X, _fit(X, T, w, scale)[0]) - T).ravel()
 
     root = np.repeat(np.sqrt(w), 3)
@@ -367,145 +423,3 @@ def _refine(V, F, U, Q, S, T, w, scale, tol_degrees, max_steps=12, h=2e-3):
         if np.degrees(np.linalg.norm(delta)) < tol_degrees:
             break
     return Q, step
-
-
-def _mean_shape(aligned, w, scale, sizes):
-    """The average of aligned remeshes, centred; with scale at the average centroid size."""
-    mean = aligned.mean(axis=0)
-    mean -= w @ mean
-    if scale:
-        mean *= np.mean(sizes) / np.sqrt(w @ np.einsum("ij,ij->i", mean, mean))
-    return mean
-
-
-def _centroid_size(X, w):
-    Xc = X - w @ X
-    return float(np.sqrt(w @ np.einsum("ij,ij->i", Xc, Xc)))
-
-
-def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL,
-                           max_iterations=10, tol=MEAN_TOL, modes=5, log=None):
-    """Align a collection of sphere maps to their mean (generalized Procrustes), or to a template.
-
-    Parameters
-    ----------
-    maps : list of (V (n_j, 3) float64, F (m_j, 3) int64, U (n_j, 3) float64)
-        Bijective sphere maps of closed genus-0 meshes.
-    template : (V, F, U) or None
-        A given template's map: every sphere is aligned to its remesh and
-        no mean is iterated.  None: the collection's mean, starting from the
-        first map's canonical remesh.
-    scale : bool
-        Models aligned with scale (similarity) or rigidly.
-    level : int
-        Icosphere level of the outputs (the iterations use ``min(level, ALIGN_LEVEL)``).
-    max_iterations : int
-        GPA rounds at most.
-    tol : float
-        Stop when the mean moves by less (RMS, fraction of its bbox diagonal).
-    modes : int
-        Principal modes kept.
-    log : callable(str), optional
-
-    Returns
-    -------
-    dict
-        ``rotations`` (k, 3, 3) float64, ``transforms`` (list of
-        :func:`similarity_transform` dicts), ``residuals`` (k,) float64 (RMS
-        distance to the mean or template over its bbox diagonal),
-        ``remeshes`` (k, N, 3) float64 (input coordinates), ``correspondence``
-        (k, N, 3) float64 (aligned), ``mean`` (N, 3) float64, ``faces``
-        (2N - 4, 3) int64 (the icosphere's), ``template`` (N, 3) float64 or
-        None, ``modes`` (:func:`principal_modes`), ``rounds``, ``converged``,
-        ``mean_changes`` (list of float).
-    """
-    log = log or (lambda _m: None)
-    S, _, w = icosphere_weights(min(level, ALIGN_LEVEL))
-    Q = [canonical_rotation(V, F, U) for V, F, U in maps]
-    if template is not None:
-        Vt, Ft, Ut = template
-        target = pull_back(Vt, Ft, Ut, canonical_rotation(Vt, Ft, Ut), S)
-    else:
-        target = pull_back(*maps[0], Q[0], S)
-    rounds = 1 if template is not None else max_iterations
-    changes, converged, found = [], template is not None, []
-    for round_ in range(rounds):
-        first = round_ == 0            # later rounds start from the last rotation
-        found = [align_sphere(V, F, U, target, Q=Q[j], scale=scale, level=min(level, ALIGN_LEVEL),
-                              search=first, icp_iterations=6 if first else 0)
-                 for j, (V, F, U) in enumerate(maps)]
-        Q = [f["rotation"] for f in found]
-        if template is not None:
-            break
-        remeshes = [pull_back(V, F, U, Q[j], S) for j, (V, F, U) in enumerate(maps)]
-        aligned = np.array([apply_transform(X, f["transform"]) for X, f in zip(remeshes, found)])
-        mean = _mean_shape(aligned, w, scale, [_centroid_size(X, w) for X in remeshes])
-        # the mean's placement is free: keep it where the last one was
-        mean = apply_transform(mean, similarity_transform(mean, target, w, False))
-        changes.append(float(np.sqrt(w @ ((mean - target) ** 2).sum(1))
-                             / np.linalg.norm(np.ptp(target, axis=0))))
-        log(f"GPA round {round_ + 1}: the mean moved {changes[-1]:.2e} of its diagonal")
-        target = mean
-        if changes[-1] < tol:
-            converged = True
-            break
-    out = _final_outputs(maps, Q, level, scale, template, modes)
-    out.update(rounds=1 if template is not None else len(changes), converged=converged, mean_changes=changes,
-               iterations=[f["iterations"] for f in found],
-               refinement_steps=[f["refinement_steps"] for f in found])
-    return out
-
-
-def _final_outputs(maps, Q, level, scale, template, modes):
-    """The remeshes at ``level`` with the found rotations, aligned to their mean or the template."""
-    S, F_ico, w = icosphere_weights(level)
-    remeshes = np.array([pull_back(V, F, U, Q[j], S) for j, (V, F, U) in enumerate(maps)])
-    target = None
-    if template is not None:
-        Vt, Ft, Ut = template
-        target = pull_back(Vt, Ft, Ut, canonical_rotation(Vt, Ft, Ut), S)
-    reference = target if target is not None else remeshes[0]
-    for _ in range(3 if target is None else 1):        # the mean of the output level's remeshes
-        fits = [_fit(X, reference, w, scale)[0] for X in remeshes]
-        aligned = np.array([apply_transform(X, t) for X, t in zip(remeshes, fits)])
-        if target is None:
-            mean = _mean_shape(aligned, w, scale, [_centroid_size(X, w) for X in remeshes])
-            reference = apply_transform(mean, similarity_transform(mean, reference, w, False))
-    mean = aligned.mean(axis=0) if target is not None else reference
-    against = target if target is not None else mean
-    diagonal = float(np.linalg.norm(np.ptp(against, axis=0)))
-    residuals = np.sqrt(np.einsum("kij,kij->ki", aligned - against, aligned - against) @ w) / diagonal
-    return {"rotations": np.array(Q), "transforms": fits, "residuals": residuals,
-            "remeshes": remeshes, "correspondence": aligned, "mean": mean, "faces": F_ico,
-            "template": target, "modes": principal_modes(aligned, modes)}
-
-
-def principal_modes(aligned, count=5):
-    """Principal modes of aligned shapes in correspondence (PCA of the stacked coordinates).
-
-    Parameters
-    ----------
-    aligned : (k, N, 3) float64
-    count : int
-        Modes kept at most (and at most ``k - 1``).
-
-    Returns
-    -------
-    dict
-        ``mean`` (N, 3) float64, ``modes`` (c, N, 3) float64 (unit norm over
-        all 3N coordinates), ``variances`` (c,) float64, ``explained`` (c,)
-        float64 (fraction of the total variance), ``scores`` (k, c) float64.
-    """
-    k = len(aligned)
-    flat = aligned.reshape(k, -1)
-    mean = flat.mean(axis=0)
-    c = int(max(0, min(count, k - 1)))
-    if c == 0:
-        return {"mean": mean.reshape(-1, 3), "modes": np.zeros((0,) + aligned.shape[1:]),
-                "variances": np.zeros(0), "explained": np.zeros(0), "scores": np.zeros((k, 0))}
-    _, values, right = np.linalg.svd(flat - mean, full_matrices=False)
-    variances = values ** 2 / (k - 1)
-    total = variances.sum()
-    return {"mean": mean.reshape(-1, 3), "modes": right[:c].reshape(c, -1, 3),
-            "variances": variances[:c], "explained": variances[:c] / total if total > 0
-            else np.zeros(c), "scores": (flat - mean) @ right[:c].T}
