@@ -178,8 +178,9 @@ def test_degrees_the_mesh_cannot_carry_are_refused(tmp_path):
     ms = _mapped()
     with pytest.raises(FilterScriptError, match="degree=-1: must be >= 0"):
         ms.get_spherical_harmonic_coefficients(degree=-1)
-    with pytest.raises(HarmonicDegreeError, match="degree 30 needs 961 coefficients per coordinate; "
-                                                  "the mesh has 945 vertices .at most degree 29"):
+    with pytest.raises(HarmonicDegreeError, match="generate_surface_reconstruction_spherical_harmonics: "
+                                                  "layer 'fish.obj': degree 30 needs 961 coefficients "
+                                                  "per coordinate; the mesh has 945 vertices .at most degree 29"):
         ms.generate_surface_reconstruction_spherical_harmonics(degree=30)
     path = tmp_path / "never.npz"
     with pytest.raises(HarmonicDegreeError):
@@ -242,8 +243,8 @@ def test_a_script_step_refused_names_its_line(tmp_path):
     script.write_text(SCRIPT.format(degree=40, npz=tmp_path / "never.npz"))
     ms = MeshSet()
     ms.load_new_mesh(str(FISH))
-    with pytest.raises(HarmonicDegreeError, match="line 11: get_spherical_harmonic_coefficients: "
-                                                  "degree 40 needs 1681"):
+    with pytest.raises(HarmonicDegreeError, match="line 11: get_spherical_harmonic_coefficients: .*"
+                                                  "layer 'fish.obj': degree 40 needs 1681"):
         run_filter_script(str(script), ms)
     assert not (tmp_path / "never.npz").exists()
     script.write_text(SCRIPT.format(degree=-2, npz=""))

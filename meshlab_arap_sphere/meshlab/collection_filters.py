@@ -38,7 +38,7 @@ from ..core.products.harmonics import (DEFAULT_DEGREE, harmonic_reconstruction_e
                                        reconstruct, sphere_vertex_weights)
 from ..core.products.resample import icosphere
 from ..core.products.uv import sphere_wedge_uv
-from ..errors import FilterScriptError, InvalidMeshError
+from ..errors import FilterScriptError, HarmonicDegreeError, InvalidMeshError
 from ..mesh.hausdorff import hausdorff_report
 from ..mesh.io import atomic_write_bytes
 from ..options import ICOSPHERE_MAX_LEVEL
@@ -156,6 +156,14 @@ def _canonical_rotation(ms, frame):
             "frame_sign_ties": list(ties), "sphere": where} | _turn_map(ms, where, T)
 
 
+def _fit(filter_name, label, V, F, U, degree):
+    """harmonic_reconstruction_errors on the map; a HarmonicDegreeError names filter and layer."""
+    try:
+        return harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
+    except HarmonicDegreeError as exc:
+        raise HarmonicDegreeError(f"{filter_name}: layer {label!r}: {exc}") from None
+
+
 def _npz_bytes(report, where, label, frame):
     buffer = io.BytesIO()
     np.savez(buffer, coefficients=report.coefficients, rms_error=report.rms_error,
@@ -187,7 +195,7 @@ def _harmonic_coefficients(ms, degree, frame, npz_path):
         centre, axes, ties = principal_frame(V, F)
         R, _ = model_alignment(V, F, U)
         V, U = (V - centre) @ axes.T, U @ (axes @ R).T
-    report = harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
+    report = _fit("get_spherical_harmonic_coefficients", label, V, F, U, degree)
     if npz_path:
         atomic_write_bytes(npz_path, _npz_bytes(report, where, label, frame))
     return {"degree": int(degree), "coefficients": report.coefficients,
@@ -210,8 +218,9 @@ def _harmonic_coefficients(ms, degree, frame, npz_path):
            Param("layer_name", "str", "",
                  "label of the new layer (default: '<label>_harmonics_<degree>')")])
 def _harmonic_reconstruction(ms, degree, connectivity, level, layer_name):
-    V, F, U, where, label = _sphere_map(ms, "generate_surface_reconstruction_spherical_harmonics")
-    report = harmonic_reconstruction_errors(V, U, degree, sphere_vertex_weights(U, F))
+    name = "generate_surface_reconstruction_spherical_harmonics"
+    V, F, U, where, label = _sphere_map(ms, name)
+    report = _fit(name, label, V, F, U, degree)
     if connectivity == "sphere":
         P, F_new = U / np.linalg.norm(U, axis=1)[:, None], F
     else:
