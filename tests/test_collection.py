@@ -37,6 +37,7 @@ def _folder(root, count=4, bad=False):
         save_mesh(str(where / f"fish{i:02d}{('.ply', '.obj', '.off')[i % 3]}"), W, F)
     if bad:
         (root / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+        save_mesh(str(root / "fish00.stl"), V, F)          # a second input of stem fish00
     return root
 
 
@@ -85,12 +86,14 @@ def test_a_small_collection_finishes_and_resumes(tmp_path):
     proc = run_cli("collection", indir, "-o", out, "--level", "3", "--degree", "6", "-j", "2")
     first = time.perf_counter() - t
     assert proc.returncode == 0, proc.stderr
-    assert "4 aligned, 1 left out" in proc.stdout and "mean closed genus 0" in proc.stdout
-    summary = _check_outputs(out, 4, 3, 6)
+    assert "5 aligned, 1 left out" in proc.stdout and "mean closed genus 0" in proc.stdout
+    summary = _check_outputs(out, 5, 3, 6)
     assert [e["path"] for e in summary["excluded"]] == ["broken.obj"]
     assert (out / "remeshes" / "sub" / "fish02.remesh.ply").exists()
+    assert (out / "remeshes" / "fish00.ply.remesh.ply").exists()      # two of stem fish00
+    assert (out / "remeshes" / "fish00.stl.remesh.ply").exists()
     spheres = {k: v for k, v in _tree(out / "maps").items() if k.endswith(".sphere.ply")}
-    assert len(spheres) == 4
+    assert len(spheres) == 5
     array = np.load(out / "correspondence.npy")
 
     t = time.perf_counter()
@@ -98,7 +101,7 @@ def test_a_small_collection_finishes_and_resumes(tmp_path):
     again = time.perf_counter() - t
     assert proc.returncode == 0, proc.stderr
     assert {k: v for k, v in _tree(out / "maps").items() if k.endswith(".sphere.ply")} == spheres
-    assert json.loads((out / "maps" / "summary.json").read_text())["resumed"] == 4
+    assert json.loads((out / "maps" / "summary.json").read_text())["resumed"] == 5
     assert np.allclose(np.load(out / "correspondence.npy"), array, atol=1e-12)
     assert _tree(indir) == before                         # nothing of the inputs touched
     assert not [p for p in _tree(out) if os.path.basename(p).startswith(".arap-sphere-staging")]

@@ -168,17 +168,19 @@ def _harmonics(correspondence, degree, level):
     return solution.reshape(-1, k, 3).transpose(1, 0, 2), residuals
 
 
-def _remesh_path(settings, rel):
-    stem = os.path.splitext(rel)[0]
-    return os.path.join(settings.outdir, REMESHES, *(stem + ".remesh.ply").split("/"))
+def _remesh_paths(settings, names):
+    """{input: its remesh's path}: INDIR's tree below OUTDIR/remeshes, named as the batch names
+    the spheres (the stem, or the whole name when two inputs of one folder share a stem)."""
+    jobs = plan_jobs([(name, name, 0) for name in names], os.path.join(settings.outdir, REMESHES))
+    return {job.rel: job.sphere[:-len(".sphere.ply")] + ".remesh.ply" for job in jobs}
 
 
 def _mesh_entries(names, result, residual_h, sizes, settings):
-    entries = []
+    entries, paths = [], _remesh_paths(settings, names)
     for j, name in enumerate(names):
         t = result["transforms"][j]
         entries.append({
-            "path": name, "remesh": os.path.relpath(_remesh_path(settings, name), settings.outdir),
+            "path": name, "remesh": os.path.relpath(paths[name], settings.outdir),
             "residual": float(result["residuals"][j]), "scale": float(t["scale"]),
             "centroid_size": sizes[j], "sphere_rotation": result["rotations"][j],
             "rotation": t["rotation"], "translation": t["translation"],
@@ -190,10 +192,10 @@ def _write_outputs(settings, names, result, coefficients, residuals, summary, lo
     """Every output file of the alignment stage, all or nothing."""
     from ..mesh.io import OutputSet, save_mesh, write_json
 
-    F = result["faces"]
+    F, paths = result["faces"], _remesh_paths(settings, names)
     with OutputSet() as out:
         for name, X in zip(names, result["remeshes"]):
-            path = _remesh_path(settings, name)
+            path = paths[name]
             os.makedirs(os.path.dirname(path), exist_ok=True)
             save_mesh(out.stage(path), X, F)
         save_mesh(out.stage(os.path.join(settings.outdir, "mean.ply")), result["mean"], F)
@@ -233,7 +235,7 @@ def _stage_thumbnails(out, settings, names, result):
 
 def _remove_stale(settings, previous, names):
     """Remeshes of an earlier run whose inputs are gone (only files that run listed)."""
-    keep = {os.path.relpath(_remesh_path(settings, n), settings.outdir) for n in names}
+    keep = {os.path.relpath(p, settings.outdir) for p in _remesh_paths(settings, names).values()}
     for entry in previous.get("meshes", []):
         rel = entry.get("remesh")
         if rel and rel not in keep and not os.path.isabs(rel) and ".." not in rel.split(os.sep):
