@@ -68,7 +68,8 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
     ------
     ArapSphereError
         Unreadable or invalid input (nothing is written), or
-        CertificationError (only the report is written).
+        CertificationError (only the report is written; the exception's
+        ``report`` attribute holds it too, as written).
     """
     options = MappingOptions.merged(options, **option_values)
     log = log or _noop
@@ -99,6 +100,7 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
         report["certificate"] = {"certified": False, "reasons": [str(exc)]}
         timings["total"] = time.perf_counter() - t_total
         report["timings"] = timings
+        exc.report = report
         if report_path:
             write_json(report_path, report)
         raise

@@ -37,8 +37,6 @@ from ..core.geometry.validation import (
     vertex_fan_counts,
 )
 
-from .repairs import fill_small_holes, flip_caps, refuse_large_holes
-
 __all__ = ["CleaningReport", "clean_mesh"]
 
 
@@ -261,6 +259,8 @@ def clean_mesh(V, F, options=None):
         report.facts = _outward_facts(facts, flipped)
         return V, F_out, report
 
+    from .repairs import flip_caps       # only here: a mesh that is already valid needs no repairs
+
     V, F = _drop_unused_and_duplicates(V, F, report)
     if len(F):
         F, flips, caps = flip_caps(V, F)
@@ -344,6 +344,7 @@ def _repair_and_close_holes(V, F, options, report):
     the unsplit one could be (pymeshlab cannot re-orient it, or its only
     holes pass through a non-manifold vertex).
     """
+    from .repairs import refuse_large_holes   # only on the repair path (see clean_mesh)
     for _ in range(3):
         V, F = _pymeshlab_step(V, F, report, "repair_non_manifold_edges",
                                "removed faces on edges shared by more than 2 faces",
@@ -396,6 +397,8 @@ def _close_holes(V, F, n_holes, options, report):
     between them: after filling, coincident copies are merged where that
     keeps the mesh manifold, and the faces they collapse are removed.
     """
+    from .repairs import fill_small_holes     # only on the repair path (see clean_mesh)
+
     max_hole_edges = options.max_hole_edges
     V, F = _reorient_step(V, F, report)
     n_faces = len(F)

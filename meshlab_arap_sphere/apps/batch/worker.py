@@ -171,8 +171,15 @@ def _run_mapping(spec, tmp_report, tmp_cleaned, log):
     from ..pipeline import map_file
     options = dict(options)
     cleaning = CleaningOptions(**options.pop("cleaning", {}))
-    return map_file(spec["input"], spec["sphere"], report_path=tmp_report,
-                    cleaned_path=tmp_cleaned, log=log, cleaning=cleaning, **options)
+    try:
+        # no report_path: a certified map's report is written once, by _commit, with the
+        # batch's entries (not also here, with an fsync, to be written again: 9 ms a mesh)
+        return map_file(spec["input"], spec["sphere"], cleaned_path=tmp_cleaned, log=log,
+                        cleaning=cleaning, **options)
+    except CertificationError as exc:
+        if getattr(exc, "report", None) is not None:    # as map_file writes it with report_path
+            write_json(tmp_report, exc.report)
+        raise
 
 
 def _write_thumbnail(spec, cleaned, report):

@@ -14,6 +14,7 @@ the fish to 1 %).
 This module imports nothing heavy: deciding must not cost what it saves.
 """
 import contextlib
+import functools
 import importlib.util
 import os
 
@@ -31,6 +32,12 @@ def numba_installed():
     """Whether numba can be used (installed and not disabled by MESHLAB_ARAP_SPHERE_NO_NUMBA)."""
     if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):
         return False
+    return _numba_found()
+
+
+@functools.lru_cache(maxsize=None)
+def _numba_found():
+    """Whether numba is on the path: looked up once a process (it walks sys.path; 11 calls a map)."""
     return importlib.util.find_spec("numba") is not None
 
 

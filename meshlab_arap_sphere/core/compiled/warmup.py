@@ -8,37 +8,64 @@ sources, numba and Python (a marker beside numba's cache), and
 mapping a small ellipsoid.
 """
 import hashlib
+import importlib
+import importlib.util
 import pathlib
 import sys
 
-import numpy as np
-
-from ..start_map import collapse, placement
-from . import jit, kernels, kernels_graph, kernels_polish, kernels_tetra
-from ..geometry import orient
+from . import jit
 
 #: the modules whose numba functions are cached on disk
-COMPILED = (kernels, kernels_polish, kernels_graph, kernels_tetra, orient, collapse, placement)
+COMPILED_MODULES = ("core.compiled.kernels", "core.compiled.kernels_polish",
+                    "core.compiled.kernels_graph", "core.compiled.kernels_tetra",
+                    "core.geometry.orient", "core.start_map.collapse", "core.start_map.placement")
+_PACKAGE = __package__.rsplit(".", 2)[0]
+
+
+def _compiled():
+    """The modules of :data:`COMPILED_MODULES` (importing them imports numba)."""
+    return [importlib.import_module(f"{_PACKAGE}.{name}") for name in COMPILED_MODULES]
 
 
 def _marker():
-    """The marker file of the current kernel sources, or None without numba."""
-    if not kernels.HAVE_NUMBA:
+    """The marker file of the current kernel sources, or None without numba.
+
+    Made without importing numba or the kernels (0.4 s, before a batch starts
+    its workers): the sources are read from their files, numba's version from
+    its installed metadata (the same as ``numba.__version__``).
+    """
+    if not jit.numba_installed():
         return None
-    stamp = b"".join(pathlib.Path(m.__file__).read_bytes() for m in COMPILED)
-    stamp += kernels.numba.__version__.encode() + sys.version.encode()
-    folder = pathlib.Path(kernels.__file__).parent / "__pycache__"
+    from importlib.metadata import PackageNotFoundError, version   # only here: 10 ms, not numba's 0.4 s
+
+    try:
+        numba_version = version("numba")
+    except PackageNotFoundError:          # numba importable but not installed as a distribution
+        import numba                      # only then: the import is what this avoids
+        numba_version = numba.__version__
+    sources = [_source(f"{_PACKAGE}.{name}") for name in COMPILED_MODULES]
+    stamp = b"".join(pathlib.Path(source).read_bytes() for source in sources)
+    stamp += numba_version.encode() + sys.version.encode()
+    folder = pathlib.Path(sources[0]).parent / "__pycache__"
     return folder / f"kernels.warm-{hashlib.sha256(stamp).hexdigest()[:16]}"
+
+
+def _source(name):
+    """The source file of module ``name``, without importing it when it is not imported yet
+    (a module imported by its flat name, ``core.kernels``, has the alias's spec)."""
+    module = sys.modules.get(name)
+    return module.__file__ if module is not None else importlib.util.find_spec(name).origin
 
 
 def kernels_ready():
     """Whether the kernels are compiled and cached (True without numba: nothing to compile)."""
     marker = _marker()
-    if marker is None:
+    if marker is None or marker.exists():
         return True
     if not marker.parent.is_dir() or not _writable(marker.parent):
         return True          # numba caches elsewhere; nothing to say once per install
-    return marker.exists()
+    from . import kernels    # numba installed but failing to import: nothing to compile either
+    return not kernels.HAVE_NUMBA
 
 
 def _writable(folder):
@@ -52,10 +79,10 @@ def _writable(folder):
 
 
 def _clear_cache_files(folder=None):
-    """Remove numba's cache files of :data:`COMPILED` from ``folder``, or (None) from the
+    """Remove numba's cache files of :data:`COMPILED_MODULES` from ``folder``, or (None) from the
     cache folder beside each module (a cached function that calls another module's compiled
     function is not recompiled when only the callee changes)."""
-    for module in COMPILED:
+    for module in _compiled():
         source = pathlib.Path(module.__file__)
         where = source.parent / "__pycache__" if folder is None else folder
         for path in where.glob(f"{source.stem}.*.nb[ic]"):
@@ -67,10 +94,14 @@ def _clear_cache_files(folder=None):
 
 def warm_up():
     """Compile every kernel afresh by mapping a 162-vertex ellipsoid; write the marker."""
-    from ..solve.parametrize import parametrize
-    from ..products.resample import icosphere
+    # only here: checking the marker (every run of a large mesh, every batch) imports none of these
+    import numpy as np
 
-    marker = _marker()
+    from ..products.resample import icosphere
+    from ..solve.parametrize import parametrize
+    from . import kernels
+
+    marker = _marker() if kernels.HAVE_NUMBA else None
     if marker is not None and marker.parent.is_dir():
         _clear_cache_files()
     V, F = icosphere(2)

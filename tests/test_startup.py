@@ -1,0 +1,129 @@
+"""What one small run and one batch pay before and after mapping (issue 27, item 4): nothing
+the path does not need is imported, the kernel cache is checked without numba, and a batch
+writes each report once (scripts/benchmark_startup.py measures the times)."""
+import hashlib
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+
+FISH = REPO / "samples" / "fish.obj"
+
+_RUN_AND_LIST_MODULES = """
+import json, sys
+from meshlab_arap_sphere.cli.main import main
+code = main(["run", {mesh!r}, "-o", {out!r}])
+print(json.dumps(sorted(sys.modules)))
+sys.exit(code)
+"""
+
+#: never imported by ``arap-sphere run`` on the fish (a plain OBJ, 1886 faces: numpy kernels)
+NOT_ON_THE_SMALL_PATH = (
+    "pymeshlab", "matplotlib", "dask", "distributed", "scipy", "numba", "llvmlite",
+    "meshlab_arap_sphere.mesh.repairs",           # cleaning a mesh that is already valid
+    "meshlab_arap_sphere.apps.batch.runner", "meshlab_arap_sphere.apps.remesh",
+    "meshlab_arap_sphere.meshlab",
+)
+
+
+def _modules_of_a_fish_run(tmp_path):
+    code = _RUN_AND_LIST_MODULES.format(mesh=str(FISH), out=str(tmp_path / "fish.sphere.ply"))
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("MESHLAB_ARAP_SPHERE_NO_NUMBA", None)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert "certified" in lines[0]
+    return set(json.loads(lines[-1]))
+
+
+def test_a_small_run_imports_only_what_its_path_needs(tmp_path):
+    modules = _modules_of_a_fish_run(tmp_path)
+    there = [name for name in NOT_ON_THE_SMALL_PATH
+             if name in modules or any(m.startswith(name + ".") for m in modules)]
+    assert not there, f"arap-sphere run on the fish imported {there}"
+    assert "numpy" in modules and "meshlab_arap_sphere.apps.pipeline" in modules
+
+
+_MARKER_WITHOUT_NUMBA = """
+import json, sys
+from meshlab_arap_sphere.core.compiled import warmup
+marker = warmup._marker()
+ready = warmup.kernels_ready()
+print(json.dumps([str(marker), ready, "numba" in sys.modules]))
+"""
+
+
+def test_the_kernel_cache_is_checked_without_importing_numba(tmp_path):
+    """A batch checks the cache before its workers start: without numba's 0.4 s import when
+    the kernels are compiled, and with the marker the kernels' own modules give."""
+    from meshlab_arap_sphere.core.compiled import kernels, warmup
+
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("without numba there is nothing to check")
+    if not warmup.kernels_ready():
+        warmup.warm_up()                 # what the first run after installing does
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", _MARKER_WITHOUT_NUMBA], capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    marker, ready, numba_imported = json.loads(proc.stdout)
+    assert ready and not numba_imported
+    # the same marker as one made from the imported modules and numba.__version__ (no
+    # "compiling the numba kernels" after this change)
+    stamp = b"".join(pathlib.Path(m.__file__).read_bytes() for m in warmup._compiled())
+    stamp += kernels.numba.__version__.encode() + sys.version.encode()
+    name = f"kernels.warm-{hashlib.sha256(stamp).hexdigest()[:16]}"
+    assert marker == str(pathlib.Path(kernels.__file__).parent / "__pycache__" / name)
+
+
+def _spec(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    return {"rel": "fish.obj", "input": str(FISH), "size": FISH.stat().st_size,
+            "out_dir": str(out), "sphere": str(out / "fish.sphere.ply"),
+            "report": str(out / "fish.report.json"), "cleaned": str(out / "fish.cleaned.ply"),
+            "thumbnail": "", "options": {"max_iterations": 3, "polish": False}}
+
+
+def test_a_batch_writes_each_report_once(tmp_path, monkeypatch):
+    from meshlab_arap_sphere.apps.batch import worker
+    from meshlab_arap_sphere.mesh import io
+
+    written = []
+    real = io.atomic_write_text
+    monkeypatch.setattr(io, "atomic_write_text", lambda path, text, **kw: (written.append(path),
+                                                                             real(path, text, **kw)))
+    spec = _spec(tmp_path)
+    result = worker.map_one(spec)
+    assert result["status"] == "ok", result
+    assert written == [spec["report"]]
+    report = json.loads(pathlib.Path(spec["report"]).read_text())
+    assert report["certificate"]["certified"] and report["batch"]["rel"] == "fish.obj"
+    assert sorted(os.listdir(spec["out_dir"])) == ["fish.report.json", "fish.sphere.ply"]
+
+
+def test_an_uncertified_batch_map_keeps_its_report(tmp_path, monkeypatch):
+    from meshlab_arap_sphere.apps import pipeline
+    from meshlab_arap_sphere.apps.batch import worker
+    from meshlab_arap_sphere.errors import CertificationError
+
+    def uncertified(*_args, **_kwargs):
+        raise CertificationError("2 flipped faces (injected)")
+
+    monkeypatch.setattr(pipeline, "parametrize", uncertified)
+    spec = _spec(tmp_path)
+    result = worker.map_one(spec)
+    assert result["status"] == "failed" and "injected" in result["reason"]
+    assert result["report"] == spec["report"]
+    report = json.loads(pathlib.Path(spec["report"]).read_text())
+    assert report["certificate"] == {"certified": False, "reasons": ["2 flipped faces (injected)"]}
+    assert report["input"]["vertices"] == 945 and "total" in report["timings"]
+    assert sorted(os.listdir(spec["out_dir"])) == ["fish.report.json"]
+
