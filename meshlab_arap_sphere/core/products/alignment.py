@@ -97,7 +97,7 @@ class SphereLocator:
         in none of them is located exactly by :func:`.resample.locate_points_on_sphere_map`.
     """
 
-    def __init__(self, U, F, k=12):
+    def __init__(self, U, F, k=6):
         self.U = np.asarray(U, dtype=np.float64)
         self.U = self.U / np.linalg.norm(self.U, axis=1)[:, None]
         self.F = np.asarray(F, dtype=np.int64)
