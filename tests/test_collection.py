@@ -148,6 +148,19 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
     assert _tree(indir) == before and garbage.read_text() == "this is not a mesh\n"
 
 
+def test_a_failed_input_is_left_out_with_exit_5(tmp_path):
+    indir = _folder(tmp_path / "in", 3)
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               ARAP_SPHERE_TEST_CRASH="fish01")           # the batch worker's test hook
+    proc = subprocess.run([sys.executable, "-m", "meshlab_arap_sphere", "collection", str(indir),
+                           "-o", str(tmp_path / "out"), "--level", "2", "--degree", "3"],
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 5, proc.stderr
+    assert "1 of 3 inputs failed" in proc.stderr
+    summary = _check_outputs(tmp_path / "out", 2, 2, 3)
+    assert [(e["path"], e["status"]) for e in summary["excluded"]] == [("fish01.obj", "failed")]
+
+
 def _start(*args):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-m", "meshlab_arap_sphere", "collection", *map(str, args)],

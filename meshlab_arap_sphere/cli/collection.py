@@ -9,7 +9,8 @@ from ..apps.collection_settings import (ALIGNMENTS, DEFAULT_ALIGNMENT, DEFAULT_D
                                         CollectionSettings)
 from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, REMESH_OBJECTIVE,
                        CleaningOptions, MappingOptions)
-from .common import EXIT_OK, add_option_flags, given_options, positive_float, positive_int, prepare_kernels
+from .common import (EXIT_INPUTS_FAILED, EXIT_OK, add_option_flags, given_options, positive_float,
+                     positive_int, prepare_kernels)
 
 
 def _bounded_int(low, high):
@@ -81,7 +82,8 @@ def add_collection_parser(subparsers):
 
 
 def cmd_collection(args, log):
-    """Run ``arap-sphere collection``; return the exit status (0)."""
+    """Run ``arap-sphere collection``; return the exit status (0, or EXIT_INPUTS_FAILED when
+    some input failed: the outputs are written without it)."""
     from ..apps.collection import check_collection, run_collection
 
     settings = CollectionSettings(
@@ -104,4 +106,9 @@ def cmd_collection(args, log):
           + ("closed genus 0" if mean["closed"] else f"not valid ({mean['problem']})")
           + f"; {summary['timings']['total']:.1f} s; summary: {args.outdir}/collection.json",
           flush=True)
+    failed = [e for e in summary["excluded"] if e["status"] == "failed"]
+    if failed:                  # as batch: a crash or a map not certified is not an expected outcome
+        print(f"error: {len(failed)} of {summary['inputs']} inputs failed and were left out "
+              f"(see {args.outdir}/maps/summary.csv)", file=sys.stderr, flush=True)
+        return EXIT_INPUTS_FAILED
     return EXIT_OK
