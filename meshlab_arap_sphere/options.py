@@ -26,10 +26,13 @@ OBJECTIVES = ("rigidity", "sampling")
 #: the objective of ``arap-sphere remesh`` and the remesh filter when they map the mesh themselves
 REMESH_OBJECTIVE = "sampling"
 #: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
-#: squared L2 stretch, both measured against a curvature-driven density (core/solve/sampling.py;
-#: docs/results.md, the remeshing objective)
-SAMPLING_AREA_WEIGHT = 1.4
-SAMPLING_STRETCH_WEIGHT = 0.21
+#: squared stretch (to SAMPLING_STRETCH_POWER), both measured against a curvature-driven
+#: density and metric (core/solve/sampling.py; docs/results.md, the sampling objective)
+SAMPLING_AREA_WEIGHT = 0.63
+SAMPLING_STRETCH_WEIGHT = 0.0945
+#: the stretch term sums each face's squared stretch to this power: 2 weighs the worst-stretched
+#: faces, where a remesh's triangles are longest and its largest errors lie, more than the L2 sum
+SAMPLING_STRETCH_POWER = 2.0
 
 
 @dataclasses.dataclass(frozen=True)

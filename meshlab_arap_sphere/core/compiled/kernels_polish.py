@@ -44,7 +44,7 @@ if HAVE_NUMBA:
 
     @_jit_serial
     def _polish_terms_numba(doubled, toward, frob, metric_frob, reference_area, weights, scale,
-                            wa, wr, ws, density, split, d_frob, d_stretch, k_area, k_tow):
+                            wa, wr, ws, density, split, power, d_frob, d_stretch, k_area, k_tow):
         """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow, and with
         ``split`` the stretch's partial in its metric_frob into d_stretch (else into d_frob)."""
         s2 = scale * scale
@@ -62,21 +62,26 @@ if HAVE_NUMBA:
             area_c = s2 * det_toward
             area = area_c + 1.0 / area_c
             stretch = 0.5 * rho * metric_frob[t] / (s2 * det * det)
+            slope, stretch_slope = 1.0, stretch
+            if power != 1.0:                   # the term stretch^power (PolishObjective)
+                slope = power * stretch ** (power - 1.0)
+                stretch_slope = slope * stretch
+                stretch = stretch ** power
             rig_sum += w * rig
             ang_sum += w * ang
             area_sum += w * area
             stretch_sum += w * stretch
             if split:
                 d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
-                d_stretch[t] = w * ws * 0.5 * rho / (s2 * det * det)
+                d_stretch[t] = slope * w * ws * 0.5 * rho / (s2 * det * det)
             else:
                 d_frob[t] = w * (s2 - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2 * det * det))
-            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det) - ws * 2.0 * stretch / det)
+            d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det) - ws * 2.0 * stretch_slope / det)
             k_area[t] = 0.5 * d_det / ref
             k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / (ref * rho)
             d_scale += w * (2.0 * scale * fr - 2.0 * sum_sv
                             + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward))
-                            - ws * 2.0 * stretch / scale)
+                            - ws * 2.0 * stretch_slope / scale)
         value = rig_sum + wa * ang_sum + wr * area_sum + ws * stretch_sum
         return value, rig_sum, ang_sum, area_sum, stretch_sum, d_scale
 
@@ -287,11 +292,12 @@ def polish_trial(U, D, step, F, g00, g01, g11, margin):
     return trial, (out if feasible else None)
 
 def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
-                 area_weight, stretch_weight=0.0, density=None, metric_frob=None):
+                 area_weight, stretch_weight=0.0, density=None, metric_frob=None, stretch_power=1.0):
     """Polish objective from per-face geometry (see :class:`~meshlab_arap_sphere.polish.PolishObjective`).
 
     ``metric_frob`` (m,): the stretch's tr(A adj(J^T J)) in a target metric A
-    (:func:`metric_frob`); None: ``frob`` (A = I).
+    (:func:`metric_frob`); None: ``frob`` (A = I).  ``stretch_power``: the stretch term's
+    power p (p != 1 needs ``metric_frob``).
 
     Returns
     -------
@@ -311,7 +317,7 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
     sums = _polish_terms_numba(doubled, toward, frob, metric_frob if split else frob,
                                reference_area, weights, float(scale), float(angle_weight),
                                float(area_weight), float(stretch_weight), density, split,
-                               d_frob, d_stretch, k_area, k_tow)
+                               float(stretch_power), d_frob, d_stretch, k_area, k_tow)
     if split:
         return sums, d_frob, k_area, k_tow, d_stretch
     return sums, d_frob, k_area, k_tow

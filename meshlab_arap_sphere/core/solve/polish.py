@@ -91,6 +91,9 @@ class PolishObjective:
         (A00, A01, A11) of each face's target metric in its reference frame
         (first axis along its first edge), in which the stretch is measured
         (None: the identity).
+    stretch_power : float
+        The stretch term sums each face's squared stretch to this power (1: the
+        L2 stretch; above 1 the worst faces weigh more, towards the L-infinity stretch).
     use_kernels : bool or None
         Use the compiled kernels (True, when numba is installed) or numpy
         (False; the same results to rounding, tested); None: as
@@ -98,7 +101,8 @@ class PolishObjective:
     """
 
     def __init__(self, V, F, angle_weight=DEFAULT_ANGLE_WEIGHT, area_weight=DEFAULT_AREA_WEIGHT,
-                 stretch_weight=0.0, density=None, metric=None, use_kernels=None):
+                 stretch_weight=0.0, density=None, metric=None, stretch_power=1.0,
+                 use_kernels=None):
         self.kernels = jit.compiled_module("kernels_polish", len(F), use_kernels)
         self.use_kernels = self.kernels is not None
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
@@ -129,6 +133,9 @@ class PolishObjective:
         self.density = (np.ones(self.m) if density is None
                         else np.ascontiguousarray(density, dtype=np.float64))
         self.metric = None if metric is None else np.ascontiguousarray(metric, dtype=np.float64)
+        self.stretch_power = float(stretch_power)
+        if self.stretch_power != 1.0 and self.metric is None:   # the powered term's path
+            self.metric = np.tile([1.0, 0.0, 1.0], (self.m, 1))
 
     def feasible(self, U):
         """Whether every face of ``U`` (unit sphere) is positively oriented and not degenerate."""
@@ -156,8 +163,9 @@ class PolishObjective:
         """The terms of P at ``U`` (unit sphere): a dict.
 
         ``D_rigidity``, ``D_angle`` (as :func:`~meshlab_arap_sphere.metrics.distortion_metrics`
-        computes them), ``D_area_toward`` (D_area*), ``stretch_L2`` (the inverse map's, against
-        the density) and ``objective`` (P).
+        computes them), ``D_area_toward`` (D_area*), ``stretch_L2`` (the square root of the
+        stretch term: the inverse map's L2 stretch against the density and metric when
+        ``stretch_power`` is 1) and ``objective`` (P).
 
         Raises
         ------
@@ -231,7 +239,8 @@ class PolishObjective:
         terms = self.kernels.polish_terms(
             np.ascontiguousarray(doubled), np.ascontiguousarray(toward),
             np.ascontiguousarray(frob), self.reference_area, self.weights, scale,
-            self.angle_weight, self.area_weight, self.stretch_weight, self.density, metric_frob)
+            self.angle_weight, self.area_weight, self.stretch_weight, self.density, metric_frob,
+            self.stretch_power)
         sums, d_frob, k_area, k_tow = terms[:4]
         value, rig, ang, area, stretch, d_scale = sums
         if parts:
@@ -280,6 +289,13 @@ class PolishObjective:
             - 2.0 * self.metric[:, 1] * np.einsum("ij,ij->i", j0, j1)
             + self.metric[:, 2] * np.einsum("ij,ij->i", j0, j0))
         stretch = 0.5 * rho * metric_frob / (s2_ * det * det)
+        # its power p: the term is stretch^p, whose partials are p stretch^(p-1) times stretch's
+        power = self.stretch_power
+        if power != 1.0:
+            slope = power * stretch ** (power - 1.0)
+            stretch, stretch_slope = stretch ** power, slope * stretch
+        else:
+            slope, stretch_slope = 1.0, stretch
         w = self.weights
         wa, wr, ws = self.angle_weight, self.area_weight, self.stretch_weight
         value = float(np.dot(w, rigidity + wa * angle + wr * area + ws * stretch))
@@ -294,13 +310,13 @@ class PolishObjective:
             d_stretch = None
             d_frob = w * (s2_ - scale / sum_sv + wa / det + ws * 0.5 * rho / (s2_ * det * det))
         else:
-            d_stretch = w * ws * 0.5 * rho / (s2_ * det * det)   # d/d(metric_frob)
+            d_stretch = slope * w * ws * 0.5 * rho / (s2_ * det * det)   # d/d(metric_frob)
             d_frob = w * (s2_ - scale / sum_sv + wa / det)
-        d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2 - ws * 2.0 * stretch / det)
+        d_det = w * (-2.0 * scale / sum_sv - wa * frob / det ** 2 - ws * 2.0 * stretch_slope / det)
         d_toward_area = w * wr * (s2_ - 1.0 / (s2_ * det_toward ** 2))   # d/d(det_toward)
         d_scale = float(np.dot(w, 2.0 * scale * frob - 2.0 * sum_sv
                                + wr * (2.0 * scale * det_toward - 2.0 / (scale ** 3 * det_toward))
-                               - ws * 2.0 * stretch / scale))
+                               - ws * 2.0 * stretch_slope / scale))
         d_total_image = d_scale * (-0.5 * scale / total_image)
         k_area = (d_det / self.reference_area + d_total_image) * 0.5
         k_tow = d_toward_area * 0.5 / (self.reference_area * rho)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_WEIGHT
+from ...options import SAMPLING_AREA_WEIGHT, SAMPLING_STRETCH_POWER, SAMPLING_STRETCH_WEIGHT
 from ..geometry.faces import doubled_areas
 from ..geometry.linalg3 import cross_rows
 from ..geometry.metrics import normalised_mesh
@@ -148,8 +148,8 @@ def polish_objective(V, F, options, use_kernels=None):
         'rigidity': D_rigidity + w_angle D_angle + w_area D_area* (the
         options' weights); 'sampling': the area weight raised by
         SAMPLING_AREA_WEIGHT, plus SAMPLING_STRETCH_WEIGHT times the inverse
-        map's squared L2 stretch in :func:`sampling_metric`, area and stretch
-        measured against :func:`sampling_density`.
+        map's squared stretch in :func:`sampling_metric` to SAMPLING_STRETCH_POWER,
+        area and stretch measured against :func:`sampling_density`.
     use_kernels : bool or None
 
     Returns
@@ -160,7 +160,8 @@ def polish_objective(V, F, options, use_kernels=None):
         return PolishObjective(V, F, options.polish_angle_weight,
                                options.polish_area_weight + SAMPLING_AREA_WEIGHT,
                                SAMPLING_STRETCH_WEIGHT, density=sampling_density(V, F),
-                               metric=sampling_metric(V, F), use_kernels=use_kernels)
+                               metric=sampling_metric(V, F),
+                               stretch_power=SAMPLING_STRETCH_POWER, use_kernels=use_kernels)
     return PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight,
                            use_kernels=use_kernels)
 
