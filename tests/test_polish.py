@@ -408,6 +408,29 @@ def test_a_crawling_polish_without_a_second_map_goes_on(fish_loop, monkeypatch):
     assert stages.second_start_stage(V, F, loop, polished, options) == (loop, resumed)
 
 
+def test_no_third_start_after_a_global_start_without_a_map(fish_loop, monkeypatch):
+    """A second global start that made no map is not followed by a third: the conformal
+    and harmonic starts failed on the same shared meshes (the sword's harmonic cost 7.8 s)."""
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.errors import InitialMapError
+
+    V, F, U = fish_loop
+    F, options, loop, polished = _stages_from_start(V, F, _unit(U), polish=True)
+    polished.info.update(stop_reason="iteration cap", iterations=2000)
+    loop.init["used"] = "progressive"
+    asked = []
+
+    def crushed(_V, _F, method):
+        asked.append(method)
+        raise InitialMapError(f"the {method} map has 700 degenerate faces (injected)")
+
+    monkeypatch.setattr(stages, "start_map", crushed)
+    kept_loop, kept = stages.second_start_stage(V, F, loop, polished, options)
+    assert asked == ["conformal"]
+    assert (kept_loop, kept) == (loop, polished)
+    assert loop.init["second_start"]["used"] is None and "third_start" not in loop.init
+
+
 def test_a_resumed_polish_counts_on_from_where_it_stopped(fish_loop):
     from meshlab_arap_sphere.core import parametrize as stages
     from meshlab_arap_sphere.core.polish import DEFAULT_POLISH_ITERATIONS

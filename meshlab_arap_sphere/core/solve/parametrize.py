@@ -290,11 +290,13 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     objective is kept (a crawling first polish only if the second is lower
     than it could fall by the cap at its rate; else it is resumed first); the
     report's ``init`` names both, ``timings['second_start']`` holds the
-    second attempt's seconds.  When the first start was that global map
+    other attempts' seconds (with a first polish resumed after them).  When the first start was that global map
     ('auto' on a small mesh, or requested), the second start is the
     progressive one; a polish that refused its start is replaced by it.  If the
-    kept polish stalled after the second start too, the next global start of
-    :data:`GLOBAL_FALLBACKS` is tried the same way (``init['third_start']``).
+    kept polish stalled after the second start's map too, the next global start of
+    :data:`GLOBAL_FALLBACKS` is tried the same way (``init['third_start']``); not
+    when the second start made no map (the global starts then failed alike on
+    every shared mesh, docs/results.md "Thin shapes (issue 27)").
 
     Returns
     -------
@@ -309,10 +311,13 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     first_used = loop.init.get("used")
     loop, polished, tried = _other_start(V, F, loop, polished, options, method, log, timings,
                                          "second_start")
-    # the kept polish stalled after the second start too: one more global start (Y.off on
-    # an AMD EPYC: conformal D_rigidity 3.11 at the 2000-iteration cap, harmonic 0.667 in 229)
+    # the kept polish stalled after the second start's map too: one more global start (Y.off
+    # on an AMD EPYC: conformal D_rigidity 3.11 at the 2000-iteration cap, harmonic 0.667 in
+    # 229).  Not after a global start that made no map: conformal and harmonic failed on the
+    # same shared meshes (cat, human_woman, plane, spheretext, sword: the harmonic flow starts
+    # from the same crushed Tutte map), and the sword's failed harmonic start cost 7.8 s
     third = next((m for m in GLOBAL_FALLBACKS if m not in (method, first_used)), None)
-    if tried and third is not None:
+    if third is not None and (tried == MAPPED or (tried and method == "progressive")):
         loop, polished, _ = _other_start(V, F, loop, polished, options, third, log, timings,
                                          "third_start")
     return loop, polished
@@ -320,15 +325,17 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
 
 #: the global starts a stalled polish falls back to, in turn
 GLOBAL_FALLBACKS = ("conformal", "harmonic")
+#: what :func:`_other_start` did with its start: made a map, or none (InitialMapError)
+MAPPED, NO_MAP = "mapped", "no map"
 
 
 def _other_start(V, F, loop, polished, options, method, log, timings, key):
     """The full certified loop and the polish from ``method``'s start when ``polished`` stalled;
     the lower objective kept, what was not kept recorded as ``loop.init[key]``.  Returns
-    (loop, polished, whether ``method`` was tried)."""
+    (loop, polished, :data:`MAPPED`, :data:`NO_MAP` or "" when ``method`` was not tried)."""
     info = polished.info
     if not info or options.mode != "certified" or info.get("stop_reason") not in SECOND_START_AFTER:
-        return loop, polished, False
+        return loop, polished, ""
     t = time.perf_counter()
     log(f"the polish stopped ({info['stop_reason']}, {info['iterations']} iterations): trying "
         f"the {method} start with the full certified loop")
@@ -339,10 +346,11 @@ def _other_start(V, F, loop, polished, options, method, log, timings, key):
             U0, second_info = start_map(V, F, method)
     except InitialMapError as exc:
         loop.init[key] = {"used": None, "kept": False, "reason": str(exc)}
-        timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
         if info["stop_reason"] == CRAWLING:     # no other map: the first polish goes on
             polished = polish_stage(V, F, loop, options, log, resume=polished)
-        return loop, polished, True
+        # with the resumed polish, as when the other map is not kept (it was in no timing)
+        timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
+        return loop, polished, NO_MAP
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
     objective = loop.objective or polish_objective(V, F, options)
@@ -363,10 +371,10 @@ def _other_start(V, F, loop, polished, options, method, log, timings, key):
         second_info["first_start"] = {"objective": first_value, "stop_reason": info["stop_reason"],
                                       "used": loop.init.get("used"), "kept": False}
         second_loop.init = second_info
-        return second_loop, second, True
+        return second_loop, second, MAPPED
     loop.init[key] = {"used": second_info.get("used"), "kept": False,
                       "objective": second_value, "first_objective": first_value}
-    return loop, polished, True
+    return loop, polished, MAPPED
 
 
 def _crawl_allowance(info, history):
