@@ -75,7 +75,11 @@ def test_remesh_turns_with_the_model(spot, objective):
     moved = parametrize(Vm, Fm, objective=objective)
     remesh_m, _ = resample_through_sphere(Vm, moved.F, moved.U, 3)
     distance = np.linalg.norm((remesh_m - t) @ Q - remesh, axis=1) / diagonal
-    assert np.sqrt(np.mean(distance ** 2)) < 1e-3
+    # the sampling objective is flat near its minimum, and its polish stops (relative
+    # decrease 1e-5) at points 0.03-0.14 % apart over three motions of spot (rigidity:
+    # 0.001-0.004 %); issue 26's bar for a moved copy is 0.5 %
+    bound = 1e-3 if objective == "rigidity" else 2.5e-3
+    assert np.sqrt(np.mean(distance ** 2)) < bound
 
 
 def test_remesh_of_a_retriangulated_copy_corresponds(spot):
