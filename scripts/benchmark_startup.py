@@ -22,11 +22,11 @@ the numba kernels) of:
 * the exit (from ``main``'s return to the parent seeing the process end),
 * the whole command's wall seconds and CPU seconds (user + system).
 
-Then one run under ``python -X importtime`` per tree: the imports' own times
+Then three runs under ``python -X importtime`` per tree: the imports' own times
 summed by package (numpy, scipy, numba with llvmlite, pymeshlab, matplotlib,
 dask, cholespy, this package, the rest), before the map and during it, and
-whether pymeshlab, matplotlib, dask, scipy and numba were imported at all.
-``-X importtime`` slows importing; read those columns as shares.
+whether pymeshlab, matplotlib, dask, scipy and numba were imported at all
+(medians of the three; ``-X importtime`` slows importing: read them as shares).
 
 The default meshes are ``samples/fish.obj`` (945 vertices: the numpy path)
 and ``tests/data/cat_1500.ply`` (1502 vertices, 3000 faces: the compiled
@@ -78,6 +78,9 @@ os._exit(code)
 STAGES = [("load", ("load",)), ("clean", ("clean",)), ("validate", ("validate",)),
           ("start", ("init", "hierarchy", "progressive")), ("ARAP loop + repair", ("arap", "repair")),
           ("polish", ("polish",)), ("certify", ("certify",)), ("save (+ report)", ("save",))]
+
+#: runs under ``-X importtime`` per tree (the medians are shown)
+IMPORT_RUNS = 3
 
 GROUPS = [("numpy", ("numpy",)), ("scipy", ("scipy",)), ("numba", ("numba", "llvmlite")),
           ("pymeshlab", ("pymeshlab",)), ("matplotlib", ("matplotlib", "PIL", "kiwisolver",
@@ -159,8 +162,14 @@ def measure(roots, mesh, repeat, work):
     for _ in range(repeat):
         for k, root in enumerate(roots):
             runs[k].append(run_once(root, mesh, dirs[k]))
-    imports = [import_table(run_once(root, mesh, dirs[k], importtime=True)[2])
-               for k, root in enumerate(roots)]
+    tables = [[] for _ in roots]
+    for _ in range(IMPORT_RUNS):
+        for k, root in enumerate(roots):
+            tables[k].append(import_table(run_once(root, mesh, dirs[k], importtime=True)[2]))
+    imports = [{seg: {group: statistics.median(t.get(seg, {}).get(group, 0.0) for t in runs)
+                      for group in [g for g, _ in GROUPS] + ["the rest"]}
+                for seg in ("python start", "command line", "run path", "during the map")}
+               for runs in tables]
     results = []
     for k in range(len(roots)):
         phases = {name: statistics.median(r[0][name] for r in runs[k]) for name in runs[k][0][0]}
