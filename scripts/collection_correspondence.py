@@ -12,7 +12,10 @@ nearest full-mesh vertex is the ground truth).  Each mesh is mapped independentl
 (``align_sphere``).  Printed per pair: the angle between corresponding vertices on the
 spheres turned into the icosphere's frame, median / 90th percentile in degrees, for the
 alignment, for the canonical frames alone, and for the best rotation given the known
-correspondence (what no rotation can beat much), and the alignment's seconds.
+correspondence (what no rotation can beat much), and the alignment's seconds; then the
+non-rigid registration after the rotation (``register_sphere``, the moving vertices carried
+by ``warp_directions``), its residual before / after (RMS distance to the template's remesh
+through the fitted smooth map, of the diagonal), the largest displacement and its seconds.
 """
 import pathlib
 import sys
@@ -28,6 +31,8 @@ import deformations as d  # noqa: E402
 from meshlab_arap_sphere import parametrize  # noqa: E402
 from meshlab_arap_sphere.core.products.alignment import (  # noqa: E402
     ALIGN_LEVEL, align_sphere, canonical_rotation, icosphere_weights, pull_back, rotation_between)
+from meshlab_arap_sphere.core.products.registration import (  # noqa: E402
+    register_sphere, warp_directions)
 from meshlab_arap_sphere.mesh.io import load_mesh  # noqa: E402
 
 
@@ -36,19 +41,25 @@ def _unit(U):
 
 
 def measure(base, other, pairs):
-    """(aligned, canonical, best) (median, p90) and seconds; ``pairs``: (base idx, other idx)."""
+    """(aligned, canonical, best, registered) (median, p90), seconds and the registration's
+    result; ``pairs``: (base idx, other idx)."""
     (V, F, U), (W, G, X) = base, other
     S, _, _ = icosphere_weights(ALIGN_LEVEL)
     Q = canonical_rotation(V, F, U)
     t = time.perf_counter()
-    found = align_sphere(W, G, X, pull_back(V, F, U, Q, S))
-    seconds = time.perf_counter() - t
+    template = pull_back(V, F, U, Q, S)
+    found = align_sphere(W, G, X, template)
+    seconds = [time.perf_counter() - t]
+    t = time.perf_counter()
+    reg = register_sphere(W, G, X, found["rotation"], template)
     a, b = _unit(U)[pairs[0]], _unit(X)[pairs[1]]
+    warped = warp_directions(reg["samples"], reg["level"], b @ found["rotation"])
+    seconds.append(time.perf_counter() - t)
     best = rotation_between(b, a, np.ones(len(a)))
     rows = [d.angles_degrees(a @ Q, b @ found["rotation"]),
             d.angles_degrees(a @ Q, b @ canonical_rotation(W, G, X)),
-            d.angles_degrees(a, b @ best.T)]
-    return [(np.median(e), np.percentile(e, 90)) for e in rows], seconds
+            d.angles_degrees(a, b @ best.T), d.angles_degrees(a @ Q, warped)]
+    return [(np.median(e), np.percentile(e, 90)) for e in rows], seconds, reg
 
 
 def mapped(V, F):
@@ -91,14 +102,18 @@ def cases(shared):
 
 def main():
     shared = pathlib.Path(sys.argv[1]) if len(sys.argv) > 1 else None
-    print("| mesh | copy | aligned | canonical frames | best rotation | align s |")
-    print("|---|---|---|---|---|---|")
+    print("| mesh | copy | aligned | canonical frames | best rotation | align s | registered "
+          "| residual before / after | largest displacement | register s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, label, (V, F), (W, G), nearest in cases(shared):
-        (al, ca, be), seconds = measure(mapped(V, F), mapped(W, G),
-                                        (np.arange(len(V)), nearest))
+        (al, ca, be, rg), seconds, reg = measure(mapped(V, F), mapped(W, G),
+                                                 (np.arange(len(V)), nearest))
         cell = lambda m: f"{m[0]:.2f} / {m[1]:.2f}"      # noqa: E731
-        print(f"| {name} | {label} | {cell(al)} | {cell(ca)} | {cell(be)} | {seconds:.1f} |",
-              flush=True)
+        residuals = (f"{100 * reg['model_residual_before']:.2f} / "
+                     f"{100 * reg['model_residual_after']:.2f} %")
+        print(f"| {name} | {label} | {cell(al)} | {cell(ca)} | {cell(be)} | {seconds[0]:.1f} | "
+              f"{cell(rg)} | {residuals} | {reg['max_angle']:.1f}° "
+              f"{'(folded)' if reg['folded'] else ''}| {seconds[1]:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

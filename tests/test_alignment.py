@@ -1,13 +1,15 @@
-"""Aligning sphere maps (core/products/alignment.py, procrustes.py): correspondences with known
-ground truth.
+"""Aligning sphere maps (core/products/alignment.py, registration.py, procrustes.py):
+correspondences with known ground truth.
 
 Shipped meshes only (samples/fish.obj, tests/data), no ../shared.  A mesh and a smoothly
 deformed copy with the same connectivity (tests/deformations.py), or the mesh and its
 midpoint subdivision (whose first vertices are the mesh's), are mapped independently; the
-copy's sphere is aligned to the mesh's remesh; the error is the angle between a vertex's
-two sphere positions, each turned into the icosphere's frame.  The bars are the issue's
-(deformed: median <= 3 deg, 90th percentile <= 5 deg; resolutions: 0.5 and 1.5 deg);
-the pairs that miss them are marked xfail with the measured figures (docs/results.md).
+copy's sphere is aligned to the mesh's remesh (rotation), then registered to it
+(non-rigid warp of the sphere); the error is the angle between a vertex's two sphere
+positions, each turned into the icosphere's frame, the copy's carried by the warp.  The bars
+are the issue's (deformed: median <= 3 deg, 90th percentile <= 5 deg; resolutions: 0.5 and
+1.5 deg), asserted on the registered spheres (the rotation alone met them on 8 of 12 deformed
+pairs and 1 of 5 resolution pairs: docs/results.md).
 """
 import numpy as np
 import pytest
@@ -19,6 +21,8 @@ from meshlab_arap_sphere.core.products.alignment import (
     ALIGN_LEVEL, SphereLocator, align_sphere, apply_transform, canonical_rotation, closest_points,
     icosphere_weights, pull_back, rotation_between, similarity_transform)
 from meshlab_arap_sphere.core.products.procrustes import generalized_procrustes, principal_modes
+from meshlab_arap_sphere.core.products.registration import (
+    register_sphere, warp_directions, warped_samples)
 from meshlab_arap_sphere.mesh.io import load_mesh
 
 from conftest import DATA, REPO
@@ -36,32 +40,38 @@ def _mapped(name):
 
 
 def _errors(base, V, F, U_other, vertices=None):
-    """Angles (degrees) between corresponding vertices of the aligned spheres, and the result."""
+    """Angles (degrees) between corresponding vertices of the aligned spheres (rotation alone,
+    then registered), and the registration's result."""
     Vb, Fb, Ub = base
     S, _, _ = icosphere_weights(ALIGN_LEVEL)
     Qb = canonical_rotation(Vb, Fb, Ub)
     template = pull_back(Vb, Fb, Ub, Qb, S)
     found = align_sphere(V, F, U_other, template)
+    registered = register_sphere(V, F, U_other, found["rotation"], template)
     n = len(Vb) if vertices is None else vertices
-    return d.angles_degrees(Ub @ Qb, U_other[:n] @ found["rotation"]), found
+    moving = U_other[:n] @ found["rotation"]
+    warped = warp_directions(registered["samples"], registered["level"], moving)
+    return (d.angles_degrees(Ub @ Qb, moving), d.angles_degrees(Ub @ Qb, warped)), registered
 
 
-def _xfail(measured):
-    return pytest.mark.xfail(strict=False, reason=f"measured {measured}: the two maps differ by "
-                             "more than a rotation (the best rotation for the known "
-                             "correspondence does little better); see docs/results.md")
+def _report(label, errors, found):
+    (rotated, registered) = errors
+    print(f"{label}: rotation {np.median(rotated):.2f} / {np.percentile(rotated, 90):.2f} deg, "
+          f"registered {np.median(registered):.3f} / {np.percentile(registered, 90):.3f} deg, "
+          f"residual {found['model_residual_before']:.4f} -> {found['model_residual_after']:.4f}, "
+          f"largest displacement {found['max_angle']:.2f} deg")
+    assert not found["folded"]
+    return np.median(registered), np.percentile(registered, 90)
 
 
 DEFORMED = [
     pytest.param("fish", lambda V: d.twist(V, 0.5, axis=2), id="fish-twist"),
     pytest.param("fish", lambda V: d.stretch(V, (1.2, 0.9, 1.0)), id="fish-nonuniform-scale"),
-    pytest.param("fish", lambda V: d.bend(V, 0.4, axis=2, up=1), id="fish-bend",
-                 marks=_xfail("median 1.8-1.9, 90th percentile 5.2 deg")),
+    pytest.param("fish", lambda V: d.bend(V, 0.4, axis=2, up=1), id="fish-bend"),
     pytest.param("fish", lambda V: d.stretch(d.twist(d.bend(V, 0.4), 0.5), (1.2, 0.9, 1.0)),
-                 id="fish-bend-twist-scale", marks=_xfail("median 3.0-3.1, 90th percentile 5.7-6.1 deg")),
+                 id="fish-bend-twist-scale"),
     pytest.param("spot", lambda V: d.bend(V, 0.4, axis=2, up=1), id="spot-bend"),
-    pytest.param("spot", lambda V: d.twist(V, 0.5, axis=2), id="spot-twist",
-                 marks=_xfail("median 2.7-2.9, 90th percentile 7.7-8.1 deg")),
+    pytest.param("spot", lambda V: d.twist(V, 0.5, axis=2), id="spot-twist"),
     pytest.param("human", lambda V: d.raise_arms(V, 0.4), id="human-arms-raised"),
     pytest.param("human", lambda V: d.bend(V, 0.4, axis=1, up=2), id="human-bend"),
 ]
@@ -73,25 +83,54 @@ def test_a_deformed_copy_corresponds(name, deform):
     V = deform(base[0])
     U = parametrize(V, base[1], objective="sampling").U
     errors, found = _errors(base, V, base[1], U)
-    median, p90 = np.median(errors), np.percentile(errors, 90)
-    print(f"{name}: median {median:.2f} deg, 90th percentile {p90:.2f} deg, "
-          f"residual {found['residual']:.4f}")
+    median, p90 = _report(name, errors, found)
     assert median <= 3.0 and p90 <= 5.0, (median, p90)
 
 
-@pytest.mark.parametrize("name", [
-    "spot",
-    pytest.param("fish", marks=_xfail("median 1.3, 90th percentile 2.2 deg (945 vertices)")),
-    pytest.param("cat", marks=_xfail("median 0.97-0.98, 90th percentile 1.65-1.85 deg")),
-])
+@pytest.mark.parametrize("name", ["spot", "fish", "cat"])
 def test_two_resolutions_correspond(name):
     base = _mapped(name)
     V, F = d.midpoint_subdivision(base[0], base[1])
     U = parametrize(V, F, objective="sampling").U
-    errors, _ = _errors(base, V, F, U, vertices=len(base[0]))
-    median, p90 = np.median(errors), np.percentile(errors, 90)
-    print(f"{name} subdivided: median {median:.3f} deg, 90th percentile {p90:.3f} deg")
+    errors, found = _errors(base, V, F, U, vertices=len(base[0]))
+    median, p90 = _report(f"{name} subdivided", errors, found)
     assert median <= 0.5 and p90 <= 1.5, (median, p90)
+
+
+def test_a_mesh_against_its_own_remesh_is_not_displaced():
+    V, F, U = _mapped("spot")
+    S, _, _ = icosphere_weights(ALIGN_LEVEL)
+    Q = canonical_rotation(V, F, U)
+    for degree in (0, 2):
+        found = register_sphere(V, F, U, Q, pull_back(V, F, U, Q, S), degree=degree)
+        assert found["max_angle"] < 1e-4 and not found["folded"]
+        assert found["model_residual_after"] < 1e-6 and found["residual_after"] < 1e-6
+        warped = warp_directions(found["samples"], found["level"], U @ Q)
+        assert np.max(d.angles_degrees(U @ Q, warped)) < 1e-4
+
+
+def test_the_warp_is_fold_free_and_carries_the_sphere_onto_itself():
+    """A large deformation (fish bent by 0.8 rad): every icosphere triangle stays positively
+    oriented, also interpolated onto a finer icosphere, and the moving mesh's own faces
+    carried vertex by vertex keep their orientation but for a sliver or two (1 of 1,886
+    measured, where the warp compresses faces larger than the icosphere's; the remesh pulls
+    back through the map itself and never sees those)."""
+    V, F, _ = _mapped("fish")
+    W = d.bend(V, 0.8)
+    U = parametrize(W, F, objective="sampling").U
+    errors, found = _errors(_mapped("fish"), W, F, U)
+    _report("fish bend 0.8", errors, found)
+    S, F_ico, _ = icosphere_weights(found["level"])
+    q = found["samples"]
+    assert np.all(np.linalg.det(q[F_ico]) > 0) and found["max_angle"] < 30
+    Q = align_sphere(W, F, U, pull_back(*_mapped("fish")[:2], _mapped("fish")[2],
+                                        canonical_rotation(*_mapped("fish")), S))["rotation"]
+    warped = warp_directions(q, found["level"], U @ Q)
+    assert np.sum(np.linalg.det(warped[F]) <= 0) <= 2
+    assert np.allclose(np.linalg.norm(warped, axis=1), 1.0)
+    fine = warped_samples(q, found["level"], found["level"] + 1)
+    _, F_fine, _ = icosphere_weights(found["level"] + 1)
+    assert np.all(np.linalg.det(fine[F_fine]) > 0) and np.allclose(fine[:len(q)], q)
 
 
 def test_a_turned_sphere_is_turned_back():
@@ -147,8 +186,14 @@ def test_generalized_procrustes_on_three_copies():
     assert scales[2] / scales[0] == pytest.approx(0.5, rel=0.03)    # the copy twice the size
     check_mesh(out["mean"], out["faces"])                 # closed, genus 0, no degenerate face
     assert out["modes"]["modes"].shape == (2, n, 3) and len(out["modes"]["variances"]) == 2
-    rigid = generalized_procrustes(maps, level=3, scale=False)
+    assert len(out["registrations"]) == 3 and not any(r["folded"] for r in out["registrations"])
+    assert all(r["model_residual_after"] < r["model_residual_before"]
+               for r in out["registrations"][1:])
+    rigid = generalized_procrustes(maps, level=3, scale=False, register=False)
     assert rigid["transforms"][2]["scale"] == 1.0 and rigid["residuals"][2] > 0.1
+    assert rigid["registrations"] is None
+    S, _, _ = icosphere_weights(3)
+    assert np.allclose(rigid["samples"], S)
 
 
 def test_principal_modes_of_a_known_family():

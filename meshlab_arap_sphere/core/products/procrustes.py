@@ -4,7 +4,10 @@ to its mean (or to a template), its correspondence array and principal modes.
 Every sphere is turned by :func:`.alignment.align_sphere` so that its remesh matches the
 current template; the remeshes are aligned to it (rigidly or with scale) and averaged into
 the next template, until the mean stops moving.  The first template is the first map's
-canonical remesh; a given template is used as it is (one round).
+canonical remesh; a given template is used as it is (one round).  Then, unless
+``register=False``, every sphere is registered non-rigidly to the template or mean
+(:func:`.registration.register_sphere`; with the mean, twice: the mean of the registered
+remeshes is the second round's template), and the remeshes are made at the warped samples.
 """
 from __future__ import annotations
 
@@ -12,9 +15,13 @@ import numpy as np
 
 from .alignment import (ALIGN_LEVEL, SphereLocator, _fit, align_sphere, apply_transform,
                         canonical_rotation, icosphere_weights, pull_back, similarity_transform)
+from .registration import register_sphere, warped_samples
 
 __all__ = ["MEAN_TOL", "generalized_procrustes", "principal_modes"]
 
+#: registration rounds against the collection's mean (the second against the mean of the
+#: registered remeshes); against a given template one
+REGISTER_ROUNDS = 2
 #: GPA stops when the mean moves by less (RMS, fraction of its bbox diagonal): far below the
 #: residuals (0.5-3 % on deformed copies), above the refinement's own noise (about 3e-5)
 MEAN_TOL = 1e-4
@@ -35,7 +42,7 @@ def _centroid_size(X, w):
 
 
 def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL,
-                           max_iterations=10, tol=MEAN_TOL, modes=5, log=None):
+                           max_iterations=10, tol=MEAN_TOL, modes=5, register=True, log=None):
     """Align a collection of sphere maps to their mean (generalized Procrustes), or to a template.
 
     Parameters
@@ -56,6 +63,9 @@ def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL
         Stop when the mean moves by less (RMS, fraction of its bbox diagonal).
     modes : int
         Principal modes kept.
+    register : bool
+        After the rotations, register every sphere non-rigidly to the template or mean
+        (:func:`.registration.register_sphere`); False: the rotations alone.
     log : callable(str), optional
 
     Returns
@@ -68,7 +78,10 @@ def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL
         (k, N, 3) float64 (aligned), ``mean`` (N, 3) float64, ``faces``
         (2N - 4, 3) int64 (the icosphere's), ``template`` (N, 3) float64 or
         None, ``modes`` (:func:`principal_modes`), ``rounds``, ``converged``,
-        ``mean_changes`` (list of float).
+        ``mean_changes`` (list of float), ``registrations`` (per mesh the
+        :func:`.registration.register_sphere` figures without its ``samples``, or None),
+        ``samples`` (k, N, 3) float64 (the remeshes' sample directions in each sphere's
+        icosphere frame: the warped icosphere, or the icosphere itself).
     """
     log = log or (lambda _m: None)
     S, _, w = icosphere_weights(min(level, ALIGN_LEVEL))
@@ -102,17 +115,45 @@ def generalized_procrustes(maps, *, template=None, scale=True, level=ALIGN_LEVEL
         if changes[-1] < tol:
             converged = True
             break
-    out = _final_outputs(maps, Q, level, scale, template, modes, locators)
-    out.update(rounds=1 if template is not None else len(changes), converged=converged, mean_changes=changes,
+    samples, registrations = None, None
+    if register:
+        samples, registrations = _register_all(maps, Q, target, template is None, scale,
+                                               min(level, ALIGN_LEVEL), locators, log)
+        samples = [warped_samples(q, min(level, ALIGN_LEVEL), level) for q in samples]
+    out = _final_outputs(maps, Q, level, scale, template, modes, locators, samples)
+    out.update(registrations=registrations,rounds=1 if template is not None else len(changes), converged=converged, mean_changes=changes,
                iterations=[f["iterations"] for f in found],
                refinement_steps=[f["refinement_steps"] for f in found])
     return out
 
 
-def _final_outputs(maps, Q, level, scale, template, modes, locators):
-    """The remeshes at ``level`` with the found rotations, aligned to their mean or the template."""
+def _register_all(maps, Q, target, mean, scale, level, locators, log):
+    """(warped samples per mesh, their figures): every sphere registered to ``target`` (at
+    ``level``); with ``mean``, again to the mean of the registered remeshes."""
+    _, _, w = icosphere_weights(level)
+    for round_ in range(REGISTER_ROUNDS if mean else 1):
+        found = [register_sphere(V, F, U, Q[j], target, scale=scale, level=level,
+                                 locator=locators[j]) for j, (V, F, U) in enumerate(maps)]
+        log(f"registration round {round_ + 1}: residual median "
+            f"{np.median([f['model_residual_after'] for f in found]):.2e} (before "
+            f"{np.median([f['model_residual_before'] for f in found]):.2e}), largest "
+            f"displacement {max(f['max_angle'] for f in found):.2f} deg")
+        if mean and round_ + 1 < REGISTER_ROUNDS:
+            remeshes = [pull_back(V, F, U, Q[j], found[j]["samples"], locators[j])
+                        for j, (V, F, U) in enumerate(maps)]
+            aligned = np.array([apply_transform(X, f["transform"]) for X, f in zip(remeshes, found)])
+            new = _mean_shape(aligned, w, scale, [_centroid_size(X, w) for X in remeshes])
+            target = apply_transform(new, similarity_transform(new, target, w, False))
+    figures = [{k: v for k, v in f.items() if k not in ("samples", "transform")} for f in found]
+    return [f["samples"] for f in found], figures
+
+
+def _final_outputs(maps, Q, level, scale, template, modes, locators, samples=None):
+    """The remeshes at ``level`` with the found rotations (at the warped ``samples`` when
+    given), aligned to their mean or the template."""
     S, F_ico, w = icosphere_weights(level)
-    remeshes = np.array([pull_back(V, F, U, Q[j], S, locators[j])
+    samples = [S] * len(maps) if samples is None else samples
+    remeshes = np.array([pull_back(V, F, U, Q[j], samples[j], locators[j])
                          for j, (V, F, U) in enumerate(maps)])
     target = None
     if template is not None:
@@ -130,6 +171,7 @@ def _final_outputs(maps, Q, level, scale, template, modes, locators):
     diagonal = float(np.linalg.norm(np.ptp(against, axis=0)))
     residuals = np.sqrt(np.einsum("kij,kij->ki", aligned - against, aligned - against) @ w) / diagonal
     return {"rotations": np.array(Q), "transforms": fits, "residuals": residuals,
+            "samples": np.array(samples),
             "remeshes": remeshes, "correspondence": aligned, "mean": mean, "faces": F_ico,
             "template": target, "modes": principal_modes(aligned, modes)}
 
