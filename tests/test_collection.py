@@ -75,6 +75,12 @@ def _check_outputs(out, count, level, degree):
         assert np.array_equal(G, faces) and len(V) == n        # one connectivity for all
         assert 0 <= entry["residual"] < 0.05
         assert len(entry["harmonic_residuals"]) == degree + 1
+        if summary["registration"] == "nonrigid":          # the default
+            reg = entry["registration"]
+            assert not reg["folded"] and reg["max_angle"] < 30
+            assert reg["model_residual_after"] <= reg["model_residual_before"] + 1e-12
+        else:
+            assert entry["registration"] is None
     return summary
 
 
@@ -112,10 +118,11 @@ def test_a_template_is_used(tmp_path):
     indir = _folder(tmp_path / "in", 3)
     out = tmp_path / "out"
     proc = run_cli("collection", indir, "-o", out, "--level", "3", "--degree", "4",
-                   "--template", FISH, "--align", "rigid")
+                   "--template", FISH, "--align", "rigid", "--register", "rotation")
     assert proc.returncode == 0, proc.stderr
     summary = _check_outputs(out, 3, 3, 4)
     assert summary["template"] == str(FISH) and summary["alignment"] == "rigid"
+    assert summary["registration"] == "rotation"
     assert all(e["scale"] == 1.0 for e in summary["meshes"])
     template, _ = load_mesh(str(out / "template.remesh.ply"))
     assert len(template) == 642

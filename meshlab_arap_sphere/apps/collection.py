@@ -31,8 +31,8 @@ from .batch.lock import OutdirLock
 from .batch.runner import BatchSettings, check_settings, run_batch
 from .batch.scan import plan_jobs, scan_inputs
 
-from .collection_settings import (ALIGNMENTS, MAPS, REMESHES, SUMMARY, TEMPLATE, THUMBS,
-                                  CollectionSettings)
+from .collection_settings import (ALIGNMENTS, MAPS, REGISTRATIONS, REMESHES, SUMMARY, TEMPLATE,
+                                  THUMBS, CollectionSettings)
 
 __all__ = ["CollectionSettings", "check_collection", "run_collection"]
 
@@ -51,6 +51,9 @@ def check_collection(settings):
     if settings.alignment not in ALIGNMENTS:
         raise BatchError(f"alignment must be one of {', '.join(ALIGNMENTS)}, "
                          f"got {settings.alignment!r}")
+    if settings.registration not in REGISTRATIONS:
+        raise BatchError(f"registration must be one of {', '.join(REGISTRATIONS)}, "
+                         f"got {settings.registration!r}")
     if not 0 <= settings.level <= ICOSPHERE_MAX_LEVEL:
         raise BatchError(f"--level must be in 0..{ICOSPHERE_MAX_LEVEL}, got {settings.level}")
     samples = 10 * 4 ** settings.level + 2
@@ -184,7 +187,9 @@ def _mesh_entries(names, result, residual_h, sizes, settings):
             "residual": float(result["residuals"][j]), "scale": float(t["scale"]),
             "centroid_size": sizes[j], "sphere_rotation": result["rotations"][j],
             "rotation": t["rotation"], "translation": t["translation"],
-            "harmonic_residuals": residual_h[j]})
+            "harmonic_residuals": residual_h[j],
+            "registration": (result["registrations"][j] if result["registrations"] is not None
+                             else None)})
     return entries
 
 
@@ -267,7 +272,8 @@ def _align(settings, names, maps, template, log):
 
     t = time.perf_counter()
     result = generalized_procrustes(maps, template=template, scale=settings.alignment == "similarity",
-                                    level=settings.level, modes=settings.modes, log=log)
+                                    level=settings.level, modes=settings.modes,
+                                    register=settings.registration == "nonrigid", log=log)
     seconds = time.perf_counter() - t
     log(f"aligned {len(maps)} spheres in {result['rounds']} rounds ({seconds:.1f} s); residual "
         f"median {np.median(result['residuals']):.4f} of the diagonal")
@@ -351,7 +357,8 @@ def _summary(settings, names, result, residuals, excluded, outcome, timings):
         "version": __version__, "indir": os.path.abspath(settings.indir),
         "outdir": os.path.abspath(settings.outdir),
         "template": os.path.abspath(settings.template) if settings.template else None,
-        "alignment": settings.alignment, "level": settings.level,
+        "alignment": settings.alignment, "registration": settings.registration,
+        "level": settings.level,
         "vertices": int(len(result["mean"])), "faces": int(len(result["faces"])),
         "degree": settings.degree, "objective": _batch_settings(settings).options["objective"],
         "inputs": outcome.total, "aligned": len(names), "excluded": excluded,

@@ -10,6 +10,11 @@ from ..options import ICOSPHERE_DEFAULT_LEVEL
 #: morphometrics; each mesh's size is kept as its scale and centroid size in collection.json)
 ALIGNMENTS = ("similarity", "rigid")
 DEFAULT_ALIGNMENT = "similarity"
+#: how the spheres are put in correspondence after their rotation: a non-rigid registration on
+#: the sphere (default: it meets the correspondence bars the rotation alone misses, with no
+#: fold; docs/results.md) or the rotation alone
+REGISTRATIONS = ("nonrigid", "rotation")
+DEFAULT_REGISTRATION = "nonrigid"
 #: spherical-harmonic degree of the descriptors (289 functions per coordinate)
 DEFAULT_DEGREE = 16
 #: principal modes written
@@ -33,6 +38,7 @@ class CollectionSettings:
     template: str | None = None
     level: int = ICOSPHERE_DEFAULT_LEVEL
     alignment: str = DEFAULT_ALIGNMENT
+    registration: str = DEFAULT_REGISTRATION
     degree: int = DEFAULT_DEGREE
     modes: int = DEFAULT_MODES
     jobs: int = 1

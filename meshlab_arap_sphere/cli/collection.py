@@ -6,7 +6,7 @@ import sys
 from ..apps.batch.limits import default_rule
 from ..apps.batch.scan import MESH_EXTENSIONS
 from ..apps.collection_settings import (ALIGNMENTS, DEFAULT_ALIGNMENT, DEFAULT_DEGREE, DEFAULT_MODES,
-                                        CollectionSettings)
+                                        DEFAULT_REGISTRATION, REGISTRATIONS, CollectionSettings)
 from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, REMESH_OBJECTIVE,
                        CleaningOptions, MappingOptions)
 from .common import (EXIT_INPUTS_FAILED, EXIT_OK, add_option_flags, given_options, positive_float,
@@ -52,6 +52,11 @@ def add_collection_parser(subparsers):
                    help="models aligned with scale (similarity: shape without size; each "
                         "mesh's scale is in collection.json) or rigidly "
                         f"(default {DEFAULT_ALIGNMENT})")
+    p.add_argument("--register", choices=REGISTRATIONS, default=DEFAULT_REGISTRATION,
+                   help="after the rotation, register every sphere non-rigidly to the template "
+                        "or mean (nonrigid: fold-free tangent displacements of the icosphere "
+                        "samples; residuals in collection.json) or keep the rotation alone "
+                        f"(default {DEFAULT_REGISTRATION})")
     p.add_argument("--degree", type=_bounded_int(0, 64), metavar="L", default=DEFAULT_DEGREE,
                    help=f"spherical-harmonic degree of the descriptors (default {DEFAULT_DEGREE})")
     p.add_argument("--modes", type=_bounded_int(0, 100), metavar="N", default=DEFAULT_MODES,
@@ -88,7 +93,7 @@ def cmd_collection(args, log):
 
     settings = CollectionSettings(
         indir=args.indir, outdir=args.outdir, template=args.template, level=args.level,
-        alignment=args.align, degree=args.degree, modes=args.modes, jobs=args.jobs,
+        alignment=args.align, registration=args.register, degree=args.degree, modes=args.modes, jobs=args.jobs,
         patterns=args.pattern, resume=args.resume, timeout=args.timeout,
         max_memory_mb=args.max_memory, thumbnails=args.thumbnails, dask=args.dask,
         dask_local=args.dask_local, verbose=args.verbose,
