@@ -66,7 +66,7 @@ def _install(calls, polish, modules):
             if new_value <= value + 1e-4 * t * slope:
                 if k == 0:
                     current["first_taken"] = current.get("first_taken", 0) + 1
-                return trial, new_value, new_grad
+                return trial, new_value, new_grad, skipped
             t *= 0.5
         return None
 

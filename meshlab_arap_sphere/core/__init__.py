@@ -9,14 +9,15 @@ Grouped by stage, each a folder:
 ``compiled/``
     the numba kernels: ``jit`` (compiled or numpy, per mesh), ``kernels`` and
     ``kernels_numpy`` (the loop's, compiled and reference), ``kernels_polish``,
-    ``kernels_tetra``, ``kernels_graph``, ``warmup``;
+    ``kernels_hessian`` (the polish's Hessian blocks), ``kernels_tetra``, ``kernels_graph``,
+    ``warmup``;
 ``start_map/``
     the start: ``initial`` (global maps), ``reembed``, ``decimate``,
     ``collapse``, ``placement``, ``progressive`` (coarse to fine), ``start``;
 ``solve/``
     ``arap`` (the loop), ``shortloop``, ``repair``, ``turning``, ``stopping``,
-    ``lbfgs``, ``polish``, ``sampling`` (the remeshing objective) and
-    ``parametrize`` (the chain, stage by stage);
+    ``lbfgs``, ``hessian`` (the long polishes' H0), ``polish``, ``sampling`` (the remeshing
+    objective) and ``parametrize`` (the chain, stage by stage);
 ``products/``
     ``resample`` (remeshing through the sphere), ``uv`` and ``harmonics``.
 

@@ -17,7 +17,7 @@ from . import jit
 
 #: the modules whose numba functions are cached on disk
 COMPILED_MODULES = ("core.compiled.kernels", "core.compiled.kernels_polish",
-                    "core.compiled.kernels_graph", "core.compiled.kernels_tetra",
+                    "core.compiled.kernels_hessian", "core.compiled.kernels_graph", "core.compiled.kernels_tetra",
                     "core.geometry.orient", "core.start_map.collapse", "core.start_map.placement")
 _PACKAGE = __package__.rsplit(".", 2)[0]
 
@@ -99,7 +99,7 @@ def warm_up():
 
     from ..products.resample import icosphere
     from ..solve.parametrize import parametrize
-    from . import kernels
+    from . import kernels, kernels_hessian
 
     marker = _marker() if kernels.HAVE_NUMBA else None
     if marker is not None and marker.parent.is_dir():
@@ -107,6 +107,10 @@ def warm_up():
     V, F = icosphere(2)
     with jit.forced():
         parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
+    if kernels.HAVE_NUMBA:                 # only long polishes use it (core/solve/hessian.py)
+        U = V / np.linalg.norm(V, axis=1)[:, None]
+        kernels_hessian.face_blocks(U, np.zeros((len(U), 3, 2)), np.asarray(F, dtype=np.int64),
+                                    *(np.ones(len(F)),) * 6, 1.0, 0.3, 0.02, 1e-3)
     if marker is not None:
         try:
             marker.parent.mkdir(exist_ok=True)

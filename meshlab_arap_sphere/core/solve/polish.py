@@ -47,7 +47,7 @@ import numpy as np
 
 from ...options import MappingOptions
 from ..compiled import jit
-from . import turning
+from . import hessian, turning
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .lbfgs import Pairs, dot, tangent
 from ..geometry.linalg3 import cross_rows
@@ -380,7 +380,7 @@ class PolishResult:
 def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
                area_weight=DEFAULT_AREA_WEIGHT, max_iterations=DEFAULT_POLISH_ITERATIONS,
                tolerance=DEFAULT_POLISH_TOLERANCE, log=None, use_kernels=None, objective=None,
-               stop_when_crawling=False):
+               stop_when_crawling=False, hessian_after=hessian.HESSIAN_AFTER):
     """Lower P (module docstring) from a certified map, through certified maps only.
 
     Parameters
@@ -404,6 +404,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         P of (V, F) with these weights, when the caller has built it already.
     stop_when_crawling : bool
         Stop (:data:`~.stopping.CRAWLING`) when P falls slowly and steadily, far from a minimum.
+    hessian_after : int or None
+        Iterations before H0 may become a projected Hessian (:class:`.hessian.Switch`).
 
     Returns
     -------
@@ -424,11 +426,11 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     edge = U[objective.F[:, 1]] - U[objective.F[:, 0]]
     step_cap = 2.0 * float(np.linalg.norm(edge, axis=1).mean())   # per-vertex move per trial
 
-    # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the
-    # same combination of the pairs' K^{-1} y = K^{-1} grad_new - K^{-1} grad_old:
-    # one back-solve per iteration (of the new gradient) instead of two.
+    # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the same combination
+    # of the pairs' K^{-1} y = K^{-1} (grad_new - grad_old): one back-solve per iteration, not two.
     pairs = Pairs(len(U), kernels=objective.kernels)
     K_grad = solve(grad)
+    switch = hessian.Switch(objective, hessian_after)
     history = [value]
     converged, reason, it = False, ITERATION_CAP, 0
     while it < max_iterations:
@@ -444,7 +446,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         if found is None:
             reason = "line search found no decrease"
             break
-        trial, new_value, new_grad = found
+        trial, new_value, new_grad, skipped = found
         new_K_grad = solve(new_grad)
         pairs.record(U, trial, grad, new_grad, K_grad, new_K_grad)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
@@ -454,6 +456,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
         if stop is not None:
             converged, reason = stop == CONVERGED, stop
             break
+        solve, K_grad = switch.update(it, skipped, U, grad, solve, K_grad, pairs)
     if log is not None:
         log(f"polish: {it} iterations, objective {history[0]:.6g} -> {history[-1]:.6g} ({reason})")
     return PolishResult(U=radius * U, iterations=it, objective=[float(v) for v in history],
@@ -468,8 +471,9 @@ def _row_norms(X):
 
 def _armijo(objective, U, direction, value, slope, t):
     """Backtracking on the sphere from short of the first turning face (:mod:`.turning`):
-    (trial, value, gradient) of the first sufficient decrease (infeasible trials have value
-    inf), or None when there is none in _BACKTRACKS halvings of ``t``.
+    (trial, value, gradient, halvings the turning check skipped) of the first sufficient
+    decrease (infeasible trials have value inf), or None when there is none in _BACKTRACKS
+    halvings of ``t``.
 
     The check is a pass over the faces (18 ms at 328k faces) in every search: checking only
     after a search that the check shortened or in which a trial turned let the sliver-ridden
@@ -482,6 +486,6 @@ def _armijo(objective, U, direction, value, slope, t):
     for _ in range(_BACKTRACKS - skipped):
         trial, new_value, new_grad = objective.trial(U, direction, t)
         if new_value <= value + 1e-4 * t * slope:
-            return trial, new_value, new_grad
+            return trial, new_value, new_grad, skipped
         t *= 0.5
     return None

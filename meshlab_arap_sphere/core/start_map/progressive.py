@@ -142,7 +142,7 @@ def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
                               angle_weight=s["polish_angle_weight"],
                               area_weight=s["polish_area_weight"],
                               max_iterations=s["polish_iterations"], use_kernels=True,
-                              tolerance=LEVEL_POLISH_TOLERANCE)
+                              tolerance=LEVEL_POLISH_TOLERANCE, hessian_after=None)
         Ul = polished.U / np.linalg.norm(polished.U, axis=1)[:, None]
         pits = int(polished.iterations)
     record = {"vertices": int(len(Vl)), "iterations": its, "polish_iterations": pits,
