@@ -276,7 +276,7 @@ def _with_template(level=3):
 def test_a_mesh_aligned_to_its_own_remesh_lands_on_it():
     ms, fish, template = _with_template()
     ms.set_current_mesh(fish)
-    r = ms.apply_spherical_alignment_to_template(template_layer=template, level=3)
+    r = ms.apply_spherical_alignment_to_template(template_layer=template, level=3, register=False)
     assert r["template"] == "icosphere layer" and r["residual"] < 1e-9
     assert r["scale"] == pytest.approx(1.0) and np.allclose(r["model_rotation"], np.eye(3), atol=1e-9)
     T = _arrays(ms.mesh(template))[0]
@@ -286,6 +286,16 @@ def test_a_mesh_aligned_to_its_own_remesh_lands_on_it():
     # the turned sphere's points are the template's icosphere directions: its principal frame
     ms.set_current_mesh(r["source_layer"])
     assert ms.apply_spherical_canonical_rotation(frame="principal")["angle_degrees"] < 1e-6
+
+
+def test_the_registered_remesh_of_a_mesh_against_its_own_remesh_is_that_remesh():
+    ms, fish, template = _with_template()
+    ms.set_current_mesh(fish)
+    r = ms.apply_spherical_alignment_to_template(template_layer=template, level=3)
+    assert r["registration"]["max_angle"] < 1e-3 and not r["registration"]["folded"]
+    T = _arrays(ms.mesh(template))[0]
+    diagonal = np.linalg.norm(np.ptp(T, axis=0))
+    assert np.abs(_arrays(ms.mesh(r["aligned_layer"]))[0] - T).max() < 1e-5 * diagonal
 
 
 def test_another_shape_is_turned_to_the_template_and_remeshed_in_correspondence():
@@ -298,6 +308,10 @@ def test_another_shape_is_turned_to_the_template_and_remeshed_in_correspondence(
     U2, F2 = _arrays(ms.mesh(r["sphere_layer"]))
     assert np.allclose(U2, U @ r["rotation"].T, atol=1e-12) and certify(U2, F2).certified
     assert ms.current_mesh_id() == r["aligned_layer"] and len(_arrays(ms.current_mesh())[0]) == 642
+    # the registration brings the remesh closer to the template than the rotation alone
+    registration = r["registration"]
+    assert not registration["folded"] and 0 < registration["max_angle"] < 30
+    assert registration["residual_after"] < registration["residual_before"]
     # a mapped template (not a remesh) gives the same alignment, within the ICP's tolerance
     ms2, fish2, _ = _with_template()
     r2 = ms2.apply_spherical_alignment_to_template(template_layer=fish2, level=3, remesh=False)

@@ -15,7 +15,9 @@
     Turn the current layer's map so that its remesh best matches a template
     layer's (:func:`~meshlab_arap_sphere.core.products.alignment.align_sphere`:
     spherical ICP, rigid or with scale); reports the rotation and the residual,
-    and adds the aligned remesh as a NEW layer.
+    and adds the aligned remesh as a NEW layer, sampled where a non-rigid
+    registration on the sphere (:mod:`~meshlab_arap_sphere.core.products.registration`)
+    puts the template's samples (``register``, as ``arap-sphere collection``).
 
 Each works on the map :func:`.layers.sphere_of_current` finds: the current
 layer's ``sphere_position`` attribute, or the current layer being the sphere
@@ -33,6 +35,7 @@ import pymeshlab
 
 from ..core.geometry.frame import model_alignment, principal_frame
 from ..core.products.alignment import ALIGN_LEVEL, align_sphere, canonical_rotation, pull_back
+from ..core.products.registration import REGISTER_LEVEL, register_sphere, warped_samples
 from ..core.geometry.metrics import certify
 from ..core.products.harmonics import (DEFAULT_DEGREE, harmonic_reconstruction_errors,
                                        reconstruct, sphere_vertex_weights)
@@ -286,8 +289,11 @@ def _template_remesh(ms, template_layer, level, filter_name):
                  "aligned remesh: 10*4^level+2 vertices", minimum=1, maximum=ICOSPHERE_MAX_LEVEL),
            Param("remesh", "bool", True, "add the aligned remesh (vertex i at the template "
                  "remesh's vertex i) as a new layer"),
+           Param("register", "bool", True, "sample the aligned remesh where a non-rigid "
+                 "registration on the sphere puts the template's samples (the map itself is only "
+                 "turned); false: at the turned icosphere"),
            Param("layer_name", "str", "", "label of the new layer (default: '<label>_aligned')")])
-def _align_to_template(ms, template_layer, scale, level, remesh, layer_name):
+def _align_to_template(ms, template_layer, scale, level, remesh, register, layer_name):
     name = "apply_spherical_alignment_to_template"
     V, F, U, where, label = _sphere_map(ms, name)
     T, how = _template_remesh(ms, template_layer, level, name)
@@ -303,8 +309,20 @@ def _align_to_template(ms, template_layer, scale, level, remesh, layer_name):
            "refinement_steps": int(result["refinement_steps"]), "template": how}
     if remesh:
         S, F_ico = icosphere(level)
+        if register:
+            S, out["registration"] = _registered_samples(V, F, U, Q, T, scale, level)
         pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=pull_back(V, F, U, Q, S),
                                                       face_matrix=F_ico),
                                    layer_name or f"{label}_aligned")
         out["aligned_layer"] = int(ms.current_mesh_id())
     return out
+
+
+def _registered_samples(V, F, U, Q, T, scale, level):
+    """The icosphere of ``level`` warped by :func:`register_sphere` (at most at its own level,
+    then interpolated), and the registration's figures."""
+    at = min(level, REGISTER_LEVEL)
+    found = register_sphere(V, F, U, Q, T, scale=scale, level=at)
+    figures = {key: found[key] for key in ("residual_before", "residual_after", "max_angle",
+                                           "folded")}
+    return warped_samples(found["samples"], at, level), figures
