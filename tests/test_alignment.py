@@ -13,6 +13,7 @@ pairs and 1 of 5 resolution pairs: docs/results.md).
 """
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import deformations as d
 from meshlab_arap_sphere import parametrize
@@ -25,7 +26,7 @@ from meshlab_arap_sphere.core.products.registration import (
     register_sphere, warp_directions, warped_samples)
 from meshlab_arap_sphere.mesh.io import load_mesh
 
-from conftest import DATA, REPO
+from conftest import DATA, HARD, REPO
 
 MESHES = {"fish": REPO / "samples" / "fish.obj", "spot": DATA / "spot.ply",
           "human": DATA / "human_woman_2k.ply", "cat": DATA / "cat_1500.ply"}
@@ -49,7 +50,7 @@ def _errors(base, V, F, U_other, vertices=None):
     found = align_sphere(V, F, U_other, template)
     registered = register_sphere(V, F, U_other, found["rotation"], template)
     n = len(Vb) if vertices is None else vertices
-    moving = U_other[:n] @ found["rotation"]
+    moving = (U_other[:n] if np.ndim(n) == 0 else U_other[n]) @ found["rotation"]
     warped = warp_directions(registered["samples"], registered["level"], moving)
     return (d.angles_degrees(Ub @ Qb, moving), d.angles_degrees(Ub @ Qb, warped)), registered
 
@@ -94,6 +95,21 @@ def test_two_resolutions_correspond(name):
     U = parametrize(V, F, objective="sampling").U
     errors, found = _errors(base, V, F, U, vertices=len(base[0]))
     median, p90 = _report(f"{name} subdivided", errors, found)
+    assert median <= 0.5 and p90 <= 1.5, (median, p90)
+
+
+def test_a_scan_at_two_resolutions_corresponds():
+    """tests/data/human_woman_2k against the 6890-vertex ../shared mesh it was decimated from
+    (decimation kept the vertices' positions: the nearest original vertex is the truth)."""
+    path = HARD / "human_woman.obj"
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    base = _mapped("human")
+    W, G = load_mesh(str(path))
+    _, nearest = cKDTree(W).query(base[0])
+    U = parametrize(W, G, objective="sampling").U
+    errors, found = _errors(base, W, G, U, vertices=nearest)
+    median, p90 = _report("human_woman_2k against human_woman", errors, found)
     assert median <= 0.5 and p90 <= 1.5, (median, p90)
 
 

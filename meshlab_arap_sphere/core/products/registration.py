@@ -42,14 +42,19 @@ from ..geometry.linsolve import SPDSolver
 from .alignment import (ALIGN_LEVEL, SphereLocator, apply_transform, icosphere_weights,
                         similarity_transform)
 
-__all__ = ["REGISTER_DEGREE", "REGISTER_LEVEL", "REGISTER_SMOOTHNESS", "register_sphere", "warp_directions",
-           "warped_samples"]
+__all__ = ["REGISTER_DEGREE", "REGISTER_FINE_SMOOTHNESS", "REGISTER_LEVEL", "REGISTER_SMOOTHNESS",
+           "register_sphere", "warp_directions", "warped_samples"]
 
 #: finest icosphere level of the registration (2562 samples) and the level it starts at
 REGISTER_LEVEL = ALIGN_LEVEL
 REGISTER_START_LEVEL = 2
-#: weight of the displacements' membrane energy against the squared relative distance
+#: weight of the displacements' membrane energy against the squared relative distance, on
+#: the coarse levels, and on the finest: the coarse levels carry the large, smooth motion,
+#: the finest fits what is left (one weight of 2e-5 throughout left human_woman_2k against
+#: its 6890-vertex original at 0.40 / 1.85 deg, median / 90th percentile; 2e-5 then 5e-6,
+#: 0.27 / 1.29; 5e-6 throughout let the fish bent by 0.8 stall at 2.57 / 6.83: results.md)
 REGISTER_SMOOTHNESS = 2e-5
+REGISTER_FINE_SMOOTHNESS = 5e-6
 #: degree of the smooth spatial deformation fitted from the remesh onto the template (0: the
 #: rigid or similarity alignment alone); 2 absorbs bends, twists and non-uniform scales, so
 #: the samples slide only where the maps themselves differ (docs/results.md)
@@ -272,7 +277,8 @@ def warp_directions(q, level, P):
 
 def register_sphere(V, F, U, Q, T, *, scale=True, level=REGISTER_LEVEL,
                     start_level=REGISTER_START_LEVEL, smoothness=REGISTER_SMOOTHNESS,
-                    degree=REGISTER_DEGREE, max_iterations=30, rtol=REGISTER_RTOL, locator=None):
+                    fine_smoothness=REGISTER_FINE_SMOOTHNESS, degree=REGISTER_DEGREE,
+                    max_iterations=30, rtol=REGISTER_RTOL, locator=None):
     """Tangent displacements of the icosphere samples that bring a rotated sphere map's remesh
     onto a template remesh (Gauss-Newton, coarse to fine, fold-free).
 
@@ -290,8 +296,9 @@ def register_sphere(V, F, U, Q, T, *, scale=True, level=REGISTER_LEVEL,
         Models aligned with scale (similarity) or rigidly.
     level, start_level : int
         Finest and first icosphere level.
-    smoothness : float
-        Weight of the displacements' membrane energy.
+    smoothness, fine_smoothness : float
+        Weight of the displacements' membrane energy on the levels below ``level``, and at
+        ``level``.
     degree : int
         Degree of the polynomial map of space fitted onto the template at every iteration
         (0: the rigid or similarity alignment alone).
@@ -319,7 +326,8 @@ def register_sphere(V, F, U, Q, T, *, scale=True, level=REGISTER_LEVEL,
     start_level = min(start_level, level)
     q, iterations, halvings = None, [], []
     for lev in range(start_level, level + 1):
-        problem = _Problem(V, F, Q, T, scale, locator, lev, smoothness, degree)
+        problem = _Problem(V, F, Q, T, scale, locator, lev,
+                           smoothness if lev < level else fine_smoothness, degree)
         if q is None:
             q = problem.S
         q = warped_samples(q, lev - 1, lev) if len(q) < len(problem.S) else q
