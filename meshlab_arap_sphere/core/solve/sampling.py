@@ -167,6 +167,7 @@ def polish_objective(V, F, options, use_kernels=None):
 
 
 def _dot(a, b):
+    """Row-wise dot products of two (k, 3) arrays, (k,)."""
     return np.einsum("ij,ij->i", a, b)
 
 
@@ -236,8 +237,10 @@ def sampling_metric(V, F, exponent=ANISOTROPY_EXPONENT, max_ratio=ANISOTROPY_RAN
     metric: tr(A (J^T J)^-1).  A remesh triangle of sizes h1, h2 along the principal
     directions leaves an error of about k1 h1^2 + k2 h2^2; for a given area the error is
     least at k1 h1^2 = k2 h2^2, which the term's minimum gives with A ~ diag(k1, k2)
-    (``exponent`` 1/2 of the squared curvatures), normalised to det 1 (the scalar density
-    stays :func:`sampling_density`'s) and capped at ``max_ratio`` between its eigenvalues.
+    (``exponent`` 1/2 of the squared curvatures; the default, ANISOTROPY_EXPONENT, asks for
+    more, as the map's other terms pull back from it), normalised to det 1 (the scalar
+    density stays :func:`sampling_density`'s) and capped at ``max_ratio`` between its
+    eigenvalues.
 
     Parameters
     ----------
