@@ -30,26 +30,23 @@ SEMIDEFINITE_SHIFT = 1e-8
 if HAVE_NUMBA:
     from numba import njit
 
+    from .kernels_polish import _corner_gradients, _polish_face
+
     _jit_serial = njit(cache=True, nogil=True, error_model="numpy")
+
+    #: the one face of a corner array X (3, 3), for :func:`.kernels_polish._polish_face`
+    _ONE_FACE = np.array([[0, 1, 2]], dtype=np.int64)
 
     @njit(cache=True, inline="always")
     def _face_gradient(X, a, b, c, ref, w, rho, scale, wa, wr, G):
         """G (3, 3): the gradient of the face's P terms at its corners X (3, 3), the area
         matching scale held fixed (the face's part of :mod:`.kernels_polish`'s gradient)."""
-        ax, ay, az = X[1, 0] - X[0, 0], X[1, 1] - X[0, 1], X[1, 2] - X[0, 2]
-        bx, by, bz = X[2, 0] - X[0, 0], X[2, 1] - X[0, 1], X[2, 2] - X[0, 2]
-        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        cx = X[0, 0] + X[1, 0] + X[2, 0]
-        cy = X[0, 1] + X[1, 1] + X[2, 1]
-        cz = X[0, 2] + X[1, 2] + X[2, 2]
-        cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-        p0, p1, p2 = ax * a, ay * a, az * a
-        q0, q1, q2 = ax * b + bx * c, ay * b + by * c, az * b + bz * c
+        geometry = _polish_face(X, _ONE_FACE, 0, a, b, c)
+        (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+         p0, p1, p2, q0, q1, q2) = geometry
         frob = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
         nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-        hx, hy, hz = nx / nn, ny / nn, nz / nn
-        sx, sy, sz = cx / cn, cy / cn, cz / cn
-        toward = nx * sx + ny * sy + nz * sz
+        toward = nx * (cx / cn) + ny * (cy / cn) + nz * (cz / cn)
         det = 0.5 * nn / ref
         det_toward = 0.5 * toward / (ref * rho)
         s2 = scale * scale
@@ -57,17 +54,10 @@ if HAVE_NUMBA:
         f2 = 2.0 * w * (s2 - scale / sum_sv + wa / det)
         ka = 0.5 * w * (-2.0 * scale / sum_sv - wa * frob / (det * det)) / ref
         kt = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / (ref * rho)
-        x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
-        x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
-        x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
-        y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
-        y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
-        y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
-        k = kt / cn
-        z0, z1, z2 = k * (nx - sx * toward), k * (ny - sy * toward), k * (nz - sz * toward)
-        G[0, 0], G[0, 1], G[0, 2] = z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2
-        G[1, 0], G[1, 1], G[1, 2] = z0 + x0, z1 + x1, z2 + x2
-        G[2, 0], G[2, 1], G[2, 2] = z0 + y0, z1 + y1, z2 + y2
+        g = _corner_gradients(geometry, a, b, c, f2, ka, kt)
+        for corner in range(3):
+            for axis in range(3):
+                G[corner, axis] = g[3 * corner + axis]
 
     @njit(cache=True)
     def _definite(H, L):

@@ -126,39 +126,47 @@ if HAVE_NUMBA:
             B[v, 1] += G[v, 1] - U[v, 1] * d
             B[v, 2] += G[v, 2] - U[v, 2] * d
 
+    @njit(cache=True, inline="always")
+    def _corner_gradients(geometry, a, b, c, f2, ka, kt):
+        """The gradient at a face's three corners (9 floats, corner by corner) of its terms,
+        from its geometry (:func:`_polish_face`) and the partials f2 = 2 dP/dfrob, ka and kt
+        (per unit image area and area along the centroid)."""
+        (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
+         p0, p1, p2, q0, q1, q2) = geometry
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        hx, hy, hz = nx / nn, ny / nn, nz / nn
+        sx, sy, sz = cx / cn, cy / cn, cz / cn
+        toward = nx * sx + ny * sy + nz * sz
+        # d/de1 and d/de2 of frob, image area and area along the centroid
+        x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
+        x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
+        x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
+        y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
+        y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
+        y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
+        w = kt / cn
+        z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
+        return (z0 - x0 - y0, z1 - x1 - y1, z2 - x2 - y2, z0 + x0, z1 + x1, z2 + x2,
+                z0 + y0, z1 + y1, z2 + y2)
+
     @_jit_serial
     def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, B):
         # corner gradients scattered straight into B (serial), then projected to the tangent planes
         B[:] = 0.0
         for t in range(F.shape[0]):
             a, b, c = g00[t], g01[t], g11[t]
-            (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
-             p0, p1, p2, q0, q1, q2) = _polish_face(U, F, t, a, b, c)
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            hx, hy, hz = nx / nn, ny / nn, nz / nn
-            sx, sy, sz = cx / cn, cy / cn, cz / cn
-            toward = nx * sx + ny * sy + nz * sz
-            f2 = 2.0 * d_frob[t]
-            ka, kt = k_area[t] + k_area_shift, k_tow[t]
-            # d/de1 and d/de2 of frob, image area and area along the centroid
-            x0 = f2 * (p0 * a + q0 * b) + ka * (by * hz - bz * hy) + kt * (by * sz - bz * sy)
-            x1 = f2 * (p1 * a + q1 * b) + ka * (bz * hx - bx * hz) + kt * (bz * sx - bx * sz)
-            x2 = f2 * (p2 * a + q2 * b) + ka * (bx * hy - by * hx) + kt * (bx * sy - by * sx)
-            y0 = f2 * q0 * c + ka * (hy * az - hz * ay) + kt * (sy * az - sz * ay)
-            y1 = f2 * q1 * c + ka * (hz * ax - hx * az) + kt * (sz * ax - sx * az)
-            y2 = f2 * q2 * c + ka * (hx * ay - hy * ax) + kt * (sx * ay - sy * ax)
-            w = kt / cn
-            z0, z1, z2 = w * (nx - sx * toward), w * (ny - sy * toward), w * (nz - sz * toward)
+            g = _corner_gradients(_polish_face(U, F, t, a, b, c), a, b, c, 2.0 * d_frob[t],
+                                  k_area[t] + k_area_shift, k_tow[t])
             i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            B[i, 0] += z0 - x0 - y0
-            B[i, 1] += z1 - x1 - y1
-            B[i, 2] += z2 - x2 - y2
-            B[j, 0] += z0 + x0
-            B[j, 1] += z1 + x1
-            B[j, 2] += z2 + x2
-            B[k, 0] += z0 + y0
-            B[k, 1] += z1 + y1
-            B[k, 2] += z2 + y2
+            B[i, 0] += g[0]
+            B[i, 1] += g[1]
+            B[i, 2] += g[2]
+            B[j, 0] += g[3]
+            B[j, 1] += g[4]
+            B[j, 2] += g[5]
+            B[k, 0] += g[6]
+            B[k, 1] += g[7]
+            B[k, 2] += g[8]
         for v in range(U.shape[0]):
             d = B[v, 0] * U[v, 0] + B[v, 1] * U[v, 1] + B[v, 2] * U[v, 2]
             B[v, 0] -= U[v, 0] * d
