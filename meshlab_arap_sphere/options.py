@@ -25,6 +25,10 @@ FRAMES = ("model", "start")
 OBJECTIVES = ("rigidity", "sampling")
 #: the objective of ``arap-sphere remesh`` and the remesh filter when they map the mesh themselves
 REMESH_OBJECTIVE = "sampling"
+#: whether ``arap-sphere remesh`` and the remesh filter snap samples onto the surface vertices
+#: the remesh would miss most (core/products/snapping.py; collections do not: their samples are
+#: placed by the registration)
+REMESH_SNAP = True
 #: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
 #: squared stretch (to SAMPLING_STRETCH_POWER), both measured against a curvature-driven
 #: density and metric (core/solve/sampling.py; docs/results.md, the sampling objective)

@@ -12,7 +12,8 @@ cleans it, and for each objective ('rigidity', what ``run`` writes;
 collapse_share, the seconds ``parametrize`` took (iterations of the polish
 beside them), and for every icosphere level the two-sided Hausdorff RMS / max
 of the remesh in % of the bounding-box diagonal, as ``arap-sphere remesh``
-reports them.  ``--tradeoff`` instead sweeps the sampling objective's
+reports them (its samples snapped, as ``remesh`` does by default; ``--no-snap``:
+the icosphere exactly as pulled back).  ``--tradeoff`` instead sweeps the sampling objective's
 weights (area and stretch scaled together by 0 to 4) and prints, and with
 ``--plot`` draws, D_rigidity against the level-5 remesh RMS.
 A measuring tool, not a test.
@@ -51,15 +52,19 @@ def cleaned(path):
     return V, F
 
 
-def remesh_errors(V, sphere, level):
+def remesh_errors(V, sphere, level, snap=None):
+    """(RMS, max) in % of the bbox diagonal of the remesh ``remesh`` makes (``snap``: its
+    default, REMESH_SNAP, when None)."""
     from meshlab_arap_sphere.core.products.resample import resample_through_sphere
     from meshlab_arap_sphere.mesh.hausdorff import hausdorff_report
-    V_new, F_new = resample_through_sphere(V, sphere.F, sphere.U, level)
+    from meshlab_arap_sphere.options import REMESH_SNAP
+    snap = REMESH_SNAP if snap is None else snap
+    V_new, F_new = resample_through_sphere(V, sphere.F, sphere.U, level, snap=snap)
     hd = hausdorff_report(V, sphere.F, V_new, F_new)
     return 100 * hd["rms_rel"], 100 * hd["max_rel"]
 
 
-def table(paths, levels):
+def table(paths, levels, snap):
     from meshlab_arap_sphere import parametrize
     cells = " | ".join(f"L{level} RMS / max" for level in levels)
     print(f"| mesh | objective | D_rigidity | stretch_L2 | collapse | map s (polish it) | {cells} |")
@@ -71,13 +76,14 @@ def table(paths, levels):
             sphere = parametrize(V, F, objective=objective)
             seconds = time.perf_counter() - t
             m = sphere.metrics
-            errors = " | ".join("%.4f / %.3f" % remesh_errors(V, sphere, level) for level in levels)
+            errors = " | ".join("%.4f / %.3f" % remesh_errors(V, sphere, level, snap)
+                               for level in levels)
             print(f"| {path.stem} | {objective} | {m['D_rigidity']:.3f} | {m['stretch_L2']:.3f} | "
                   f"{m['collapse_share']:.4f} | {seconds:.2f} ({sphere.polish['iterations']}) | "
                   f"{errors} |", flush=True)
 
 
-def tradeoff(paths, plot):
+def tradeoff(paths, plot, snap):
     from meshlab_arap_sphere import options, parametrize
     from meshlab_arap_sphere.core import sampling
     scales = (0.0, 0.2, 0.5, 1.0, 2.0, 4.0)
@@ -93,7 +99,7 @@ def tradeoff(paths, plot):
                  mock.patch.object(sampling, "SAMPLING_STRETCH_WEIGHT",
                                    scale * options.SAMPLING_STRETCH_WEIGHT):
                 sphere = parametrize(V, F, objective="sampling")
-            rms, worst = remesh_errors(V, sphere, 5)
+            rms, worst = remesh_errors(V, sphere, 5, snap)
             curves[path.stem].append((sphere.metrics["D_rigidity"], rms))
             print(f"| {path.stem} | {scale:g} | {sphere.metrics['D_rigidity']:.3f} | {rms:.4f} | "
                   f"{worst:.3f} |", flush=True)
@@ -122,12 +128,14 @@ def main(argv=None):
     ap.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6])
     ap.add_argument("--tradeoff", action="store_true")
     ap.add_argument("--plot", metavar="PNG")
+    ap.add_argument("--snap", action=argparse.BooleanOptionalAction, default=True,
+                    help="snap the remesh's samples as `remesh` does (default)")
     args = ap.parse_args(argv)
     paths = mesh_paths(args.meshes)
     if args.tradeoff:
-        tradeoff(paths, args.plot)
+        tradeoff(paths, args.plot, args.snap)
     else:
-        table(paths, args.levels)
+        table(paths, args.levels, args.snap)
     return 0
 
 

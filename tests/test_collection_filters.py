@@ -266,7 +266,7 @@ def _with_template(level=3):
     ms.generate_spherical_parametrization_arap(polish=False, max_iterations=60)
     fish = ms.sphere_layers()[0]
     ms.set_current_mesh(fish)
-    ms.generate_resampled_icosphere_through_sphere(level=level)
+    ms.generate_resampled_icosphere_through_sphere(level=level, snap=False)   # the exact pull-back
     template = ms.current_mesh_id()
     ms.load_new_mesh(str(SPOT))
     ms.generate_spherical_parametrization_arap(polish=False, max_iterations=60)

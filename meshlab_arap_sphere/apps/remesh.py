@@ -18,7 +18,7 @@ from ..errors import CertificationError, SphereMismatchError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report
 from ..mesh.io import load_mesh, load_sphere_for, save_mesh, write_json
-from ..options import ICOSPHERE_DEFAULT_LEVEL, REMESH_OBJECTIVE
+from ..options import ICOSPHERE_DEFAULT_LEVEL, REMESH_OBJECTIVE, REMESH_SNAP
 
 __all__ = ["remesh_file"]
 
@@ -29,7 +29,8 @@ MAP_MEASURES = ("D_rigidity", "D_angle", "D_area", "stretch_L2", "stretch_Linf",
 
 
 def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, sphere_path=None,
-                report_path=None, log=None, objective=REMESH_OBJECTIVE):
+                report_path=None, log=None, objective=REMESH_OBJECTIVE,
+                snap=REMESH_SNAP):
     """Load, clean, map (or reuse ``sphere_path``), remesh and write ``output_path``.
 
     Parameters
@@ -49,6 +50,10 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         The polish objective of the map computed when ``sphere_path`` is not
         given (:class:`~meshlab_arap_sphere.options.MappingOptions`): 'sampling'
         by default, which samples every part of the surface.
+    snap : bool
+        Snap the samples nearest to the surface vertices the remesh would
+        miss most onto them (tips, corners, bumps; see
+        :func:`~meshlab_arap_sphere.core.products.resample.resample_through_sphere`).
 
     Returns
     -------
@@ -99,10 +104,12 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         log(f"computed the sphere map ({timings['parametrize']:.2f} s)")
 
     t = time.perf_counter()
-    V_new, F_new, info = resample_through_sphere(V, F_map, U, level, return_info=True)
+    V_new, F_new, info = resample_through_sphere(V, F_map, U, level, return_info=True,
+                                                 snap=snap)
     timings["resample"] = time.perf_counter() - t
     log(f"icosphere level {level}: {len(V_new)} vertices located ({info['fallback']} by the "
-        f"exact fallback; {timings['resample']:.2f} s)")
+        f"exact fallback; {info.get('snapped', 0)} snapped onto the surface's features; "
+        f"{timings['resample']:.2f} s)")
 
     t = time.perf_counter()
     facts = check_mesh(V_new, F_new)

@@ -4,7 +4,7 @@ import os
 
 from ..errors import PathError
 from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, OBJECTIVES, REMESH_OBJECTIVE,
-                       MappingOptions)
+                       REMESH_SNAP, MappingOptions)
 from .common import EXIT_OK, OUTPUT_EXTENSIONS, check_writable_target, positive_int, prepare_kernels
 
 
@@ -53,6 +53,10 @@ def add_remesh_parser(subparsers):
     p.add_argument("--objective", choices=OBJECTIVES, default=REMESH_OBJECTIVE,
                    help=f"{objective.help}; only when the map is computed here "
                         f"(default: {REMESH_OBJECTIVE})")
+    p.add_argument("--snap", action=argparse.BooleanOptionalAction, default=REMESH_SNAP,
+                   help="move the samples nearest to the surface points the remesh would miss "
+                        "most (tips, corners, bumps) onto them; --no-snap: the icosphere's "
+                        "vertices exactly as pulled back (default: %(default)s)")
     p.add_argument("--report", metavar="REPORT.json", help="write a JSON report here")
     p.add_argument("-v", "--verbose", action="store_true", help="progress on stderr")
     p.set_defaults(func=cmd_remesh)
@@ -80,6 +84,7 @@ def cmd_remesh(args, log):
     if args.sphere is None:
         prepare_kernels()
     report = remesh_file(args.input, args.output, level=level, sphere_path=args.sphere,
-                         report_path=args.report, log=log, objective=args.objective)
+                         report_path=args.report, log=log, objective=args.objective,
+                         snap=args.snap)
     print(format_remesh_summary(os.path.basename(args.input), report), flush=True)
     return EXIT_OK

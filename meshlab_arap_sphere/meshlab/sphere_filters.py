@@ -42,7 +42,7 @@ from ..errors import CertificationError, FilterScriptError
 from ..mesh.cleaning import clean_mesh
 from ..mesh.hausdorff import hausdorff_report
 from ..options import (ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL, INIT_METHODS,
-                       REMESH_OBJECTIVE, CleaningOptions, MappingOptions)
+                       REMESH_OBJECTIVE, REMESH_SNAP, CleaningOptions, MappingOptions)
 from .filters import Param, option_params, register
 from .layers import (INITIAL_MAP_ATTRIBUTE, SPHERE_ATTRIBUTE, current_arrays, replace_current,
                      set_point_attribute, sphere_of_current, stored_map)
@@ -222,8 +222,11 @@ def _summary(sphere, radius):
                  "if > 0: the smallest level with at least this many vertices (overrides level)",
                  minimum=0),
            _REMESH_OBJECTIVE,
+           Param("snap", "bool", REMESH_SNAP,
+                 "move the samples nearest to the surface points the remesh would miss most "
+                 "(tips, corners, bumps) onto them; false: the icosphere exactly as pulled back"),
            Param("layer_name", "str", "", "label of the new layer (default: '<label>_remeshed')")])
-def _remesh(ms, level, vertices, objective, layer_name):
+def _remesh(ms, level, vertices, objective, snap, layer_name):
     found = sphere_of_current(ms)
     if found is None:
         V, F = current_arrays(ms)
@@ -233,11 +236,12 @@ def _remesh(ms, level, vertices, objective, layer_name):
         V, F, U, where, label = found
     if vertices > 0:
         level = icosphere_level_for(vertices)
-    V_new, F_new, info = resample_through_sphere(V, F, U, level, return_info=True)
+    V_new, F_new, info = resample_through_sphere(V, F, U, level, return_info=True, snap=snap)
     hd = hausdorff_report(V, F, V_new, F_new)
     pymeshlab.MeshSet.add_mesh(ms, pymeshlab.Mesh(vertex_matrix=V_new, face_matrix=F_new),
                                layer_name or f"{label}_remeshed")
     return {"level": int(level), "vertices": int(len(V_new)), "faces": int(len(F_new)),
             "hausdorff_rms": float(hd["rms_rel"]), "hausdorff_max": float(hd["max_rel"]),
             "sphere": where, "located_by_fallback": int(info["fallback"]),
+            "snapped": int(info.get("snapped", 0)),
             "remeshed_layer": int(ms.current_mesh_id())}

@@ -7,7 +7,9 @@ an icosphere of level ``L`` (``10 * 4**L + 2`` vertices) is located in the
 spherical triangulation and placed at the same barycentric combination of the
 original surface positions; the icosphere's faces are kept, so the result is
 closed, manifold and genus 0, with subdivision connectivity (the start of
-multiresolution editing, compression and geometry images).
+multiresolution editing, compression and geometry images).  With ``snap``, the
+samples nearest to the surface points the remesh would miss most (tips,
+corners, bumps between samples) move onto them (:mod:`.snapping`).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from scipy.spatial import cKDTree
 from ...errors import CertificationError
 from ...options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
 from ..geometry.frame import model_alignment, principal_frame
+from .snapping import snap_samples
 
 __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
            "resample_through_sphere"]
@@ -258,7 +261,7 @@ def locate_points_on_sphere_map(U, F, P, *, k=8, tol=1e-9, return_info=False):
 # resampling
 # --------------------------------------------------------------------------
 def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_info=False,
-                            canonical=True):
+                            canonical=True, snap=False):
     """Pull an icosphere back onto the surface through a sphere map.
 
     Parameters
@@ -280,6 +283,11 @@ def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_in
         turns with the model whatever the sphere's own rotation, so copies
         of one shape give remeshes that correspond vertex for vertex.  False:
         the icosphere as it is, on ``U`` as given.
+    snap : bool
+        Move the samples nearest to the surface vertices the remesh misses
+        most (tips, corners, bumps) onto them, where that keeps the spherical
+        triangulation fold-free and lowers the local error
+        (:func:`.snapping.snap_samples`); ``info['snapped']`` counts them.
 
     Returns
     -------
@@ -304,6 +312,9 @@ def resample_through_sphere(V, F, U, level=ICOSPHERE_DEFAULT_LEVEL, *, return_in
     if canonical:
         info["frame_sign_ties"] = ties
     V_new = np.einsum("pi,pid->pd", bary, V[F[face]])
+    if snap:
+        _, V_new, moved = snap_samples(V, F, U, S, F_ico, V_new)
+        info["snapped"] = int(moved.sum())
     info["seconds"] = time.perf_counter() - t
     if return_info:
         return V_new, F_ico, info
