@@ -28,6 +28,21 @@ MAP_MEASURES = ("D_rigidity", "D_angle", "D_area", "stretch_L2", "stretch_Linf",
                 "area_ratio_min")
 
 
+def _the_map(V, F, U, F_map, sphere_path, objective, log):
+    """(U, F_map, measures): the given sphere, checked, or a map made with ``objective``."""
+    if sphere_path is not None:
+        if U is None:
+            U, F_map = load_sphere_for(V, F, sphere_path)
+        cert = certify(U, F_map, radius_tol=1e-6)
+        if not cert.certified:
+            raise CertificationError(
+                f"{os.path.basename(sphere_path)} is not a certified sphere map: "
+                + "; ".join(cert.reasons))
+        return U, F_map, map_report(V, F_map, U, cert)
+    sphere = parametrize(V, F, log=log, objective=objective)
+    return sphere.U, sphere.F, sphere.metrics
+
+
 def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, sphere_path=None,
                 report_path=None, log=None, objective=REMESH_OBJECTIVE,
                 snap=REMESH_SNAP):
@@ -73,7 +88,7 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
     timings = {}
     t0 = time.perf_counter()
     V, F = load_mesh(input_path)
-    U = None
+    U = F_map = None
     if sphere_path is not None:
         try:        # an input that already matches the sphere (e.g. run --cleaned) needs no cleaning
             U, F_map = load_sphere_for(V, F, sphere_path)
@@ -86,22 +101,11 @@ def remesh_file(input_path, output_path, *, level=ICOSPHERE_DEFAULT_LEVEL, spher
         f"({timings['load_clean']:.2f} s)")
 
     t = time.perf_counter()
-    if sphere_path is not None:
-        if U is None:
-            U, F_map = load_sphere_for(V, F, sphere_path)
-        cert = certify(U, F_map, radius_tol=1e-6)
-        if not cert.certified:
-            raise CertificationError(
-                f"{os.path.basename(sphere_path)} is not a certified sphere map: "
-                + "; ".join(cert.reasons))
-        measures = map_report(V, F_map, U, cert)
-        timings["sphere_load"] = time.perf_counter() - t
-        log(f"reusing the sphere {sphere_path} ({timings['sphere_load']:.2f} s)")
-    else:
-        sphere = parametrize(V, F, log=log, objective=objective)
-        U, F_map, measures = sphere.U, sphere.F, sphere.metrics
-        timings["parametrize"] = time.perf_counter() - t
-        log(f"computed the sphere map ({timings['parametrize']:.2f} s)")
+    U, F_map, measures = _the_map(V, F, U, F_map, sphere_path, objective, log)
+    stage = "sphere_load" if sphere_path is not None else "parametrize"
+    timings[stage] = time.perf_counter() - t
+    log(f"{'reusing the sphere ' + sphere_path if sphere_path else 'computed the sphere map'} "
+        f"({timings[stage]:.2f} s)")
 
     t = time.perf_counter()
     V_new, F_new, info = resample_through_sphere(V, F_map, U, level, return_info=True,
