@@ -32,11 +32,12 @@ REMESH_SNAP = True
 #: what 'sampling' adds to the polish's weights: w_area, and w_stretch of the inverse map's
 #: squared stretch (to SAMPLING_STRETCH_POWER), both measured against a curvature-driven
 #: density and metric (core/solve/sampling.py; docs/results.md, the sampling objective)
-SAMPLING_AREA_WEIGHT = 0.63
-SAMPLING_STRETCH_WEIGHT = 0.0945
-#: the stretch term sums each face's squared stretch to this power: 2 weighs the worst-stretched
-#: faces, where a remesh's triangles are longest and its largest errors lie, more than the L2 sum
-SAMPLING_STRETCH_POWER = 2.0
+SAMPLING_AREA_WEIGHT = 0.07
+SAMPLING_STRETCH_WEIGHT = 0.06
+#: the stretch term sums each face's squared stretch to this power: above 1 it weighs the
+#: worst-stretched faces, where a remesh's triangles are longest, more than the L2 sum; 2 made
+#: the maps of one shape depend on its triangulation (docs/results.md, "Snapping")
+SAMPLING_STRETCH_POWER = 1.5
 
 
 @dataclasses.dataclass(frozen=True)

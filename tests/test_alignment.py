@@ -206,7 +206,8 @@ def test_generalized_procrustes_on_three_copies():
     assert all(r["model_residual_after"] < r["model_residual_before"]
                for r in out["registrations"][1:])
     rigid = generalized_procrustes(maps, level=3, scale=False, register=False)
-    assert rigid["transforms"][2]["scale"] == 1.0 and rigid["residuals"][2] > 0.1
+    # rigidly, the copy twice the size stays far off: over 2.5x the bound with scale above
+    assert rigid["transforms"][2]["scale"] == 1.0 and rigid["residuals"][2] > 0.05
     assert rigid["registrations"] is None
     S, _, _ = icosphere_weights(3)
     assert np.allclose(rigid["samples"], S)

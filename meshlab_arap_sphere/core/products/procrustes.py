@@ -23,8 +23,9 @@ __all__ = ["MEAN_TOL", "generalized_procrustes", "principal_modes"]
 #: registered remeshes); against a given template one
 REGISTER_ROUNDS = 2
 #: GPA stops when the mean moves by less (RMS, fraction of its bbox diagonal): far below the
-#: residuals (0.5-3 % on deformed copies), above the refinement's own noise (about 3e-5)
-MEAN_TOL = 1e-4
+#: residuals (0.5-3 % on deformed copies), above the refinement's own noise (3e-5 to 1.1e-4:
+#: three sampling maps of the fish hover at 1.0e-4 from the second round on)
+MEAN_TOL = 2e-4
 
 
 def _mean_shape(aligned, w, scale, sizes):
