@@ -20,7 +20,9 @@ initial map of the whole mesh:
    (:class:`.arap.ArapSphereSolver`) instead, 'both' the loop then the polish.
    With the loop, the radius it finds (relative to the level's r0 =
    sqrt(area / 4 pi)) starts the next level and is returned for the caller's
-   solver (``info['radius_ratio']``; 1.0 when no loop ran).
+   solver (``info['radius_ratio']``; 1.0 when no loop ran);
+5. the needles the unoptimised rounds left on thin parts are re-placed
+   (:func:`.relax.relax_needles`; ``info['relaxed']`` vertices).
 
 Measured with the defaults, then :func:`.polish.polish_map` on the input level
 straight from this start (no loop; shared hard meshes, fish, bunny_hr, igea):
@@ -43,6 +45,7 @@ from .decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
 from ..geometry.faces import bad_faces, doubled_areas
 from ..geometry.metrics import certify
 from .placement import PLACEMENT_FAILED, place_vertices
+from .relax import relax_needles
 from ..solve.polish import polish_map
 
 __all__ = ["OPTIMISERS", "optimisation_schedule", "progressive_start"]
@@ -297,7 +300,8 @@ def progressive_start(V, F, *, optimiser="polish", growth=4.0, small=300, iterat
         (placements kept / pulled / centre / failed), ``certified_levels``,
         ``radius_ratio`` (the caller's solver radius over its r0; 1.0: none
         propagated), ``seconds``, ``decimate_s``, ``decimate_cpu_s``, ``place_s``,
-        ``level_mesh_s``, ``optimise_s``, ``certify_s``.
+        ``level_mesh_s``, ``optimise_s``, ``certify_s``, ``relaxed`` (vertices
+        :func:`.relax.relax_needles` moved).
 
     Raises
     ------
@@ -319,6 +323,7 @@ def progressive_start(V, F, *, optimiser="polish", growth=4.0, small=300, iterat
         f"({H.seconds:.2f} s)")
     U = _base_map(H, F, info, debug)
     radius_ratio = _refine(V, F, H, U, s, optimise_finest, callback, log, info)
+    U, info["relaxed"] = relax_needles(U, V, F)
     bad = bad_faces(U, F)
     if bad.any():
         raise InitialMapError(f"progressive start: {int(bad.sum())} of {len(F)} faces of the "

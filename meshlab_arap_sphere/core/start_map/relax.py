@@ -1,0 +1,127 @@
+"""Re-placing the needles a coarse-to-fine start leaves on thin parts.
+
+The progressive start's unoptimised rounds insert each vertex into the kernel
+of its ring (:mod:`.placement`): valid, but on a long thin part (a blade, a
+tail) many inserted vertices sit near an edge of the kernel and make needles
+on the sphere.  The polish then crawls: its steps are cut to 1/32 by the
+needles about to turn over (docs/results.md, "Thin shapes").
+
+:func:`relax_needles` moves the vertices of the faces with a corner under
+:data:`NEEDLE_ANGLE_DEGREES` on the sphere, and their neighbours, to the
+mean-value combination of their ring on the sphere, with the weights of the
+surface (Floater's mean value coordinates of the vertex in its ring of the
+3-D mesh, which reproduce the ring's own shape where the map is locally
+affine): a local harmonic placement, a few Jacobi sweeps.  A vertex whose
+move would fold a face (:func:`..geometry.faces.folded_faces`) goes back, so
+the map stays certified.  A map without needles is returned as it is.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..geometry.faces import folded_faces
+
+__all__ = ["NEEDLE_ANGLE_DEGREES", "RELAX_SWEEPS", "relax_needles"]
+
+#: a face whose smallest corner on the sphere is under this is a needle
+NEEDLE_ANGLE_DEGREES = 2.0
+#: Jacobi sweeps of the re-placement
+RELAX_SWEEPS = 10
+#: rounds of sending back the vertices of folded faces within one sweep
+_REVERT_ROUNDS = 200
+
+
+def _corner_angles(X, F):
+    """(m, 3) float64: the angle of every face at each of its corners (X (n, 3))."""
+    angles = np.empty(F.shape, dtype=np.float64)
+    for k in range(3):
+        u = X[F[:, (k + 1) % 3]] - X[F[:, k]]
+        v = X[F[:, (k + 2) % 3]] - X[F[:, k]]
+        length = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
+        cosine = np.einsum("ij,ij->i", u, v) / np.maximum(length, 1e-300)
+        angles[:, k] = np.arccos(np.clip(cosine, -1.0, 1.0))
+    return angles
+
+
+def _surface_mean_value_rows(V, F, faces, n):
+    """Row-normalised mean value weights (n, n) CSR of the surface, rows of ``faces``' corners.
+
+    w_ij = (tan(a/2) + tan(b/2)) / |x_j - x_i|, a and b the angles at x_i of the two
+    faces on the edge ij (Floater 2003); every row of a vertex of ``faces`` is complete when
+    ``faces`` holds all the faces around it.
+    """
+    Fs = F[faces]
+    half_tan = np.tan(0.5 * _corner_angles(V, Fs))
+    rows, cols, weights = [], [], []
+    for k in range(3):
+        i = Fs[:, k]
+        for other in (Fs[:, (k + 1) % 3], Fs[:, (k + 2) % 3]):
+            rows.append(i)
+            cols.append(other)
+            weights.append(half_tan[:, k] / np.linalg.norm(V[other] - V[i], axis=1))
+    W = sp.csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n))
+    total = np.asarray(W.sum(axis=1)).ravel()
+    return sp.diags(np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0)) @ W
+
+
+def _sweep(U, W, F_check, active):
+    """One Jacobi sweep: the active vertices to their mean-value place, where nothing folds."""
+    target = W @ U
+    target /= np.maximum(np.linalg.norm(target, axis=1), 1e-300)[:, None]
+    trial = U.copy()
+    trial[active] = target[active]
+    for _ in range(_REVERT_ROUNDS):
+        folded = folded_faces(trial, F_check)
+        if not folded.any():
+            return trial
+        back = np.zeros(len(U), dtype=bool)
+        back[F_check[folded].ravel()] = True
+        back &= active
+        if not back.any():
+            break
+        trial[back] = U[back]
+    return U
+
+
+def relax_needles(U, V, F, *, needle_angle_degrees=NEEDLE_ANGLE_DEGREES, sweeps=RELAX_SWEEPS):
+    """Re-place the vertices around the needles of a certified map (module docstring).
+
+    Parameters
+    ----------
+    U : (n, 3) float64
+        Certified map on the unit sphere (no folded face).
+    V : (n, 3) float64
+        The surface.
+    F : (m, 3) int64
+        Outward-oriented triangles of both.
+    needle_angle_degrees : float
+    sweeps : int
+
+    Returns
+    -------
+    U : (n, 3) float64
+        Unit vectors; no folded face.  ``U`` itself when the map has no needle.
+    moved : int
+        Vertices the sweeps could move (0: none).
+    """
+    U = np.asarray(U, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    needles = _corner_angles(U, F).min(axis=1) < np.radians(needle_angle_degrees)
+    if not needles.any():
+        return U, 0
+    n = len(U)
+    near = np.zeros(n, dtype=bool)
+    near[F[needles].ravel()] = True
+    touching = near[F].any(axis=1)
+    active = np.zeros(n, dtype=bool)
+    active[F[touching].ravel()] = True               # the needles' vertices and their neighbours
+    around = np.flatnonzero(active[F].any(axis=1))   # every face of an active vertex
+    W = _surface_mean_value_rows(np.asarray(V, dtype=np.float64), F, around, n)
+    F_check = F[around]
+    relaxed = U
+    for _ in range(sweeps):
+        relaxed = _sweep(relaxed, W, F_check, active)
+    moved = int(np.sum(np.any(relaxed != U, axis=1)))
+    return relaxed, moved

@@ -1,0 +1,74 @@
+"""Re-placing the needles of a coarse-to-fine start (core/start_map/relax.py)."""
+import numpy as np
+import pytest
+
+from meshlab_arap_sphere.core.geometry.faces import folded_faces
+from meshlab_arap_sphere.core.products.resample import icosphere
+from meshlab_arap_sphere.core.start_map import progressive
+from meshlab_arap_sphere.core.start_map.relax import NEEDLE_ANGLE_DEGREES, _corner_angles, relax_needles
+
+
+def _smallest_angle_degrees(U, F):
+    return np.degrees(_corner_angles(U, F).min())
+
+
+def _pinched(level=3, vertex=0, toward=0.97):
+    """An icosphere and its own map with one vertex pushed most of the way to a neighbour:
+    still certified, with needles around it."""
+    V, F = icosphere(level)
+    U = V.copy()
+    neighbour = F[np.flatnonzero((F == vertex).any(axis=1))[0]]
+    neighbour = neighbour[neighbour != vertex][0]
+    moved = (1 - toward) * U[vertex] + toward * U[neighbour]
+    U[vertex] = moved / np.linalg.norm(moved)
+    return V, F, U, vertex
+
+
+def test_a_pinched_vertex_goes_back_to_its_place():
+    V, F, U, vertex = _pinched()
+    assert not folded_faces(U, F).any() and _smallest_angle_degrees(U, F) < NEEDLE_ANGLE_DEGREES
+    relaxed, moved = relax_needles(U, V, F)
+    assert moved > 0 and not folded_faces(relaxed, F).any()
+    assert np.allclose(np.linalg.norm(relaxed, axis=1), 1.0)
+    assert np.linalg.norm(relaxed[vertex] - V[vertex]) < 0.1 * np.linalg.norm(U[vertex] - V[vertex])
+    assert _smallest_angle_degrees(relaxed, F) > 20.0
+    # only the needles' vertices and their neighbours move
+    near = np.zeros(len(V), dtype=bool)
+    needles = _corner_angles(U, F).min(axis=1) < np.radians(NEEDLE_ANGLE_DEGREES)
+    near[F[needles].ravel()] = True
+    near[F[near[F].any(axis=1)].ravel()] = True
+    assert np.array_equal(relaxed[~near], U[~near])
+
+
+def test_a_map_without_needles_is_returned_as_it_is():
+    V, F = icosphere(3)
+    U, moved = relax_needles(V, 2.0 * V, F)
+    assert moved == 0 and U is V
+
+
+def test_a_move_that_would_fold_goes_back():
+    """With the surface's weights asking for a place across the ring (a mirrored surface),
+    nothing may fold: the sweeps keep only what stays certified."""
+    V, F, U, vertex = _pinched()
+    mirrored = V.copy()
+    mirrored[:, 0] *= -1.0                      # the surface's weights of another vertex order
+    relaxed, _ = relax_needles(U, mirrored, F)
+    assert not folded_faces(relaxed, F).any()
+
+
+@pytest.fixture(scope="module")
+def thin_ellipsoid():
+    V, F = icosphere(4)
+    return V * np.array([1.0, 1.0, 10.0]), F
+
+
+def test_the_start_of_a_thin_shape_is_relaxed_and_maps_no_worse(thin_ellipsoid, monkeypatch):
+    from meshlab_arap_sphere import parametrize
+
+    V, F = thin_ellipsoid
+    relaxed = parametrize(V, F, init="progressive")
+    assert relaxed.certificate["certified"] and relaxed.init["relaxed"] > 0
+    monkeypatch.setattr(progressive, "relax_needles", lambda U, V, F: (U, 0))
+    plain = parametrize(V, F, init="progressive")
+    assert plain.init["relaxed"] == 0
+    assert relaxed.metrics["D_rigidity"] <= 1.03 * plain.metrics["D_rigidity"]
