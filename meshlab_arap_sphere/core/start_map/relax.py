@@ -72,16 +72,19 @@ def _sweep(U, W, F_check, active):
     target /= np.maximum(np.linalg.norm(target, axis=1), 1e-300)[:, None]
     trial = U.copy()
     trial[active] = target[active]
+    pending = np.ones(len(F_check), dtype=bool)      # faces whose corners moved since checked
     for _ in range(_REVERT_ROUNDS):
-        folded = folded_faces(trial, F_check)
+        folded = np.zeros(len(F_check), dtype=bool)
+        folded[pending] = folded_faces(trial, F_check[pending])
         if not folded.any():
             return trial
         back = np.zeros(len(U), dtype=bool)
         back[F_check[folded].ravel()] = True
-        back &= active
+        back &= active & np.any(trial != U, axis=1)
         if not back.any():
             break
         trial[back] = U[back]
+        pending = back[F_check].any(axis=1)
     return U
 
 
