@@ -127,8 +127,9 @@ class SPDSolver:
         B = np.ascontiguousarray(B, dtype=np.float64)
         self._solves += 1
         if self.backend == "cvxopt" and self._solves > SUPERNODAL_SOLVES and _importable("cholespy"):
-            self._factor_cholespy(*self._triplets)
-            self.backend, self._factor, self._triplets = "cholespy", None, None
+            triplets, self._factor, self._triplets = self._triplets, None, None   # freed first:
+            self._factor_cholespy(*triplets)    # the two factors are never held at once
+            self.backend = "cholespy"
         if self.backend == "cvxopt":
             from cvxopt import cholmod, matrix, sparse
 
