@@ -48,6 +48,29 @@ def test_two_caps_on_one_line_are_undone_in_rounds():
     assert len(V2) == len(V)
 
 
+def test_many_caps_far_apart_are_all_flipped():
+    """Each round indexes only the faces around its caps: every cap of a mesh with many,
+    in different places, is still flipped, and the mesh stays closed and manifold."""
+    from meshlab_arap_sphere.mesh.repairs import flip_caps
+
+    V, F = icosphere(4)
+    V = V.copy()
+    used, caps = set(), []
+    for f, (a, b, c) in enumerate(F):
+        ring = set(F[np.isin(F, [a, b, c]).any(axis=1)].ravel())
+        if ring & used:
+            continue                                          # caps two rings apart
+        V[c] = 0.5 * (V[a] + V[b])
+        used |= ring
+        caps.append(f)
+        if len(caps) == 40:
+            break
+    assert len(caps) == 40 and np.all(face_areas(V, F)[caps] < 1e-12)
+    F2, flips, found = flip_caps(V, F)
+    assert found == 40 and flips == 40
+    check_mesh(V, F2)                                         # no zero area, closed, manifold
+
+
 def test_small_holes_left_open_are_closed_like_their_neighbours():
     V, F = icosphere(3)
     open_F = F[~np.isin(F, [0, 3]).any(axis=1)]              # two far vertex stars removed

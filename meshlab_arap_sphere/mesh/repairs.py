@@ -21,6 +21,8 @@ def flip_caps(V, F, rounds=8):
     opens a hole of zero area that no triangulation can close.)  A flip is
     skipped when edge cd exists already or it would not lower the number of
     zero-area faces; chains of caps on one line are undone over several rounds.
+    Each round indexes only the faces around the caps (:class:`_CapNeighbourhood`),
+    so a cap costs the size of its neighbourhood, not of the mesh.
 
     Returns
     -------
@@ -31,49 +33,103 @@ def flip_caps(V, F, rounds=8):
     """
     F = F.copy()
     flips = 0
-    caps_before = int(mesh_degenerate_faces(face_areas(V, F)).sum())
+    areas = face_areas(V, F)
+    caps_before = int(mesh_degenerate_faces(areas).sum())
     for _ in range(rounds):
-        areas = face_areas(V, F)
         caps = np.flatnonzero(mesh_degenerate_faces(areas))
         if len(caps) == 0:
             break
+        around, mean_area = _CapNeighbourhood(F, caps), float(areas.mean())
         done = 0
         for f in caps:
-            done += _flip_cap(V, F, int(f))
+            done += _flip_cap(V, F, int(f), around, mean_area)
         flips += done
         if not done:
             break
+        changed = np.fromiter(around.changed, dtype=np.int64)
+        areas[changed] = face_areas(V, F[changed])      # the only faces a flip changes
     return F, flips, caps_before
 
 
-def _flip_cap(V, F, f):
+class _CapNeighbourhood:
+    """The faces around a round's caps: directed edge -> faces, and vertex -> faces.
+
+    Complete for the round's cap vertices (every face holding one is indexed, and kept
+    up to date through the flips); a question about other vertices only (a vertex a flip
+    brought in) is answered by a scan of the mesh, as before.
+    """
+
+    def __init__(self, F, caps):
+        self.complete = set(np.unique(F[caps]).tolist())
+        near = np.flatnonzero(np.isin(F, list(self.complete)).any(axis=1))
+        self.edge_faces, self.vertex_faces, self.changed = {}, {}, set()
+        for g in near.tolist():
+            self._add(F, g)
+
+    def _add(self, F, g):
+        i, j, k = (int(x) for x in F[g])
+        for edge in ((i, j), (j, k), (k, i)):
+            self.edge_faces.setdefault(edge, set()).add(g)
+        for u in (i, j, k):
+            self.vertex_faces.setdefault(u, set()).add(g)
+
+    def _remove(self, F, g):
+        i, j, k = (int(x) for x in F[g])
+        for edge in ((i, j), (j, k), (k, i)):
+            self.edge_faces.get(edge, set()).discard(g)
+        for u in (i, j, k):
+            self.vertex_faces.get(u, set()).discard(g)
+
+    def across(self, F, a, b):
+        """The one face with the directed edge (b, a), or None (none, or more than one)."""
+        if a in self.complete or b in self.complete:
+            faces = self.edge_faces.get((b, a), ())
+        else:
+            faces = np.flatnonzero(((F[:, 0] == b) & (F[:, 1] == a)) | ((F[:, 1] == b) & (F[:, 2] == a))
+                                   | ((F[:, 2] == b) & (F[:, 0] == a))).tolist()
+        return next(iter(faces)) if len(faces) == 1 else None
+
+    def joined(self, F, c, d):
+        """Whether a face holds both c and d (edge cd exists)."""
+        for u, v in ((c, d), (d, c)):
+            if u in self.complete:
+                return any(v in F[g] for g in self.vertex_faces.get(u, ()))
+        return bool(np.any(np.isin(F, [c]).any(axis=1) & np.isin(F, [d]).any(axis=1)))
+
+    def replace(self, F, f, g, new):
+        self._remove(F, f)
+        self._remove(F, g)
+        F[f], F[g] = new
+        self._add(F, f)
+        self._add(F, g)
+        self.changed.update((f, g))
+
+
+def _flip_cap(V, F, f, around, mean_area):
     """Flip the longest edge of the cap ``f`` in place; 1 if flipped, else 0."""
     corners = F[f]
     P = V[corners]
     lengths = np.linalg.norm(P[[1, 2, 0]] - P, axis=1)          # edge k: corner k -> k + 1
     k = int(np.argmax(lengths))
-    a, b, c = corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]
+    a, b, c = (int(x) for x in (corners[k], corners[(k + 1) % 3], corners[(k + 2) % 3]))
     ab = V[b] - V[a]
     t = float(np.dot(V[c] - V[a], ab) / max(np.dot(ab, ab), 1e-300))
     if not 0.0 < t < 1.0:
         return 0                                                 # a needle, not a cap
-    across = np.flatnonzero(((F[:, 0] == b) & (F[:, 1] == a)) | ((F[:, 1] == b) & (F[:, 2] == a))
-                            | ((F[:, 2] == b) & (F[:, 0] == a)))
-    if len(across) != 1:
+    g = around.across(F, a, b)
+    if g is None:
         return 0                                                 # a boundary or non-manifold edge
-    g = int(across[0])
     d = int(F[g][~np.isin(F[g], (a, b))][0])
-    if np.any(np.isin(F, [c]).any(axis=1) & np.isin(F, [d]).any(axis=1)):
+    if around.joined(F, c, d):
         return 0                                                 # edge cd exists already
     new = np.array([[a, d, c], [d, b, c]], dtype=np.int64)
-    mean = face_areas(V, F).mean()
-    zero_before = int(mesh_degenerate_faces(np.r_[face_areas(V, F[[f, g]]), mean])[:2].sum())
-    zero_after = int(mesh_degenerate_faces(np.r_[face_areas(V, new), mean])[:2].sum())
+    zero_before = int(mesh_degenerate_faces(np.r_[face_areas(V, F[[f, g]]), mean_area])[:2].sum())
+    zero_after = int(mesh_degenerate_faces(np.r_[face_areas(V, new), mean_area])[:2].sum())
     # progress: fewer zero-area faces, or two caps on one line turned (their longest
     # edges then border real faces, which the next round flips)
     if not (zero_after < zero_before or zero_after == zero_before == 2):
         return 0
-    F[f], F[g] = new
+    around.replace(F, f, g, new)
     return 1
 
 
