@@ -66,19 +66,19 @@ class _CapNeighbourhood:
         for g in near.tolist():
             self._add(F, g)
 
-    def _add(self, F, g):
+    def _sets_of(self, F, g):
+        """The index's sets that face ``g`` belongs in: its directed edges' and its vertices'."""
         i, j, k = (int(x) for x in F[g])
-        for edge in ((i, j), (j, k), (k, i)):
-            self.edge_faces.setdefault(edge, set()).add(g)
-        for u in (i, j, k):
-            self.vertex_faces.setdefault(u, set()).add(g)
+        return ([self.edge_faces.setdefault(edge, set()) for edge in ((i, j), (j, k), (k, i))]
+                + [self.vertex_faces.setdefault(u, set()) for u in (i, j, k)])
+
+    def _add(self, F, g):
+        for faces in self._sets_of(F, g):
+            faces.add(g)
 
     def _remove(self, F, g):
-        i, j, k = (int(x) for x in F[g])
-        for edge in ((i, j), (j, k), (k, i)):
-            self.edge_faces.get(edge, set()).discard(g)
-        for u in (i, j, k):
-            self.vertex_faces.get(u, set()).discard(g)
+        for faces in self._sets_of(F, g):
+            faces.discard(g)
 
     def across(self, F, a, b):
         """The one face with the directed edge (b, a), or None (none, or more than one)."""
