@@ -7,6 +7,12 @@ local step, paper Eq. 8), with no dependency on the rest of the package.
 import numpy as np
 
 
+def unit_rows(X):
+    """(k, 3) float64: the rows of ``X`` (k, 3) divided by their lengths."""
+    X = np.asarray(X, dtype=np.float64)
+    return X / np.linalg.norm(X, axis=1)[:, None]
+
+
 def cross_rows(a, b):
     """Row-wise a x b of (k, 3) float64 arrays (1.6x faster than np.cross at k = 2k)."""
     a0, a1, a2 = a.T

@@ -38,6 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry.laplacians import unique_edges
+from ..geometry.linalg3 import unit_rows
 from ..geometry.linsolve import SPDSolver
 from .alignment import (ALIGN_LEVEL, SphereLocator, apply_transform, icosphere_weights,
                         similarity_transform)
@@ -65,20 +66,17 @@ REGISTER_RTOL = 1e-3
 MAX_STEP_EDGES = 0.5
 
 
-def _unit(X):
-    return X / np.linalg.norm(X, axis=1)[:, None]
-
 
 def _tangent_bases(S):
     """(n, 3, 2) float64: an orthonormal tangent basis at every unit vector of ``S`` (n, 3)."""
     helper = np.where((np.abs(S[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = _unit(np.cross(helper, S))
+    e1 = unit_rows(np.cross(helper, S))
     return np.stack([e1, np.cross(S, e1)], axis=2)
 
 
 def _positions(S, E, a):
     """(n, 3) float64: the unit directions ``(s_i + E_i a_i) / |.|`` (a: (n, 2))."""
-    return _unit(S + np.einsum("ndk,nk->nd", E, a))
+    return unit_rows(S + np.einsum("ndk,nk->nd", E, a))
 
 
 def _coordinates(S, E, q):
@@ -247,7 +245,7 @@ def warped_samples(q, level, to_level):
     S, F, _ = icosphere_weights(level)
     fine, _, _ = icosphere_weights(to_level)
     face, bary = SphereLocator(S, F).locate(fine)
-    out = _unit(np.einsum("pi,pid->pd", bary, q[F[face]]))
+    out = unit_rows(np.einsum("pi,pid->pd", bary, q[F[face]]))
     out[:len(S)] = q
     return out
 
@@ -271,8 +269,8 @@ def warp_directions(q, level, P):
         point, combined with its barycentrics there.
     """
     S, F, _ = icosphere_weights(level)
-    face, bary = SphereLocator(q, F).locate(_unit(np.asarray(P, dtype=np.float64)))
-    return _unit(np.einsum("pi,pid->pd", bary, S[F[face]]))
+    face, bary = SphereLocator(q, F).locate(unit_rows(np.asarray(P, dtype=np.float64)))
+    return unit_rows(np.einsum("pi,pid->pd", bary, S[F[face]]))
 
 
 def register_sphere(V, F, U, Q, T, *, scale=True, level=REGISTER_LEVEL,

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 from ...errors import CertificationError
 from ...options import ICOSPHERE_DEFAULT_LEVEL, ICOSPHERE_MAX_LEVEL
 from ..geometry.frame import model_alignment, principal_frame
+from ..geometry.linalg3 import unit_rows
 from .snapping import snap_samples
 
 __all__ = ["icosphere", "icosphere_level_for", "locate_points_on_sphere_map",
@@ -85,12 +86,6 @@ def icosphere_level_for(n_vertices):
     while 10 * 4 ** level + 2 < n_vertices and level < ICOSPHERE_MAX_LEVEL:
         level += 1
     return level
-
-
-def _unit_rows(X):
-
-    X = np.asarray(X, dtype=np.float64)
-    return X / np.linalg.norm(X, axis=1)[:, None]
 
 
 def _gnomonic_scores(P, cross, faces):
@@ -230,12 +225,12 @@ def locate_points_on_sphere_map(U, F, P, *, k=8, tol=1e-9, return_info=False):
         bijection onto the sphere: flipped faces or a gap).
     """
 
-    U = _unit_rows(U)
+    U = unit_rows(U)
     F = np.asarray(F, dtype=np.int64)
-    P = _unit_rows(P)
+    P = unit_rows(P)
     a, b, c = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
     cross = np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=1)
-    centroid = _unit_rows(a + b + c)
+    centroid = unit_rows(a + b + c)
     face, bary, best_score = _nearest_face_candidates(P, cross, centroid, k)
     miss = np.flatnonzero(best_score < -tol)
     knn_hits = len(P) - len(miss)

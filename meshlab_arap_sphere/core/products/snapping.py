@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry.closest import closest_points
+from ..geometry.linalg3 import cross_rows, unit_rows
 
 __all__ = ["snap_samples"]
 
@@ -34,10 +35,6 @@ _NEGLIGIBLE = 1e-9
 _THINNEST_SHARE = 0.25
 
 
-def _unit_rows(X):
-    return X / np.linalg.norm(X, axis=1)[:, None]
-
-
 def _face_errors(V, F, tree, X, T):
     """Largest probe distance of each triangle ``X[T]`` (k, 3) to the surface ``(V, F)``, (k,)."""
     probes = np.einsum("pj,kjd->kpd", _PROBES, X[T]).reshape(-1, 3)
@@ -48,7 +45,7 @@ def _face_errors(V, F, tree, X, T):
 def _sphere_dets(S, T):
     """det(s_a, s_b, s_c) of each spherical triangle ``S[T]``, (k,): 6 × the chord tetra's volume."""
     a, b, c = S[T[:, 0]], S[T[:, 1]], S[T[:, 2]]
-    return np.einsum("ij,ij->i", a, np.cross(b, c))
+    return np.einsum("ij,ij->i", a, cross_rows(b, c))
 
 
 def _rings(F_ico, n):
@@ -59,27 +56,31 @@ def _rings(F_ico, n):
     return np.concatenate([[0], np.cumsum(counts)]), corner_face[order]
 
 
+def _ring_runs(samples, offsets, ring_faces):
+    """The rings of ``samples`` one after another: (faces, start of each run, run lengths)."""
+    counts = offsets[samples + 1] - offsets[samples]
+    ring = np.concatenate([ring_faces[offsets[s]:offsets[s + 1]] for s in samples])
+    return ring, np.concatenate([[0], np.cumsum(counts)[:-1]]), counts
+
+
 def _independent(samples, F_ico, offsets, ring_faces):
     """Which of ``samples`` (in priority order) share no triangle with one before them: (k,) bool.
 
     A sample is taken when it comes first among all samples around each of its triangles,
     so the taken ones share no triangle; the others wait for the next round.
     """
-    counts = offsets[samples + 1] - offsets[samples]
-    ring = np.concatenate([ring_faces[offsets[s]:offsets[s + 1]] for s in samples])
+    ring, starts, counts = _ring_runs(samples, offsets, ring_faces)
     rank = np.repeat(np.arange(len(samples)), counts)
     first = np.full(len(F_ico), len(samples))
     np.minimum.at(first, ring, rank)
-    return np.logical_and.reduceat(first[ring] == rank, np.concatenate([[0], np.cumsum(counts)[:-1]]))
+    return np.logical_and.reduceat(first[ring] == rank, starts)
 
 
 def _try_moves(V, F, tree, S, X, F_ico, offsets, ring_faces, samples, vertices, directions,
                missed):
     """Move each of ``samples`` (no two sharing a triangle) to its vertex where that lowers the
     local error; returns which moved, (k,) bool.  ``S`` and ``X`` are updated in place."""
-    counts = offsets[samples + 1] - offsets[samples]
-    ring = np.concatenate([ring_faces[offsets[s]:offsets[s + 1]] for s in samples])
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ring, starts, _ = _ring_runs(samples, offsets, ring_faces)
     T = F_ico[ring]
     thin_before = np.minimum.reduceat(_sphere_dets(S, T), starts)
     error_before = np.maximum.reduceat(_face_errors(V, F, tree, X, T), starts)
@@ -126,7 +127,7 @@ def snap_samples(V, F, U, S, F_ico, X, *, threshold=2.0, passes=2):
     """
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     S, X = np.array(S, dtype=np.float64), np.array(X, dtype=np.float64)
-    directions = _unit_rows(np.asarray(U, dtype=np.float64))
+    directions = unit_rows(U)
     offsets, ring_faces = _rings(F_ico, len(S))
     surface_tree = cKDTree(V[F].mean(axis=1))
     moved = np.zeros(len(S), dtype=bool)

@@ -18,6 +18,7 @@ from . import shortloop
 from .arap import ArapSphereSolver
 from .outcomes import LoopOutcome, PolishOutcome, SphereMap
 from ..geometry.frame import in_frame
+from ..geometry.linalg3 import unit_rows
 from ..geometry.metrics import certify, map_report, per_face_rigidity
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START,
                      polish_map)
@@ -188,7 +189,7 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
         result = solver.run(U0, short=True, callback=progress, similarity=options.similarity,
                             max_iterations=min(options.max_iterations, shortloop.MAX_ITERATIONS),
                             tolerance=max(options.tolerance, shortloop.TOLERANCE),
-                            handover=lambda U: objective(_unit(U), gradient=False)[0])
+                            handover=lambda U: objective(unit_rows(U), gradient=False)[0])
     else:
         result = solver.run(U0, mode=options.mode, callback=progress, **loop_options)
     timings["arap"] = time.perf_counter() - t
@@ -357,12 +358,12 @@ def _other_start(V, F, loop, polished, options, method, log, timings, key):
     second_loop = solve_stage(V, F, U0, second_info, full_loop, log, {})
     second_loop.objective = objective
     second = polish_stage(V, F, second_loop, options, log, {})
-    first_value, second_value = (float(objective(_unit(c.U), gradient=False)[0])
+    first_value, second_value = (float(objective(unit_rows(c.U), gradient=False)[0])
                                  for c in (polished, second))
     keep = second_value < first_value * (1.0 - _crawl_allowance(polished.info, polished.history))
     if not keep and info["stop_reason"] == CRAWLING:
         polished = polish_stage(V, F, loop, options, log, resume=polished)
-        first_value = float(objective(_unit(polished.U), gradient=False)[0])
+        first_value = float(objective(unit_rows(polished.U), gradient=False)[0])
         keep = second_value < first_value
     log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
         f"{'kept' if keep else 'not kept'}")
@@ -382,9 +383,6 @@ def _crawl_allowance(info, history):
     left = (DEFAULT_POLISH_ITERATIONS - info["iterations"]) / 100
     return min(0.5, crawl_rate(history) * left) if info["stop_reason"] == CRAWLING else 0.0
 
-
-def _unit(U):
-    return U / np.linalg.norm(U, axis=1)[:, None]
 
 
 # --------------------------------------------------------------------------
