@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from conftest import HUMAN, data_mesh, icosphere
+from meshlab_arap_sphere.mesh.io import load_mesh
 from meshlab_arap_sphere import parametrize
 from meshlab_arap_sphere.core.arap import ArapSphereSolver
 from meshlab_arap_sphere.core.linalg3 import polar_rotations
@@ -170,6 +171,25 @@ def test_other_backends_give_the_same_map(load_shared, backend):
     b = ArapSphereSolver(V, F, backend=backend).run(U0)
     assert abs(a.energy[-1] - b.energy[-1]) <= 1e-2 * a.energy[-1]
     assert abs(a.radius - b.radius) <= 1e-2 * a.radius
+
+
+def test_right_hand_side_in_chunks_is_the_whole_ones(monkeypatch):
+    """The compiled right-hand side sums its faces a chunk at a time (memory on large meshes):
+    the same B as in one pass, with and without weights and barrier."""
+    from meshlab_arap_sphere.core import kernels
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    V, F = load_mesh(data_mesh(HUMAN))
+    solver = ArapSphereSolver(V, F, use_kernels=True)
+    U0, _ = initial_map(V, F, "tutte")
+    _, _, J, R = solver.energies(solver.project(U0), 1e-3)
+    solver.set_weights(solver.barrier_weights(J, 1e-3))
+    whole = [solver.right_hand_side(J, R, mu, beta) for mu, beta in [(0.0, 0.0), (1e-3, 0.5)]]
+    monkeypatch.setattr(kernels, "RHS_CHUNK_FACES", 1000)
+    assert len(F) > 3 * kernels.RHS_CHUNK_FACES
+    chunked = [solver.right_hand_side(J, R, mu, beta) for mu, beta in [(0.0, 0.0), (1e-3, 0.5)]]
+    for a, b in zip(whole, chunked):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
 
 
 @pytest.mark.parametrize("name", [HUMAN, "bimba.obj"])

@@ -251,6 +251,41 @@ def test_preconditioner_reuses_a_near_unit_factorization(fish_loop):
     assert np.allclose(solver.K @ solve(B), B, atol=1e-8 * np.abs(B).max())
 
 
+def test_released_assembly_keeps_the_factorization_and_is_rebuilt_alike(fish_loop):
+    """The polish frees K and its pattern: K^{-1} still solves, and K comes back the same."""
+    V, F, U = fish_loop
+    solver = ArapSphereSolver(V, F)
+    solve = solver.preconditioner_solve()
+    K_before, G_before = solver.K.to_scipy().toarray(), solver.G.copy()
+    count = solver.factorizations
+    solver.release_assembly()
+    assert solver.K is None
+    assert np.array_equal(solver.G, G_before)           # rebuilt when asked for
+    B = np.random.default_rng(1).normal(size=(len(V), 3))
+    X = solve(B)
+    assert np.allclose(K_before @ X, B, atol=1e-8 * np.abs(B).max())
+    assert solver.preconditioner_solve() is not None and solver.factorizations == count
+    solver.set_weights(np.full(len(F), 1.5))            # needs K again: rebuilt
+    assert np.allclose(solver.K.to_scipy().toarray(), 1.5 * K_before, rtol=1e-12, atol=1e-12)
+    assert np.allclose(solver.solve(B, x0=X), np.linalg.solve(1.5 * K_before, B), atol=1e-6)
+
+
+@pytest.mark.parametrize("use_kernels", [False, True])
+def test_single_precision_pairs_give_the_same_polish(fish_loop, monkeypatch, use_kernels):
+    """From SINGLE_PRECISION_MIN_VERTICES the L-BFGS pairs are float32: the same descent."""
+    from meshlab_arap_sphere.core.solve import lbfgs
+    V, F, U = fish_loop
+    solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()))
+    double = polish_map(V, F, U, solve=solver.preconditioner_solve(), use_kernels=use_kernels)
+    monkeypatch.setattr(lbfgs, "SINGLE_PRECISION_MIN_VERTICES", 1)
+    assert lbfgs.Pairs(len(V)).S.dtype == np.float32
+    single = polish_map(V, F, U, solve=solver.preconditioner_solve(), use_kernels=use_kernels)
+    assert single.converged and double.converged and certify(single.U, F).certified
+    assert np.all(np.diff(single.objective) <= 0)
+    assert abs(single.objective[-1] - double.objective[-1]) < 1e-4 * double.objective[-1]
+    assert abs(single.iterations - double.iterations) <= 0.2 * double.iterations
+
+
 def test_plugin_polish_filter_lowers_the_objective_and_refuses_folded_maps():
     from meshlab_arap_sphere.errors import FilterScriptError
     from meshlab_arap_sphere import MeshSet

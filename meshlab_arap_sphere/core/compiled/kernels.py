@@ -436,6 +436,11 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     return float(paper), float(total), J, R
 
 
+#: faces whose corner terms the right-hand side holds at once: 72 MB, where all of a 4.3M-face
+#: mesh's took 310 MB at the loop's peak of memory (beside its J, R and K's factorization)
+RHS_CHUNK_FACES = 1 << 20
+
+
 def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     """Right-hand side B of the global step K U = B (Eq. 10), (n, 3) float64.
 
@@ -444,13 +449,17 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     T_t = J_t - (dE_t / dJ_t) / (2 w_t V_t), so the proxy's gradient at the
     current map equals the energy's.
     """
-    m = len(F)
     use_weights = weights is not None
     wv = volume if not use_weights else volume * weights
     w = weights if use_weights else np.empty(0)
-    M = np.empty((m, 3, 3))
-    _rhs_faces_numba(J, R, G, wv, w, use_weights, float(mu), float(similarity), M)
-    return scatter_corners(F, M, n)
+    B = None
+    for a in range(0, len(F), RHS_CHUNK_FACES):     # the corners' (k, 3, 3) a chunk at a time
+        z = slice(a, a + RHS_CHUNK_FACES)
+        M = np.empty((len(F[z]), 3, 3))
+        _rhs_faces_numba(J[z], R[z], G[z], wv[z], w[z] if use_weights else w, use_weights,
+                         float(mu), float(similarity), M)
+        B = scatter_corners(F[z], M, n) if B is None else B + scatter_corners(F[z], M, n)
+    return B
 
 
 def barrier_weights(J, mu, cap=1e30):

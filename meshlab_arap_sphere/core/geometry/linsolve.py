@@ -69,8 +69,7 @@ class SPDSolver:
         self.backend = _backend_for(backend, self.n)
         self._solves = 0
         if self.backend == "cvxopt":
-            self._factor_cvxopt(rows, cols, values)
-            self._triplets = (rows, cols, values)
+            self._lower = self._factor_cvxopt(rows, cols, values)
         elif self.backend == "cholespy":
             self._factor_cholespy(rows, cols, values)
         elif self.backend == "scipy":
@@ -100,6 +99,9 @@ class SPDSolver:
         )
 
     def _factor_cvxopt(self, rows, cols, values):
+        """Factor with cvxopt's CHOLMOD; returns the lower triangle it read (a cvxopt spmatrix),
+        kept for a later switch to cholespy (which reads only it) in place of K's own arrays,
+        so that K can be freed (:meth:`.ArapSphereSolver.release_assembly`)."""
         from cvxopt import cholmod, spmatrix
 
         lower = rows >= cols                  # CHOLMOD reads the lower triangle
@@ -112,6 +114,7 @@ class SPDSolver:
         except ArithmeticError as exc:         # the ValueError cholespy raises
             raise ValueError(f"Matrix is not positive definite! (CHOLMOD stopped at column {exc})") \
                 from None
+        return A
 
     def solve(self, B):
         """Solve K X = B.
@@ -127,8 +130,8 @@ class SPDSolver:
         B = np.ascontiguousarray(B, dtype=np.float64)
         self._solves += 1
         if self.backend == "cvxopt" and self._solves > SUPERNODAL_SOLVES and _importable("cholespy"):
-            triplets, self._factor, self._triplets = self._triplets, None, None   # freed first:
-            self._factor_cholespy(*triplets)    # the two factors are never held at once
+            A, self._factor, self._lower = self._lower, None, None   # freed first: the two
+            self._factor_cholespy(*(np.array(x).ravel() for x in (A.I, A.J, A.V)))  # never at once
             self.backend = "cholespy"
         if self.backend == "cvxopt":
             from cvxopt import cholmod, matrix, sparse

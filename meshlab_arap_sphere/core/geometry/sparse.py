@@ -34,8 +34,19 @@ class CsrMatrix:
         self.indptr = indptr
         self.n = len(indptr) - 1
         self.shape = (self.n, self.n)
-        self.rows = rows if rows is not None else np.repeat(np.arange(self.n), np.diff(indptr))
+        self._rows = rows
         self._matmul = matmul
+
+    @property
+    def rows(self):
+        """(nnz,) int64 row of every entry; derived when needed and then kept only for the
+        numpy product (a compiled product and a factorization need it once: 120 MB at 2M rows)."""
+        if self._rows is not None:
+            return self._rows
+        rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        if self._matmul is None:
+            self._rows = rows
+        return rows
 
     def __matmul__(self, X):
         """K X for X (n,) or (n, k) float64."""

@@ -45,7 +45,7 @@ from ..compiled import jit, kernels_numpy
 from ..geometry.bounded import minimize_bounded
 from ..geometry.linalg3 import cofactor3, det3
 from ..geometry.linsolve import SPDSolver, preconditioned_cg
-from ..geometry.sparse import CsrMatrix, csr_pattern
+from .kpattern import KPattern
 from .shortloop import iterate_accelerated
 from ..geometry.tetrahedra import triangle_layouts
 
@@ -135,15 +135,7 @@ class ArapSphereSolver:
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
         self.layout = triangle_layouts(self.V, self.F)
-        # Pattern of K (Eq. 10): entry (F[t,a], F[t,b]) gets w_t V_t (G_t G_t^T)[a, b].
-        # The pattern is fixed, so rebuilding K for new weights or a new radius
-        # is one bincount, and the solve reuses an older factorization as a
-        # preconditioner (conjugate gradients) instead of refactoring.
-        ii = np.repeat(self.F, 3, axis=1).reshape(-1)
-        jj = np.tile(self.F, (1, 3)).reshape(-1)
-        pattern = self._terms.csr_pattern if self.compiled else csr_pattern
-        self._indices, self._indptr, self._slot = pattern(ii, jj, self.n)
-        self._rows = np.repeat(np.arange(self.n), np.diff(self._indptr))
+        self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
         self.factorizations = 0
         self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
         self.refactor_budget = None     # None: the backend's linsolve.SOLVES_PER_FACTORIZATION
@@ -153,12 +145,23 @@ class ArapSphereSolver:
         self.weights = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
+    def release_assembly(self):
+        """Free K, its pattern, G and G G^T (a third of the polish's memory at 2M vertices),
+        keeping K's last factorization; each is rebuilt when needed again."""
+        self.K = self._G = self._GG = self._pattern = None
+
+    @property
+    def G(self):
+        """X_t^{-1} (Eq. 4) of the reference tetrahedra, (m, 3, 3); rebuilt after a release."""
+        if self._G is None:
+            self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
+        return self._G
+
     # -- geometry that depends on the radius ---------------------------------
     def set_radius(self, radius):
-        """Rebuild reference tetrahedra and K (Eq. 10) for ``radius``."""
+        """Rebuild the reference tetrahedra (G = X^{-1}, Eq. 4) and K (Eq. 10) for ``radius``."""
         self.radius = float(radius)
-        # J = U_t G with G = X^{-1} (Eq. 4); K's entries come from G G^T (Eq. 10)
-        self.G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
+        self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
         self.set_weights(None)
 
     def set_weights(self, weights):
@@ -166,21 +169,21 @@ class ArapSphereSolver:
         if weights is None and self.weights is None and getattr(self, "K", None) is not None \
                 and self._K_radius == self.radius:
             return
+        if self._pattern is None:                   # after release_assembly
+            self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
+        if self._GG is None:
+            self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
         self._K_radius = self.radius
         self.weights = weights
         wv = self.volume if weights is None else self.volume * weights
-        data = np.bincount(self._slot, weights=self._GG * np.repeat(wv, 9),
-                           minlength=len(self._indices))
-        self.K = CsrMatrix(data, self._indices, self._indptr, rows=self._rows,
-                           matmul=self._terms.csr_matmul if self.compiled else None)
+        self.K = self._pattern.matrix(self._GG, wv)
         self._precond_exact = False
 
     def _update_weights(self, w):
         """Put the proxy weights of :meth:`barrier_weights` into K (None when all are 1).
 
-        Measured and not kept: rounding weights under 2 to 1, or to powers
-        of two, so that K changes less often (bunny_hr: 108 and 130
-        iterations instead of 98, no faster).
+        Rounding them (under 2 to 1, or to powers of two) so that K changes less often was
+        measured and not kept: bunny_hr took 108 and 130 iterations instead of 98, no faster.
         """
         if not np.any(w > 1.0):
             if self.weights is not None:
@@ -192,14 +195,11 @@ class ArapSphereSolver:
         """A callable applying K^{-1} for a K close to the paper's matrix (the polish's preconditioner).
 
         The last factorization (of the current K or one from a few iterations
-        earlier, see :meth:`solve`) is reused when the current proxy weights
-        are all at most ``max_weight`` (within that factor of the paper's K,
-        Eq. 10: the map has no strongly compressed triangles):
-        refactoring the unit-weight K after the certified loop would cost
-        1.2 s on igea (weights <= 1.03) and save nothing.  Otherwise the
-        paper's K (unit weights) is factored: the loop leaves weights up to
-        80-570 on 10-30 % of the faces of bunny_hr, hand_closed and the fish,
-        and the polish then needed 50 % more iterations.
+        earlier, see :meth:`solve`) is reused when every proxy weight is at
+        most ``max_weight`` (no strongly compressed triangle: refactoring the
+        unit-weight K saves nothing); else the paper's K (unit weights, Eq. 10)
+        is factored: the loop's weights of up to hundreds on compressed faces
+        made the polish take half as many iterations again (docs/results.md).
 
         Returns
         -------
@@ -232,6 +232,8 @@ class ArapSphereSolver:
         at ``x0`` (the current map), so every iterate lowers the quadratic
         proxy from there: an inexact solve is still a descent step.
         """
+        if self.K is None:
+            self.set_weights(self.weights)
         if self._precond is None:
             self._refactor()
         if self._precond_exact:

@@ -7,13 +7,17 @@ import numpy as np
 
 #: pairs kept
 MEMORY = 10
+#: from this many vertices the pairs are stored in float32 (their dots still sum in float64):
+#: the three buffers of 11 (n, 3) rows are 1.7 GB in float64 at 2.15M vertices, the polish's
+#: largest arrays; under it every map is the float64 polish's, bit for bit
+SINGLE_PRECISION_MIN_VERTICES = 1_000_000
 
 
 def dot(a, b):
     """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
     the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
     its time erratic (bunny_hr 2.1-12 s)."""
-    return float(np.einsum("ij,ij->", a, b))
+    return float(np.einsum("ij,ij->", a, b, dtype=np.float64))
 
 
 def tangent(Z, U):
@@ -24,12 +28,14 @@ def tangent(Z, U):
 class Pairs:
     """The last ``memory`` L-BFGS pairs s, y, K^{-1} y and 1 / (y . s), in ring buffers.
 
-    ``S, Y, KY`` : (memory + 1, n, 3) float64; ``rows`` the rows in use, oldest
+    ``S, Y, KY`` : (memory + 1, n, 3) float64, float32 from
+    :data:`SINGLE_PRECISION_MIN_VERTICES` vertices; ``rows`` the rows in use, oldest
     first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
     """
 
     def __init__(self, n, memory=MEMORY, kernels=None):
-        self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3)) for _ in range(3))
+        dtype = np.float32 if n >= SINGLE_PRECISION_MIN_VERTICES else np.float64
+        self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3), dtype=dtype) for _ in range(3))
         self.rho = np.empty(memory + 1)
         self.memory = memory
         self.rows = []

@@ -80,8 +80,9 @@ class LoopOutcome:
 
     Attributes
     ----------
-    solver : ArapSphereSolver
-        Holds the factorization the polish reuses.
+    solver : ArapSphereSolver or None
+        Holds the factorization the polish reuses; :func:`.parametrize` drops it before
+        certifying (the factorization is most of a large map's memory).
     result : ArapResult
         Histories merged over every run of the loop.
     U : (n, 3) float64

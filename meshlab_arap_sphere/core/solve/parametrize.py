@@ -105,8 +105,9 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     polished = polish_stage(V, F, loop, options, log, timings,
                             stop_when_crawling=options.mode == "certified")
     loop, polished = second_start_stage(V, F, loop, polished, options, log, timings)
+    r0, loop.solver = loop.solver.r0, None      # its factorization is not needed to certify
     sphere = certify_stage(V, F, loop, polished, options, timings)
-    found = _large_triangle_warning(V, F, sphere.U, loop.solver.r0)
+    found = _large_triangle_warning(V, F, sphere.U, r0)
     for message in found:
         warnings.warn(message, stacklevel=2)
     sphere.reoriented = bool(reoriented)
@@ -252,7 +253,9 @@ def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawlin
     start, done = (loop.U, 0) if resume is None else (resume.U, resume.info["iterations"])
     U_start = start * (solver.radius / np.linalg.norm(start, axis=1)[:, None])
     objective = loop.objective or polish_objective(V, F, options)
-    polished = polish_map(V, F, U_start, solve=solver.preconditioner_solve(), log=log,
+    solve = solver.preconditioner_solve()
+    solver.release_assembly()       # the polish needs K's factorization only (memory at 2M)
+    polished = polish_map(V, F, U_start, solve=solve, log=log,
                           max_iterations=DEFAULT_POLISH_ITERATIONS - done,
                           objective=objective, stop_when_crawling=stop_when_crawling)
     if resume is not None:

@@ -87,7 +87,9 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
     history = _Anderson(depth)
     handover_value = None
     for it in range(1, max_iterations + 1):
-        P = _metric_step(solver, solve, U, J, R, mu, similarity)
+        H = _tangent_residual(solver, U, J, R, mu, similarity)
+        J = R = None            # (m, 3, 3) each: not held beside the solve's and trials' (memory)
+        P = U - solve(H)
         G = solver.project(P)
         found, alpha = None, -1.0
         candidate = history.candidate(U, G, solver)
@@ -95,6 +97,7 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
             energies = solver.energies(candidate, mu, similarity=similarity, trial=True)
             if np.isfinite(energies[1]) and energies[1] <= total:
                 found = (candidate, energies)
+            energies = None
         if found is None:
             history.reset()
             found, alpha = _line_search(solver, U, P, G, total, mu, similarity, max_backtracks,
@@ -122,11 +125,11 @@ def _state(it, U, paper, total, solver, mu, step):
             "radius": solver.radius, "mu": mu, "step": step}
 
 
-def _metric_step(solver, solve, U, J, R, mu, similarity):
-    """U - K^{-1} P_T (K U - B): the gradient step in the K metric, in the tangent planes."""
+def _tangent_residual(solver, U, J, R, mu, similarity):
+    """P_T (K U - B), (n, 3): U - K^{-1} of it is the gradient step in the K metric."""
     H = solver.K @ U - solver.right_hand_side(J, R, mu, similarity)
     H -= U * (np.einsum("ij,ij->i", H, U) / np.einsum("ij,ij->i", U, U))[:, None]
-    return U - solve(H)
+    return H
 
 
 def _line_search(solver, U, P, G, total, mu, similarity, max_backtracks, tolerance):
@@ -138,6 +141,7 @@ def _line_search(solver, U, P, G, total, mu, similarity, max_backtracks, toleran
     alpha, step = 1.0, P - U
     for _ in range(max_backtracks):
         trial = G if alpha == 1.0 else solver.project(U + alpha * step)
+        energies = None         # the last trial's per-face arrays freed before the next's
         energies = solver.energies(trial, mu, similarity=similarity, trial=True)
         if np.isfinite(energies[1]) and energies[1] <= total:
             return (trial, energies), alpha
