@@ -453,12 +453,13 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     wv = volume if not use_weights else volume * weights
     w = weights if use_weights else np.empty(0)
     B = None
-    for a in range(0, len(F), RHS_CHUNK_FACES):     # the corners' (k, 3, 3) a chunk at a time
-        z = slice(a, a + RHS_CHUNK_FACES)
-        M = np.empty((len(F[z]), 3, 3))
-        _rhs_faces_numba(J[z], R[z], G[z], wv[z], w[z] if use_weights else w, use_weights,
-                         float(mu), float(similarity), M)
-        B = scatter_corners(F[z], M, n) if B is None else B + scatter_corners(F[z], M, n)
+    for first in range(0, len(F), RHS_CHUNK_FACES):     # the corners' (k, 3, 3) a chunk at a time
+        faces = slice(first, first + RHS_CHUNK_FACES)
+        M = np.empty((len(F[faces]), 3, 3))
+        _rhs_faces_numba(J[faces], R[faces], G[faces], wv[faces], w[faces] if use_weights else w,
+                         use_weights, float(mu), float(similarity), M)
+        part = scatter_corners(F[faces], M, n)
+        B = part if B is None else B + part
     return B
 
 
