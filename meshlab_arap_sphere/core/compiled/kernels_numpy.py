@@ -103,12 +103,15 @@ def radius_energy(D, F, layout, R, radius):
 
 
 def reference_inverses(layout, radius):
-    """As :func:`.kernels_tetra.reference_inverses` (G, G G^T row-major per face, volumes), in numpy."""
+    """As :func:`.kernels_tetra.reference_inverses` (G and the volumes), in numpy."""
     X, volume = reference_tetrahedra(None, None, radius, layout)
-    G = inverse3(X)
-    return G, gram(G), volume
+    return inverse3(X), volume
 
 
 def gram(G):
-    """G_t G_t^T of (m, 3, 3) float64 G, row-major per face, (9 m,) float64."""
+    """G_t G_t^T of (m, 3, 3) float64 G, row-major per face, (9 m,) float64.
+
+    numpy's product on both paths: a compiled one differing in the last bit moved the hard
+    meshes' polish counts by up to 13 % (K must be bit-identical).
+    """
     return (G @ G.transpose(0, 2, 1)).reshape(-1)

@@ -14,7 +14,6 @@ import math
 import numpy as np
 
 from .kernels import HAVE_NUMBA
-from .kernels_numpy import gram
 
 if HAVE_NUMBA:
     from numba import njit
@@ -49,7 +48,7 @@ if HAVE_NUMBA:
 
 
 def reference_inverses(layout, radius):
-    """G_t = X_t^{-1}, G_t G_t^T and the volumes of the reference tetrahedra for ``radius``.
+    """G_t = X_t^{-1} and the volumes of the reference tetrahedra for ``radius``.
 
     Parameters
     ----------
@@ -60,13 +59,9 @@ def reference_inverses(layout, radius):
     Returns
     -------
     G : (m, 3, 3) float64
-    GG : (9 m,) float64
-        G_t G_t^T, row-major, face after face.
     volume : (m,) float64
     """
     layout = np.ascontiguousarray(layout, dtype=np.float64)
     G, volume = np.empty((len(layout), 3, 3)), np.empty(len(layout))
     _reference_numba(layout, float(radius), G, volume)
-    # G G^T by numpy's product, as the numpy path: bit-identical K, so the same iterations (a
-    # compiled product differing in the last bit moved the hard meshes' polish counts up to 13 %)
-    return G, gram(G), volume
+    return G, volume

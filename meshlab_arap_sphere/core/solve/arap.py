@@ -152,16 +152,16 @@ class ArapSphereSolver:
 
     @property
     def G(self):
-        """X_t^{-1} (Eq. 4) of the reference tetrahedra, (m, 3, 3); rebuilt after a release."""
+        """X_t^{-1} (Eq. 4), (m, 3, 3), made with ``volume`` when first needed at a radius."""
         if self._G is None:
-            self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
+            self._G, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
         return self._G
 
     # -- geometry that depends on the radius ---------------------------------
     def set_radius(self, radius):
         """Rebuild the reference tetrahedra (G = X^{-1}, Eq. 4) and K (Eq. 10) for ``radius``."""
         self.radius = float(radius)
-        self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
+        self._G = self._GG = None                   # rebuilt for the new radius
         self.set_weights(None)
 
     def set_weights(self, weights):
@@ -172,7 +172,7 @@ class ArapSphereSolver:
         if self._pattern is None:                   # after release_assembly
             self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
         if self._GG is None:
-            self._G, self._GG, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
+            self._GG = kernels_numpy.gram(self.G)
         self._K_radius = self.radius
         self.weights = weights
         wv = self.volume if weights is None else self.volume * weights

@@ -387,7 +387,6 @@ def _crawl_allowance(info, history):
     return min(0.5, crawl_rate(history) * left) if info["stop_reason"] == CRAWLING else 0.0
 
 
-
 # --------------------------------------------------------------------------
 # stage 4: the certificate
 
