@@ -117,3 +117,24 @@ def polar_rotations(J, iterations=40, tol=1e-13):
         Ub[:, :, 2] *= sign[:, None]
         R[bad] = Ub @ Vt
     return R
+
+
+def cross_columns(a, b):
+    """Column-wise a x b of (3, k) float64 arrays (one vector per column, each coordinate a
+    contiguous row: the numpy polish's layout, about 1.6x faster than :func:`cross_rows`)."""
+    out = np.empty_like(a)
+    np.multiply(a[1], b[2], out=out[0])
+    out[0] -= a[2] * b[1]
+    np.multiply(a[2], b[0], out=out[1])
+    out[1] -= a[0] * b[2]
+    np.multiply(a[0], b[1], out=out[2])
+    out[2] -= a[1] * b[0]
+    return out
+
+
+def dot_columns(a, b):
+    """(k,) float64: the dot products of the columns of (3, k) arrays, summed x, y, z in turn."""
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out

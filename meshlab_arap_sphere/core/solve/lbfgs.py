@@ -13,10 +13,18 @@ MEMORY = 10
 SINGLE_PRECISION_MIN_VERTICES = 1_000_000
 
 
+#: OpenBLAS computes a dot product of up to 10,000 elements on one thread (measured: CPU
+#: time / wall time 1.0-1.2 at 9,000 elements, 2.1 at 12,000)
+BLAS_SERIAL_DOT_MAX = 8192
+
+
 def dot(a, b):
-    """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
-    the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
-    its time erratic (bunny_hr 2.1-12 s)."""
+    """Sum of a * b, float.  Without BLAS above :data:`BLAS_SERIAL_DOT_MAX` elements: numpy's
+    dot wakes OpenBLAS threads that, on 2 cores between the polish's serial kernels and
+    back-substitutions, made the polish up to 5x slower and its time erratic (bunny_hr
+    2.1-12 s); below it BLAS's serial dot is 2-3x faster than einsum's."""
+    if a.size <= BLAS_SERIAL_DOT_MAX and a.dtype == np.float64 and b.dtype == np.float64:
+        return float(np.dot(a.reshape(-1), b.reshape(-1)))
     return float(np.einsum("ij,ij->", a, b, dtype=np.float64))
 
 

@@ -50,7 +50,7 @@ from ..compiled import jit
 from . import hessian, turning
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .lbfgs import Pairs, dot, tangent
-from ..geometry.linalg3 import cross_rows
+from ..geometry.linalg3 import cross_columns, dot_columns
 from ..geometry.metrics import normalised_mesh
 from .stopping import CONVERGED, early_stop
 
@@ -257,19 +257,21 @@ class PolishObjective:
         return value, grad
 
     def _evaluate_numpy(self, U, gradient, parts):
-        u0, u1, u2 = (U.take(corner, axis=0) for corner in self._corners)
+        # coordinate-major (3, m) arrays: each coordinate of the faces' corners a contiguous row
+        UT = np.ascontiguousarray(U.T)
+        u0, u1, u2 = (UT.take(corner, axis=1) for corner in self._corners)
         e1, e2 = u1 - u0, u2 - u0
-        normal = cross_rows(e1, e2)
-        doubled = _row_norms(normal)
+        normal = cross_columns(e1, e2)
+        doubled = np.sqrt(dot_columns(normal, normal))
         centroid = u0 + u1 + u2
-        centroid_norm = _row_norms(centroid)
-        toward = np.einsum("ij,ij->i", normal, centroid) / np.maximum(centroid_norm, 1e-300)
+        centroid_norm = np.sqrt(dot_columns(centroid, centroid))
+        toward = dot_columns(normal, centroid) / np.maximum(centroid_norm, 1e-300)
         if self._infeasible(doubled, toward):
             return np.inf, None
-        # J_t = [e1 e2] G_t, (m, 3, 2): columns j0 = e1 g00, j1 = e1 g01 + e2 g11
-        j0 = e1 * self._g00[:, None]
-        j1 = e1 * self._g01[:, None] + e2 * self._g11[:, None]
-        frob = np.einsum("ij,ij->i", j0, j0) + np.einsum("ij,ij->i", j1, j1)
+        # J_t = [e1 e2] G_t: columns j0 = e1 g00, j1 = e1 g01 + e2 g11, (3, m) each
+        j0 = e1 * self._g00
+        j1 = e1 * self._g01 + e2 * self._g11
+        frob = dot_columns(j0, j0) + dot_columns(j1, j1)
         image_area = 0.5 * doubled
         total_image = image_area.sum()
         scale = np.sqrt(self.total_area / total_image)          # area matching
@@ -285,9 +287,8 @@ class PolishObjective:
         # the inverse map's squared L2 stretch (1/s1^2 + 1/s2^2) / 2, area matched; in the
         # target metric A: tr(A adj(J^T J)) / det^2 in place of frob / det^2
         metric_frob = frob if self.metric is None else (
-            self.metric[:, 0] * np.einsum("ij,ij->i", j1, j1)
-            - 2.0 * self.metric[:, 1] * np.einsum("ij,ij->i", j0, j1)
-            + self.metric[:, 2] * np.einsum("ij,ij->i", j0, j0))
+            self.metric[:, 0] * dot_columns(j1, j1) - 2.0 * self.metric[:, 1] * dot_columns(j0, j1)
+            + self.metric[:, 2] * dot_columns(j0, j0))
         stretch = 0.5 * rho * metric_frob / (s2_ * det * det)
         # its power p: the term is stretch^p, whose partials are p stretch^(p-1) times stretch's
         power = self.stretch_power
@@ -324,38 +325,39 @@ class PolishObjective:
                                     centroid_norm, toward, d_frob, k_area, k_tow, d_stretch)
         # the objective is scale invariant in U: its gradient is tangent
         # already; the projection removes rounding
-        grad -= U * np.einsum("ij,ij->i", grad, U)[:, None]
-        return value, grad
+        grad -= UT * dot_columns(grad, UT)
+        return value, np.ascontiguousarray(grad.T)
 
     def _numpy_gradient(self, e1, e2, j0, j1, normal, doubled, centroid, centroid_norm,
                         toward, d_frob, k_area, k_tow, d_stretch=None):
+        """P's gradient (3, n) from the faces' (3, m) columns and partials (m,)."""
         # frob = |j0|^2 + |j1|^2 with j0 = e1 g00, j1 = e1 g01 + e2 g11
         if d_stretch is None:
-            g_e1 = 2.0 * d_frob[:, None] * (j0 * self._g00[:, None] + j1 * self._g01[:, None])
-            g_e2 = 2.0 * d_frob[:, None] * (j1 * self._g11[:, None])
+            g_e1 = 2.0 * d_frob * (j0 * self._g00 + j1 * self._g01)
+            g_e2 = 2.0 * d_frob * (j1 * self._g11)
         else:                               # metric_frob = A00 |j1|^2 - 2 A01 j0.j1 + A11 |j0|^2
             A00, A01, A11 = (2.0 * d_stretch * a for a in self.metric.T)
-            g_j0 = 2.0 * d_frob[:, None] * j0 + A11[:, None] * j0 - A01[:, None] * j1
-            g_j1 = 2.0 * d_frob[:, None] * j1 + A00[:, None] * j1 - A01[:, None] * j0
-            g_e1 = g_j0 * self._g00[:, None] + g_j1 * self._g01[:, None]
-            g_e2 = g_j1 * self._g11[:, None]
+            g_j0 = 2.0 * d_frob * j0 + A11 * j0 - A01 * j1
+            g_j1 = 2.0 * d_frob * j1 + A00 * j1 - A01 * j0
+            g_e1 = g_j0 * self._g00 + g_j1 * self._g01
+            g_e2 = g_j1 * self._g11
         # image area |n|/2: d/de1 = (e2 x n^)/2, d/de2 = (n^ x e1)/2; toward = n . c^:
         # d/de1 = e2 x c^, d/de2 = c^ x e1, d/dc = (n - (n.c^)c^)/|c|; both cross products
         # are linear in their second factor, so one a = k_area n^ + k_tow c^ serves both
-        c_hat = centroid / centroid_norm[:, None]
-        a = k_area[:, None] * (normal / doubled[:, None]) + k_tow[:, None] * c_hat
-        g_e1 += cross_rows(e2, a)
-        g_e2 += cross_rows(a, e1)
-        g_c = (k_tow / centroid_norm)[:, None] * (normal - c_hat * toward[:, None])
-        corners = np.empty((self.m, 3, 3))
+        c_hat = centroid / centroid_norm
+        a = k_area * (normal / doubled) + k_tow * c_hat
+        g_e1 += cross_columns(e2, a)
+        g_e2 += cross_columns(a, e1)
+        g_c = (k_tow / centroid_norm) * (normal - c_hat * toward)
+        corners = np.empty((3, 3, self.m))
         np.subtract(g_c, g_e1, out=corners[:, 0])
         corners[:, 0] -= g_e2
         np.add(g_c, g_e1, out=corners[:, 1])
         np.add(g_c, g_e2, out=corners[:, 2])
-        if self._corner_slots is None:      # (face, corner, coordinate) -> vertex coordinate
-            self._corner_slots = (3 * self.F[:, :, None] + np.arange(3)).reshape(-1)
+        if self._corner_slots is None:      # (coordinate, corner, face) -> coordinate, vertex
+            self._corner_slots = (np.arange(3)[:, None, None] * self.n + self.F.T).reshape(-1)
         return np.bincount(self._corner_slots, weights=corners.reshape(-1),
-                           minlength=3 * self.n).reshape(self.n, 3)
+                           minlength=3 * self.n).reshape(3, self.n)
 
 
 @dataclass
@@ -462,11 +464,6 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     return PolishResult(U=radius * U, iterations=it, objective=[float(v) for v in history],
                         converged=converged, seconds=time.perf_counter() - t_start,
                         stop_reason=reason)
-
-
-def _row_norms(X):
-    """(k,) float64 Euclidean norms of the rows of X (k, 3) (2x faster than np.linalg.norm)."""
-    return np.sqrt(np.einsum("ij,ij->i", X, X))
 
 
 def _armijo(objective, U, direction, value, slope, t):

@@ -25,7 +25,7 @@ every search (a pass over the faces, 18 ms at 328k).
 """
 import numpy as np
 
-from ..geometry.linalg3 import cross_rows
+from ..geometry.linalg3 import cross_columns, dot_columns
 
 
 def turning_cubics(U, D, F):
@@ -38,18 +38,19 @@ def turning_cubics(U, D, F):
     F : (m, 3) int64
     """
     corners = np.ascontiguousarray(F.T)
-    a, b, c = (U.take(k, axis=0) for k in corners)
-    da, db, dc = (D.take(k, axis=0) for k in corners)
-    bc, dbdc = cross_rows(b, c), cross_rows(db, dc)
-    mixed = cross_rows(db, c)
-    mixed += cross_rows(b, dc)
+    UT, DT = np.ascontiguousarray(U.T), np.ascontiguousarray(D.T)    # (3, n): contiguous rows
+    a, b, c = (UT.take(k, axis=1) for k in corners)
+    da, db, dc = (DT.take(k, axis=1) for k in corners)
+    bc, dbdc = cross_columns(b, c), cross_columns(db, dc)
+    mixed = cross_columns(db, c)
+    mixed += cross_columns(b, dc)
     out = np.empty((4, len(F)))
-    np.einsum("ij,ij->i", a, bc, out=out[0])
-    np.einsum("ij,ij->i", da, bc, out=out[1])
-    out[1] += np.einsum("ij,ij->i", a, mixed)
-    np.einsum("ij,ij->i", da, mixed, out=out[2])
-    out[2] += np.einsum("ij,ij->i", a, dbdc)
-    np.einsum("ij,ij->i", da, dbdc, out=out[3])
+    out[0] = dot_columns(a, bc)
+    out[1] = dot_columns(da, bc)
+    out[1] += dot_columns(a, mixed)
+    out[2] = dot_columns(da, mixed)
+    out[2] += dot_columns(a, dbdc)
+    out[3] = dot_columns(da, dbdc)
     return out
 
 
