@@ -192,6 +192,36 @@ def test_right_hand_side_in_chunks_is_the_whole_ones(monkeypatch):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
 
 
+@pytest.mark.parametrize("use_kernels", [False, True])
+def test_radius_step_energy_from_its_coefficients_is_the_direct_one(use_kernels):
+    """The radius step's energy, from per-face coefficients made once, equals
+    sum_t V_t(r) ||r D_t X_t(r)^{-1} - R_t||^2 made from the tetrahedra at each r, on both
+    sides of the switch to centroid-centred tetrahedra (triangles of circumradius over r / 2)."""
+    from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core.compiled import kernels_numpy, kernels_tetra
+    from meshlab_arap_sphere.core.linalg3 import inverse3
+    if use_kernels and not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    source = kernels_tetra if use_kernels else kernels_numpy
+    V, F = load_mesh(data_mesh(HUMAN))
+    solver = ArapSphereSolver(V, F)
+    U0, _ = initial_map(V, F, "tutte")
+    U = solver.project(U0)
+    R = solver.energies(U)[3]
+    D = U / np.linalg.norm(U, axis=1)[:, None]
+    terms = source.radius_terms(D, solver.F, solver.layout, R)
+    rho2 = solver.layout[:, 5]
+    switched = []
+    for factor in (0.1, 0.2, 0.5, 1.0, 1.5):
+        radius = factor * solver.r0
+        X, volume = reference_tetrahedra(None, solver.F, radius, solver.layout)
+        E = radius * (D[solver.F].transpose(0, 2, 1) @ inverse3(X)) - R
+        direct = float(np.dot(volume, np.einsum("mij,mij->m", E, E)))
+        switched.append(np.count_nonzero(rho2 > 0.25 * radius ** 2))
+        assert source.radius_energy(terms, solver.layout, radius) == pytest.approx(direct, rel=1e-12)
+    assert 0 < switched[0] < len(F) and switched[-1] == 0
+
+
 @pytest.mark.parametrize("name", [HUMAN, "bimba.obj"])
 def test_compiled_kernels_match_numpy(load_shared, name):
     """The numba kernels and the numpy code compute the same energies and steps (on meshes with

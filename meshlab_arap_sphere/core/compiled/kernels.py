@@ -281,40 +281,6 @@ if HAVE_NUMBA:
 
 
     @_jit
-    def _radius_energy_numba(D, F, shape, R, radius):
-        m = F.shape[0]
-        r2 = radius * radius
-        total = 0.0
-        for t in prange(m):
-            l1, x2, y2, cx, cy, rho2, gx, gy, rg2, area2 = (
-                shape[t, 0], shape[t, 1], shape[t, 2], shape[t, 3], shape[t, 4],
-                shape[t, 5], shape[t, 6], shape[t, 7], shape[t, 8], shape[t, 9])
-            if rho2 <= 0.25 * r2:           # circumcentre on the axis (see reference_tetrahedra)
-                ox, oy, h = cx, cy, np.sqrt(max(r2 - rho2, 0.0))
-            else:
-                ox, oy, h = gx, gy, np.sqrt(max(r2 - rg2, 0.25 * r2))
-            # X = [[-ox, l1-ox, x2-ox], [-oy, -oy, y2-oy], [h, h, h]]
-            a0, a1, a2 = -ox, l1 - ox, x2 - ox
-            a3, a4, a5 = -oy, -oy, y2 - oy
-            a6, a7, a8 = h, h, h
-            c0, c1, c2, c3, c4, c5, c6, c7, c8, det = _cofactors3(
-                a0, a1, a2, a3, a4, a5, a6, a7, a8)
-            # G = X^{-1} = C^T / det  ->  G[a, b] = C[b, a] / det
-            g00, g01, g02 = c0 / det, c3 / det, c6 / det
-            g10, g11, g12 = c1 / det, c4 / det, c7 / det
-            g20, g21, g22 = c2 / det, c5 / det, c8 / det
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            e = 0.0
-            for c in range(3):
-                di, dj, dk = D[i, c], D[j, c], D[k, c]
-                e0 = radius * (di * g00 + dj * g10 + dk * g20) - R[t, c, 0]
-                e1 = radius * (di * g01 + dj * g11 + dk * g21) - R[t, c, 1]
-                e2 = radius * (di * g02 + dj * g12 + dk * g22) - R[t, c, 2]
-                e += e0 * e0 + e1 * e1 + e2 * e2
-            total += (h * area2 / 6.0) * e
-        return total
-
-    @_jit
     def _negative_det_count_numba(U, F):
         count = 0
         for t in prange(F.shape[0]):
@@ -468,15 +434,6 @@ def barrier_weights(J, mu, cap=1e30):
     out = np.empty(len(J))
     _barrier_weights_numba(J, float(mu), float(cap), out)
     return out
-
-
-def radius_energy(D, F, shape, R, radius):
-    """Paper energy of the directions ``D`` (n, 3) at radius ``radius``, rotations fixed.
-
-    ``shape`` (m, 10) holds each triangle's planar layout, see
-    :func:`meshlab_arap_sphere.core.tetrahedra.triangle_layouts`.
-    """
-    return float(_radius_energy_numba(D, F, shape, R, float(radius)))
 
 
 def has_bad_face(U, F, G):

@@ -1,7 +1,8 @@
 """The per-triangle terms of the ARAP loop in vectorised numpy: the reference of :mod:`.kernels`.
 
 Same functions and signatures as the compiled kernels (:func:`evaluate`,
-:func:`rhs`, :func:`barrier_weights`, :func:`radius_energy`); the solver
+:func:`rhs`, :func:`barrier_weights`; and as :mod:`.kernels_tetra`'s, :func:`reference_inverses`,
+:func:`radius_terms` and :func:`radius_energy`); the solver
 uses these when numba is missing or disabled, and the tests check that both
 give the same results to rounding.
 
@@ -91,15 +92,33 @@ def barrier_weights(J, mu, cap=1e30):
     return np.minimum(1.0 + 3.0 * mu * inv2 * inv2, cap)
 
 
-def radius_energy(D, F, layout, R, radius):
-    """Paper energy of the directions ``D`` (n, 3) at ``radius``, rotations fixed.
+def radius_terms(D, F, layout, R):
+    """As :func:`.kernels_tetra.radius_terms` (the radius step's coefficients), in numpy."""
+    W = D[F].transpose(0, 2, 1)                 # (m, 3, 3): the corners' directions as columns
+    terms = np.empty((len(F), 9))
+    for branch, (ux, uy) in enumerate((layout[:, 3:5].T, layout[:, 6:8].T)):
+        X = np.empty((len(F), 3, 3))           # the reference tetrahedra at h = 1
+        X[:, 0, 0], X[:, 0, 1], X[:, 0, 2] = -ux, layout[:, 0] - ux, layout[:, 1] - ux
+        X[:, 1, 0], X[:, 1, 1], X[:, 1, 2] = -uy, -uy, layout[:, 2] - uy
+        X[:, 2, :] = 1.0
+        A = W @ inverse3(X)
+        terms[:, 4 * branch] = np.einsum("mck,mck->m", A[:, :, :2], A[:, :, :2])
+        terms[:, 4 * branch + 1] = np.einsum("mck,mck->m", A[:, :, :2], R[:, :, :2])
+        terms[:, 4 * branch + 2] = np.einsum("mc,mc->m", A[:, :, 2], A[:, :, 2])
+        terms[:, 4 * branch + 3] = np.einsum("mc,mc->m", A[:, :, 2], R[:, :, 2])
+    terms[:, 8] = np.einsum("mij,mij->m", R, R)
+    return terms
 
-    ``layout`` (m, 10) holds each triangle's planar layout
-    (:func:`~meshlab_arap_sphere.core.tetrahedra.triangle_layouts`).
-    """
-    X, vol = reference_tetrahedra(None, F, radius, layout)
-    E = radius * (D[F].transpose(0, 2, 1) @ inverse3(X)) - R
-    return float(np.dot(vol, np.einsum("mij,mij->m", E, E)))
+
+def radius_energy(terms, layout, radius):
+    """As :func:`.kernels_tetra.radius_energy` (Eq. 4 at ``radius`` from the coefficients)."""
+    r2 = radius * radius
+    circumcentre = layout[:, 5] <= 0.25 * r2
+    h = np.where(circumcentre, np.sqrt(np.maximum(r2 - layout[:, 5], 0.0)),
+                 np.sqrt(np.maximum(r2 - layout[:, 8], 0.25 * r2)))
+    alpha, beta, gamma, delta = np.where(circumcentre, terms[:, 0:4].T, terms[:, 4:8].T)
+    e = h * (r2 * alpha - 2.0 * radius * beta + terms[:, 8]) + r2 * gamma / h - 2.0 * radius * delta
+    return float(np.dot(layout[:, 9] / 6.0, e))
 
 
 def reference_inverses(layout, radius):

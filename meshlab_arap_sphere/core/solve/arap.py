@@ -23,17 +23,16 @@ matrix is the paper's K, except that strongly compressed triangles get a larger
 proxy weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or
 radius only rebuilds its values; the solve is conjugate gradients
 preconditioned with the last factorization, refreshed only when CG has cost
-about as much as a factorization.  Every step is followed by a line search that keeps all triangles positively oriented and the energy
-decreasing, and mu is lowered geometrically, an interior-point path whose
-limit is the paper's energy.  Starting from a bijective map the loop
-therefore never folds a triangle: the paper's loop (mode='paper') can fold
-ears, fingers and fins, which then need flip repair.
+about as much as a factorization.  Every step is followed by a line search that
+keeps all triangles positively oriented and the energy decreasing, and mu is
+lowered geometrically, an interior-point path whose limit is the paper's energy.
+Starting from a bijective map the loop therefore never folds a triangle: the
+paper's loop (mode='paper') can fold ears, fingers and fins, which then need
+flip repair.
 
-The radius step replaces the paper's update rule r_{k+1} = sqrt(S_{k+1}/S_k)
-r_k (Eq. 11), which read literally drifts and can fold the map, by a
-one-dimensional minimisation over r of an upper bound of the same energy (the
-map's directions and the rotations fixed) that touches it at the current r:
-the energy cannot rise (majorize-minimize).
+The radius step replaces the paper's rule r_{k+1} = sqrt(S_{k+1}/S_k) r_k (Eq. 11),
+which read literally drifts and can fold the map, by a majorize-minimize step in r
+(:meth:`ArapSphereSolver.optimal_radius`): the energy cannot rise.
 """
 import dataclasses
 import time
@@ -342,11 +341,12 @@ class ArapSphereSolver:
         R : (m, 3, 3) float64, optional
             Rotations of U at the current radius (computed when omitted).
         """
+        R = self.energies(U)[3] if R is None else R
         D = U / np.linalg.norm(U, axis=1)[:, None]
-        if R is None:
-            R = self.energies(U)[3]
+        terms = self._tetra.radius_terms(D, self.F, self.layout, R)   # a light pass per r after
+
         def energy_at(log_r):
-            return self._terms.radius_energy(D, self.F, self.layout, R, self.radius * np.exp(log_r))
+            return self._tetra.radius_energy(terms, self.layout, self.radius * np.exp(log_r))
 
         # one step searches bounds x the current radius, and the radius never
         # leaves limits x r0: on meshes whose triangles are as large as the
