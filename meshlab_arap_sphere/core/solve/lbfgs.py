@@ -19,13 +19,19 @@ BLAS_SERIAL_DOT_MAX = 8192
 
 
 def dot(a, b):
-    """Sum of a * b, float.  Without BLAS above :data:`BLAS_SERIAL_DOT_MAX` elements: numpy's
-    dot wakes OpenBLAS threads that, on 2 cores between the polish's serial kernels and
-    back-substitutions, made the polish up to 5x slower and its time erratic (bunny_hr
-    2.1-12 s); below it BLAS's serial dot is 2-3x faster than einsum's."""
-    if a.size <= BLAS_SERIAL_DOT_MAX and a.dtype == np.float64 and b.dtype == np.float64:
-        return float(np.dot(a.reshape(-1), b.reshape(-1)))
+    """Sum of a * b without BLAS: numpy's dot wakes OpenBLAS threads that, on 2 cores between
+    the polish's serial kernels and back-substitutions, made the polish up to 5x slower and
+    its time erratic (bunny_hr 2.1-12 s)."""
     return float(np.einsum("ij,ij->", a, b, dtype=np.float64))
+
+
+def serial_blas_dot(a, b):
+    """Sum of a * b by BLAS on one thread, 2-3x faster than :func:`dot`, up to
+    :data:`BLAS_SERIAL_DOT_MAX` elements (:func:`dot` above).  The numpy path's dot products;
+    the compiled path keeps :func:`dot`, whose rounding its maps were tuned with."""
+    if a.size <= BLAS_SERIAL_DOT_MAX:
+        return float(np.dot(a.reshape(-1), b.reshape(-1)))
+    return dot(a, b)
 
 
 def tangent(Z, U):
@@ -48,6 +54,7 @@ class Pairs:
         self.memory = memory
         self.rows = []
         self.kernels = kernels
+        self.dot = dot if kernels is not None else serial_blas_dot
 
     def clear(self):
         self.rows = []
@@ -73,8 +80,8 @@ class Pairs:
         s, y, ky = self.spare()
         np.subtract(trial, U, out=s)
         np.subtract(new_grad, grad, out=y)
-        sy = dot(s, y)
-        if sy > 1e-10 * np.sqrt(dot(s, s) * dot(y, y)):
+        sy = self.dot(s, y)
+        if sy > 1e-10 * np.sqrt(self.dot(s, s) * self.dot(y, y)):
             np.subtract(new_K_grad, K_grad, out=ky)
             self.keep_spare(1.0 / sy)
 
@@ -104,13 +111,13 @@ def lbfgs_direction(grad, K_grad, S, Y, RHO, KY, U):
     q, K_q = grad.copy(), K_grad.copy()
     alphas = []
     for s, y, rho, ky in zip(reversed(S), reversed(Y), reversed(RHO), reversed(KY)):
-        a = rho * dot(s, q)
+        a = rho * serial_blas_dot(s, q)
         alphas.append(a)
         q -= a * y
         K_q -= a * ky
     z = tangent(K_q, U)
     if S:
-        z *= dot(S[-1], Y[-1]) / dot(Y[-1], tangent(KY[-1], U))
+        z *= serial_blas_dot(S[-1], Y[-1]) / serial_blas_dot(Y[-1], tangent(KY[-1], U))
     for s, y, rho, a in zip(S, Y, RHO, reversed(alphas)):
-        z += (a - rho * dot(y, z)) * s
+        z += (a - rho * serial_blas_dot(y, z)) * s
     return -z

@@ -49,7 +49,7 @@ from ...options import MappingOptions
 from ..compiled import jit
 from . import hessian, turning
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
-from .lbfgs import Pairs, dot, tangent
+from .lbfgs import Pairs, tangent
 from ..geometry.linalg3 import cross_columns, dot_columns
 from ..geometry.metrics import normalised_mesh
 from .stopping import CONVERGED, early_stop
@@ -437,11 +437,11 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     converged, reason, it = False, ITERATION_CAP, 0
     while it < max_iterations:
         direction = pairs.direction(grad, K_grad, U)
-        slope = dot(grad, direction)
+        slope = pairs.dot(grad, direction)
         if not slope < 0:                      # lost descent: restart from K^{-1}
             pairs.clear()
             direction = -tangent(K_grad, U)
-            slope = dot(grad, direction)
+            slope = pairs.dot(grad, direction)
         biggest = float(np.abs(direction).max())
         t = min(1.0, step_cap / biggest) if biggest > 0 else 0.0
         found = _armijo(objective, U, direction, value, slope, t)
