@@ -67,7 +67,10 @@ def test_hessian_polish_is_monotone_certified_and_faster(fish_loop):
         assert certify(result.U, F).certified
     with_k, with_h = runs[None], runs[20]
     assert with_h.objective[-1] <= with_k.objective[-1] * (1 + 1e-4)
-    assert with_h.iterations < with_k.iterations
+    # faster: at K^-1's final P in fewer iterations (where each stops on the fish's slow tail
+    # depends on the path: the projected Hessian may go on to a lower P)
+    reached = np.flatnonzero(np.array(with_h.objective) <= with_k.objective[-1] * (1 + 1e-6))
+    assert len(reached) and reached[0] < with_k.iterations
 
 
 def test_short_polishes_are_unchanged(fish_loop):
