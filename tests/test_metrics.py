@@ -184,6 +184,39 @@ def test_degenerate_face_is_reported():
     assert any("degenerate" in r for r in cert.reasons)
 
 
+def _bad_maps():
+    """(name, U, F): certified, a vertex across its neighbour, a double cover, collapsed faces."""
+    V, F = icosphere(3)
+    across = V.copy()
+    j = [k for k in F[np.flatnonzero((F == 40).any(axis=1))[0]] if k != 40][0]
+    across[40] = (2.0 * V[j] - V[40]) / np.linalg.norm(2.0 * V[j] - V[40])
+    W = V @ _rotation_taking_to_north(V[0]).T
+    theta, phi = np.arccos(np.clip(W[:, 2], -1, 1)), np.arctan2(W[:, 1], W[:, 0])
+    double = np.c_[np.sin(theta) * np.cos(2 * phi), np.sin(theta) * np.sin(2 * phi), np.cos(theta)]
+    collapsed = V.copy()
+    collapsed[F[0, 2]] = collapsed[F[0, 0]]
+    return [("certified", V, F), ("across", across, F), ("double", double, F),
+            ("collapsed", collapsed, F)]
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_compiled_face_tests_count_as_numpy(case):
+    """The certificate's one compiled pass (:mod:`.kernels_faces`) gives numpy's counts and degree."""
+    from meshlab_arap_sphere.core.compiled import jit
+    name, U, F = _bad_maps()[case]
+    F = np.asarray(F)
+    with jit.forced():
+        if jit.compiled_module("kernels_faces", len(F)) is None:
+            pytest.skip("numba not installed")
+        compiled = metrics.certify(U, F)
+        compiled_bad = faces.has_bad_faces(U, F)
+    expected = metrics.certify(U, F)
+    assert (compiled.flipped, compiled.degenerate) == (expected.flipped, expected.degenerate)
+    assert compiled.degree == pytest.approx(expected.degree, abs=1e-12)
+    assert compiled.certified == expected.certified == (name == "certified")
+    assert compiled_bad == bool(faces.bad_faces(U, F).any()) == (name in ("across", "collapsed"))
+
+
 def test_metrics_invariant_under_similarity_of_mesh():
     V, F = load_clean("fish_low_resolution.obj")
     U = conformal_map(V, F)

@@ -107,6 +107,16 @@ def bad_faces(U, F):
     return (face_orientation(U, F) <= 0) | degenerate_faces(U, F)
 
 
+def has_bad_faces(U, F):
+    """Whether some face is one of :func:`bad_faces`, bool (one compiled pass for the meshes
+    :mod:`.jit` compiles for: a certified map's check costs the mask's 2-3 passes otherwise)."""
+    compiled = jit.compiled_module("kernels_faces", len(F))
+    if compiled is None:
+        return bool(bad_faces(U, F).any())
+    _, not_positive, degenerate, _ = compiled.face_tests(U, F, DEGENERATE_REL)
+    return not_positive + degenerate > 0
+
+
 def folded_faces(U, F):
     """(m,) bool: :func:`bad_faces`, or corners on one great circle.
 

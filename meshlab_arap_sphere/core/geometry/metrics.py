@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..compiled import jit
 from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, edge_frames,
                     face_orientation, flipped_faces)
 
@@ -296,6 +297,18 @@ def _sphere_fit_centre(U):
     return solution[:3]
 
 
+def _face_counts(U, F):
+    """(flipped, degenerate, degree) of :func:`certify`, in one compiled pass where
+    :mod:`.jit` compiles (:mod:`.kernels_faces`)."""
+    compiled = jit.compiled_module("kernels_faces", len(F))
+    if compiled is not None:
+        flipped, _, degenerate, degree = compiled.face_tests(U, F, DEGENERATE_REL)
+        return flipped, degenerate, degree
+    with np.errstate(divide="ignore", invalid="ignore"):
+        degree = map_degree(U, F)
+    return int(np.sum(flipped_faces(U, F))), int(np.sum(degenerate_faces(U, F))), degree
+
+
 def certify(U, F, *, radius_tol=1e-9):
     """Check that ``U`` is a bijective, positively oriented sphere map.
 
@@ -328,10 +341,7 @@ def certify(U, F, *, radius_tol=1e-9):
                            ["all vertices are at the origin"])
     spread = float((radii.max() - radii.min()) / radius)
     worst_deviation = float(np.abs(radii - radius).max() / radius)
-    flipped = int(np.sum(flipped_faces(U, F)))
-    degenerate = int(np.sum(degenerate_faces(U, F)))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        degree = map_degree(U, F)
+    flipped, degenerate, degree = _face_counts(U, F)
     if flipped:
         reasons.append(f"{flipped} of {len(F)} faces are flipped (det[u0,u1,u2] < 0)")
     if degenerate:

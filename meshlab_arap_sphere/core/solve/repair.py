@@ -14,7 +14,7 @@ certified solver.
 """
 import numpy as np
 
-from ..geometry.faces import bad_faces
+from ..geometry.faces import bad_faces, has_bad_faces
 from ..geometry.laplacians import uniform_laplacian
 from ..geometry.linsolve import SPDSolver
 
@@ -43,11 +43,11 @@ def repair_flips(F, U, *, max_rounds=12, first_rings=1):
     U = np.array(U, dtype=np.float64)
     n = len(U)
     radius = float(np.linalg.norm(U, axis=1).mean())
+    if not has_bad_faces(U, F):          # the certified maps: one pass, no mask
+        return U, {"flipped_before": 0, "flipped_after": 0, "rounds": 0, "freed_vertices": 0}
     bad = bad_faces(U, F)
     info = {"flipped_before": int(bad.sum()), "flipped_after": int(bad.sum()),
             "rounds": 0, "freed_vertices": 0}
-    if not bad.any():
-        return U, info
     L = uniform_laplacian(F, n).to_scipy()        # Tutte weights: D - A
     A = (L != 0).astype(np.float64)               # adjacency (+ diagonal) for ring growth
     free = np.zeros(n, dtype=bool)

@@ -42,7 +42,7 @@ from ...options import MappingOptions
 from ..compiled import jit
 from ..solve.arap import ArapSphereSolver
 from .decimate import decimate, level_faces, level_mesh, tetrahedron_embedding
-from ..geometry.faces import bad_faces, doubled_areas
+from ..geometry.faces import bad_faces, doubled_areas, has_bad_faces
 from ..geometry.metrics import certify
 from .placement import PLACEMENT_FAILED, place_vertices
 from .relax import relax_needles
@@ -324,10 +324,9 @@ def progressive_start(V, F, *, optimiser="polish", growth=4.0, small=300, iterat
     U = _base_map(H, F, info, debug)
     radius_ratio = _refine(V, F, H, U, s, optimise_finest, callback, log, info)
     U, info["relaxed"] = relax_needles(U, V, F)
-    bad = bad_faces(U, F)
-    if bad.any():
-        raise InitialMapError(f"progressive start: {int(bad.sum())} of {len(F)} faces of the "
-                              "map are flipped or degenerate")
+    if has_bad_faces(U, F):
+        raise InitialMapError(f"progressive start: {int(bad_faces(U, F).sum())} of {len(F)} "
+                              "faces of the map are flipped or degenerate")
     info.update(radius_ratio=1.0 if radius_ratio is None else float(radius_ratio),
                 optimise_s=float(sum(o["seconds"] for o in info["optimised"])),
                 seconds=time.perf_counter() - t_all)
