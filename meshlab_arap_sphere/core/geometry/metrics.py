@@ -23,8 +23,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..compiled import jit
-from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, edge_frames,
-                    face_orientation, flipped_faces)
+from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, doubled_areas,
+                    edge_frames, flipped_faces)
 
 #: a face is 'collapsed' when its sphere area is under this fraction of its
 #: mesh area (after area matching).
@@ -114,10 +114,25 @@ def per_face_singular_values(V, F, U):
         degenerate mesh faces; mesh faces with doubled area
         ``<= 1e-14 * max`` count as degenerate, like the checker).
     """
-    e1, e2, _, mesh_area2 = edge_frames(V, F)
-    f1, f2, _, map_area2 = edge_frames(U, F)
-    side = np.sign(face_orientation(U, F))
+    return _singular_values(edge_frames(V, F), _map_frames(U, F))
+
+
+def _map_frames(U, F):
+    """The map's faces for :func:`_singular_values`: edges, doubled areas and orientations
+    (+1 or -1), (m, 3), (m, 3), (m,), (m,) float64.  Scale ``U`` before, as the checker does:
+    differences of a crushed face's corners scaled after differencing moved D_area by 1e-3."""
+    f1, f2, normal, map_area2 = edge_frames(U, F)
+    # (u1 - u0) x (u2 - u0) . (u0 + u1 + u2) = 3 det, as face_orientation
+    side = np.sign(np.einsum("ij,ij->i", normal, U[F[:, 0]] + U[F[:, 1]] + U[F[:, 2]]))
     side[side == 0] = 1.0
+    return f1, f2, map_area2, side
+
+
+def _singular_values(mesh_frames, map_frames):
+    """:func:`per_face_singular_values` from :func:`.faces.edge_frames` of the mesh and
+    :func:`_map_frames` of the map."""
+    e1, e2, _, mesh_area2 = mesh_frames
+    f1, f2, map_area2, side = map_frames
     valid = mesh_area2 > SOURCE_DEGENERATE_REL * mesh_area2.max()
     l1, x2, y2 = _flat_edges(e1[valid], e2[valid], mesh_area2[valid])
     m1, m2, n2 = _flat_edges(f1[valid], f2[valid], map_area2[valid], side[valid])
@@ -138,11 +153,11 @@ def per_face_singular_values(V, F, U):
         singular = np.linalg.svd(J, compute_uv=False)
         largest[thin] = singular[:, 0]
         smallest[thin] = singular[:, 1] * np.sign(np.linalg.det(J))
-    s1 = np.full(len(F), np.nan)
-    s2 = np.full(len(F), np.nan)
+    s1 = np.full(len(side), np.nan)
+    s2 = np.full(len(side), np.nan)
     s1[valid] = largest
     s2[valid] = smallest
-    weights = np.zeros(len(F))
+    weights = np.zeros(len(side))
     weights[valid] = mesh_area2[valid] / mesh_area2[valid].sum()
     return s1, s2, weights
 
@@ -187,13 +202,11 @@ def _distortion_from_singular_values(s1, s2, weights):
     }
 
 
-def _map_scale(V_unit, F, U, area_matched):
-    """Factor applied to ``U`` before comparing it with the unit-box mesh."""
-    if area_matched:
-        _, _, _, mesh_area2 = edge_frames(V_unit, F)
-        _, _, _, map_area2 = edge_frames(U, F)
-        return float(np.sqrt(mesh_area2.sum() / map_area2.sum()))
-    return None
+def _matched_singular_values(V_unit, F, U):
+    """(s1, s2, weights, scale) with ``U`` scaled to the area of the unit-box mesh ``V_unit``."""
+    mesh = edge_frames(V_unit, F)
+    scale = float(np.sqrt(mesh[3].sum() / doubled_areas(U, F).sum()))
+    return (*_singular_values(mesh, _map_frames(U * scale, F)), scale)
 
 
 def distortion_metrics(V, F, U, *, area_matched=True):
@@ -224,10 +237,13 @@ def distortion_metrics(V, F, U, *, area_matched=True):
     """
     V_unit, box_size = normalised_mesh(np.asarray(V, float))
     U = np.asarray(U, float)
-    scale = _map_scale(V_unit, F, U, area_matched)
-    U_scaled = U * scale if area_matched else U / box_size
-    out = _distortion_from_singular_values(*per_face_singular_values(V_unit, F, U_scaled))
-    out["radius"] = float(np.linalg.norm(U_scaled, axis=1).mean())
+    if area_matched:
+        s1, s2, weights, scale = _matched_singular_values(V_unit, F, U)
+    else:
+        scale = 1.0 / box_size
+        s1, s2, weights = _singular_values(edge_frames(V_unit, F), _map_frames(U / box_size, F))
+    out = _distortion_from_singular_values(s1, s2, weights)
+    out["radius"] = scale * float(np.linalg.norm(U, axis=1).mean())
     return out
 
 
@@ -248,7 +264,7 @@ def per_face_rigidity(V, F, U):
     """
     V_unit, _ = normalised_mesh(np.asarray(V, float))
     U = np.asarray(U, float)
-    s1, s2, _ = per_face_singular_values(V_unit, F, U * _map_scale(V_unit, F, U, True))
+    s1, s2, _, _ = _matched_singular_values(V_unit, F, U)
     return (s1 - 1.0) ** 2 + (s2 - 1.0) ** 2
 
 
@@ -381,8 +397,7 @@ def map_report(V, F, U, certificate=None):
     report["radius_mean"] = report.pop("radius")
     V_unit, box_size = normalised_mesh(np.asarray(V, float))
     U = np.asarray(U, float)
-    scale = _map_scale(V_unit, F, U, True)
-    s1, s2, weights = per_face_singular_values(V_unit, F, U * scale)
+    s1, s2, weights, scale = _matched_singular_values(V_unit, F, U)
     mean_radius = float(np.linalg.norm(U, axis=1).mean())
     report.update(_distortion_from_singular_values(s1, s2, weights), radius=scale * mean_radius)
     s1_used, s2_used = s1[weights > 0], np.abs(s2[weights > 0])
