@@ -235,6 +235,7 @@ def test_compiled_kernels_match_numpy(load_shared, name):
     fast = ArapSphereSolver(V, F, use_kernels=True)
     slow = ArapSphereSolver(V, F, use_kernels=False)
     assert fast.compiled and not slow.compiled
+    assert np.array_equal(fast.layout, slow.layout)     # bit for bit: K must be
     for radius in (0.3 * fast.r0, fast.r0):              # the slivers' branch at the small one
         for solver in (fast, slow):
             solver.set_radius(radius)

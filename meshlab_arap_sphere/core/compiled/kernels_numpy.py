@@ -14,7 +14,7 @@ give the same results to rounding.
 import numpy as np
 
 from ..geometry.linalg3 import cofactor3, det3, inverse3, polar_rotations
-from ..geometry.tetrahedra import reference_tetrahedra
+from ..geometry.tetrahedra import reference_tetrahedra, triangle_layouts  # noqa: F401 (the solver's)
 
 
 def jacobians(U, F, G):

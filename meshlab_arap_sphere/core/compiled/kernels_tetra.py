@@ -1,4 +1,4 @@
-"""The reference tetrahedra's inverses and volumes, and the radius step's energy, compiled.
+"""The reference tetrahedra (layouts, inverses, volumes) and the radius step's energy, compiled.
 
 :class:`.arap.ArapSphereSolver` needs, for every radius it tries, each
 face's reference tetrahedron X_t (paper Sec. 5, Fig. 4;
@@ -47,6 +47,30 @@ if HAVE_NUMBA:
             g[0, 2] = (a01 * a12 - a02 * a11) / det
             g[1, 2] = (a02 * a10 - a00 * a12) / det
             g[2, 2] = (a00 * a11 - a01 * a10) / det
+
+    @njit(cache=True, nogil=True, error_model="numpy")
+    def _layouts_numba(V, F, out):
+        # tetrahedra.triangle_layouts' operations in numpy's order (its norms sum x, y, z in
+        # turn, its einsum x + z first): bit-identical layouts, so bit-identical K
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            e10, e11, e12 = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
+            e20, e21, e22 = V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2]
+            l1 = math.sqrt((e10 * e10 + e11 * e11) + e12 * e12)
+            c0 = e11 * e22 - e12 * e21
+            c1 = e12 * e20 - e10 * e22
+            c2 = e10 * e21 - e11 * e20
+            cross = math.sqrt((c0 * c0 + c1 * c1) + c2 * c2)
+            x2 = ((e20 * e10 + e22 * e12) + e21 * e11) / l1
+            y2 = cross / l1
+            cx = 0.5 * l1
+            cy = (x2 * x2 + y2 * y2 - x2 * l1) / (2.0 * y2)
+            gx, gy = (l1 + x2) / 3.0, y2 / 3.0
+            rg2 = ((gx * gx + gy * gy) + ((l1 - gx) ** 2 + gy * gy)
+                   + ((x2 - gx) ** 2 + (y2 - gy) ** 2)) / 3.0
+            out[t, 0], out[t, 1], out[t, 2], out[t, 3], out[t, 4] = l1, x2, y2, cx, cy
+            out[t, 5], out[t, 6], out[t, 7] = cx * cx + cy * cy, gx, gy
+            out[t, 8], out[t, 9] = rg2, cross
 
     @njit(cache=True, nogil=True, error_model="numpy")
     def _radius_terms_numba(D, F, layout, R, terms):
@@ -142,3 +166,13 @@ def radius_energy(terms, layout, radius):
     """The paper energy (Eq. 4) at ``radius`` from :func:`radius_terms`' coefficients, float."""
     return float(_radius_energy_numba(terms, np.ascontiguousarray(layout, dtype=np.float64),
                                       float(radius)))
+
+
+def triangle_layouts(V, F):
+    """As :func:`.tetrahedra.triangle_layouts` (each triangle's planar layout, (m, 10) float64),
+    in one pass: bit-identical, about 20x faster (docs/results.md)."""
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    out = np.empty((len(F), 10))
+    _layouts_numba(V, F, out)
+    return out

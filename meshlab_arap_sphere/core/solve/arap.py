@@ -46,7 +46,6 @@ from ..geometry.linalg3 import cofactor3, det3
 from ..geometry.linsolve import SPDSolver, preconditioned_cg
 from .kpattern import KPattern
 from .shortloop import iterate_accelerated
-from ..geometry.tetrahedra import triangle_layouts
 
 #: the loop's defaults are the chain's (MappingOptions)
 _DEFAULTS = MappingOptions()
@@ -133,7 +132,7 @@ class ArapSphereSolver:
         a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
         self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
-        self.layout = triangle_layouts(self.V, self.F)
+        self.layout = self._tetra.triangle_layouts(self.V, self.F)
         self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
         self.factorizations = 0
         self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
