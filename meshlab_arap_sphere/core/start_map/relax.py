@@ -34,12 +34,14 @@ _REVERT_ROUNDS = 200
 
 def _corner_angles(X, F):
     """(m, 3) float64: the angle of every face at each of its corners (X (n, 3))."""
+    # corner k lies between edge k (to the next corner) and minus edge k - 1 (to the previous)
+    corners = [X[F[:, k]] for k in range(3)]
+    edges = [corners[(k + 1) % 3] - corners[k] for k in range(3)]
+    lengths = [np.linalg.norm(e, axis=1) for e in edges]
     angles = np.empty(F.shape, dtype=np.float64)
     for k in range(3):
-        u = X[F[:, (k + 1) % 3]] - X[F[:, k]]
-        v = X[F[:, (k + 2) % 3]] - X[F[:, k]]
-        length = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
-        cosine = np.einsum("ij,ij->i", u, v) / np.maximum(length, 1e-300)
+        length = lengths[k] * lengths[k - 1]
+        cosine = -np.einsum("ij,ij->i", edges[k], edges[k - 1]) / np.maximum(length, 1e-300)
         angles[:, k] = np.arccos(np.clip(cosine, -1.0, 1.0))
     return angles
 
