@@ -146,11 +146,29 @@ def test_csr_matrix_products_and_triplets_match_scipy():
     assert len(set(zip(r.tolist(), c.tolist()))) == len(r)       # no duplicates
 
 
+def _bipyramid(sides):
+    """A closed mesh whose two apexes have ``sides`` neighbours: (n, F)."""
+    ring = np.arange(sides)
+    nxt = (ring + 1) % sides
+    top, bottom = sides, sides + 1
+    F = np.r_[np.c_[ring, nxt, np.full(sides, top)], np.c_[nxt, ring, np.full(sides, bottom)]]
+    return sides + 2, F
+
+
 @pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
-def test_the_compiled_pattern_and_product_equal_numpys():
-    n, rows, cols = _face_pattern_entries()
+@pytest.mark.parametrize("mesh", ["icosphere", "bipyramid"])
+def test_the_compiled_pattern_and_product_equal_numpys(mesh):
+    """K's pattern made from the faces (kernels_graph.face_pattern, rings past its first buffer
+    at the bipyramid's apexes) is numpy's of the faces' 9 entries each, slot for slot."""
+    from meshlab_arap_sphere.core.compiled import kernels_graph
+    if mesh == "icosphere":
+        V, F = icosphere(3)
+        n = len(V)
+    else:
+        n, F = _bipyramid(40)
+    rows, cols = np.repeat(F, 3, axis=1).reshape(-1), np.tile(F, (1, 3)).reshape(-1)
     ours = csr_pattern(rows, cols, n)
-    compiled = kernels.csr_pattern(rows, cols, n)
+    compiled = kernels_graph.face_pattern(F, n)
     for a, b in zip(ours, compiled):
         assert np.array_equal(a, b)
     indices, indptr, _ = ours

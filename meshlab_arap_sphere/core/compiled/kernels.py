@@ -307,44 +307,6 @@ if HAVE_NUMBA:
                 for j in range(k):
                     out[r, j] += d * X[c, j]
 
-    @_jit
-    def _csr_pattern_numba(rows, cols, n):
-        k = len(rows)
-        start = np.zeros(n + 1, np.int64)
-        for e in range(k):
-            start[rows[e] + 1] += 1
-        for r in range(n):
-            start[r + 1] += start[r]
-        fill = start[:-1].copy()
-        order = np.empty(k, np.int64)
-        for e in range(k):
-            order[fill[rows[e]]] = e
-            fill[rows[e]] += 1
-        indices = np.empty(k, np.int64)
-        slot = np.empty(k, np.int64)
-        indptr = np.zeros(n + 1, np.int64)
-        nnz = 0
-        for r in range(n):
-            a, b = start[r], start[r + 1]
-            for i in range(a + 1, b):            # insertion sort of the row by column
-                e = order[i]
-                c = cols[e]
-                j = i - 1
-                while j >= a and cols[order[j]] > c:
-                    order[j + 1] = order[j]
-                    j -= 1
-                order[j + 1] = e
-            last = -1
-            for i in range(a, b):
-                e = order[i]
-                if cols[e] != last:
-                    last = cols[e]
-                    indices[nnz] = last
-                    nnz += 1
-                slot[e] = nnz - 1
-            indptr[r + 1] = nnz
-        return indices[:nnz].copy(), indptr, slot
-
 
 def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     """Jacobians, rotations and energies of the map ``U``.
@@ -458,9 +420,3 @@ def csr_matmul(indptr, indices, data, X):
     out = np.empty((len(indptr) - 1, block.shape[1]))
     _csr_matmul_numba(indptr, indices, data, block, out)
     return out.reshape((len(out),) + X.shape[1:])
-
-
-def csr_pattern(rows, cols, n):
-    """As :func:`.sparse.csr_pattern` (a counting sort by row, O(k)): (indices, indptr, slot)."""
-    return _csr_pattern_numba(np.ascontiguousarray(rows, dtype=np.int64),
-                              np.ascontiguousarray(cols, dtype=np.int64), int(n))

@@ -7,6 +7,7 @@ gradients) instead of refactoring.
 """
 import numpy as np
 
+from ..compiled import jit
 from ..geometry.sparse import CsrMatrix, csr_pattern
 
 
@@ -19,14 +20,18 @@ class KPattern:
     n : int
         Vertices.
     terms : module or None
-        The compiled kernels (their ``csr_pattern`` and ``csr_matmul``), or None for numpy.
+        The compiled kernels (their ``csr_matmul``; the pattern is ``kernels_graph``'s), or None
+        for numpy.
     """
 
     def __init__(self, F, n, terms=None):
-        ii = np.repeat(F, 3, axis=1).reshape(-1)
-        jj = np.tile(F, (1, 3)).reshape(-1)
-        pattern = csr_pattern if terms is None else terms.csr_pattern
-        self.indices, self.indptr, slot = pattern(ii, jj, n)
+        if terms is None:
+            ii = np.repeat(F, 3, axis=1).reshape(-1)
+            jj = np.tile(F, (1, 3)).reshape(-1)
+            self.indices, self.indptr, slot = csr_pattern(ii, jj, n)
+        else:
+            graph = jit.compiled_module("kernels_graph", len(F), True)
+            self.indices, self.indptr, slot = graph.face_pattern(F, n)
         # 9 slots a face, the pattern's largest array: int32 halves it
         self.slot = slot.astype(np.int32) if len(self.indices) < 2 ** 31 else slot
         self._matmul = None if terms is None else terms.csr_matmul
