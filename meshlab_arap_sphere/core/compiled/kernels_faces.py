@@ -2,10 +2,10 @@
 
 :func:`~meshlab_arap_sphere.core.metrics.certify` counts the flipped and the
 degenerate faces of a map and sums its faces' signed solid angles (its
-degree).  In numpy that is several passes of (m, 3) temporaries (about 1.3 s
-at 4.3M faces, and as much again for each check that a stage's map has no
-bad face); here it is one pass that keeps nothing per face but the doubled
-area.  The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s
+degree).  In numpy that is several passes of (m, 3) temporaries, and as many
+again for each check that a stage's map has no bad face; here it is one pass
+that keeps nothing per face but the doubled area (docs/results.md, "The checks
+and the set-up").  The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s
 (the same float operations, summed in another order).  Only used when numba
 is installed.
 """
@@ -40,7 +40,8 @@ if HAVE_NUMBA:
             a0, a1, a2 = P[i, 0], P[i, 1], P[i, 2]
             b0, b1, b2 = P[j, 0], P[j, 1], P[j, 2]
             c0, c1, c2 = P[k, 0], P[k, 1], P[k, 2]
-            numerator = a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)
+            numerator = (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2)
+                         + a2 * (b0 * c1 - b1 * c0))
             denominator = (1.0 + (a0 * b0 + a1 * b1 + a2 * b2) + (b0 * c0 + b1 * c1 + b2 * c2)
                            + (c0 * a0 + c1 * a1 + c2 * a2))
             solid += 2.0 * math.atan2(numerator, denominator)

@@ -6,8 +6,8 @@ graphs as large as three nodes per face (the corners around each vertex).
 numpy's hook-and-compress rounds (:func:`.sparse.connected_components`)
 take about 0.4 s for one such graph at 537k vertices; one pass of
 union-find takes a few hundredths.  :func:`face_pattern` builds K's pattern a
-vertex at a time from the faces around it (the general counting sort of its 9 m
-entries was 0.5 s at 537k vertices).  Only used when numba is installed.
+vertex at a time from the faces around it, not by a general sort of its 9 m
+entries.  Only used when numba is installed.
 """
 import numpy as np
 

@@ -170,7 +170,7 @@ def radius_energy(terms, layout, radius):
 
 def triangle_layouts(V, F):
     """As :func:`.tetrahedra.triangle_layouts` (each triangle's planar layout, (m, 10) float64),
-    in one pass: bit-identical, about 20x faster (docs/results.md)."""
+    in one pass, bit-identical (docs/results.md, "The checks and the set-up")."""
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     out = np.empty((len(F), 10))

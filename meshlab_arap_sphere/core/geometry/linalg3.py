@@ -121,7 +121,7 @@ def polar_rotations(J, iterations=40, tol=1e-13):
 
 def cross_columns(a, b):
     """Column-wise a x b of (3, k) float64 arrays (one vector per column, each coordinate a
-    contiguous row: the numpy polish's layout, about 1.6x faster than :func:`cross_rows`)."""
+    contiguous row: the numpy polish's layout, faster than :func:`cross_rows`' strided columns)."""
     out = np.empty_like(a)
     np.multiply(a[1], b[2], out=out[0])
     out[0] -= a[2] * b[1]

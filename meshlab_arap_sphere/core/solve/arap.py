@@ -342,7 +342,7 @@ class ArapSphereSolver:
         """
         R = self.energies(U)[3] if R is None else R
         D = U / np.linalg.norm(U, axis=1)[:, None]
-        terms = self._tetra.radius_terms(D, self.F, self.layout, R)   # a light pass per r after
+        terms = self._tetra.radius_terms(D, self.F, self.layout, R)   # then each r is cheap
 
         def energy_at(log_r):
             return self._tetra.radius_energy(terms, self.layout, self.radius * np.exp(log_r))

@@ -26,9 +26,10 @@ def dot(a, b):
 
 
 def serial_blas_dot(a, b):
-    """Sum of a * b by BLAS on one thread, 2-3x faster than :func:`dot`, up to
+    """Sum of a * b by BLAS on one thread, faster than :func:`dot` for small arrays, up to
     :data:`BLAS_SERIAL_DOT_MAX` elements (:func:`dot` above).  The numpy path's dot products;
-    the compiled path keeps :func:`dot`, whose rounding its maps were tuned with."""
+    the compiled path keeps :func:`dot`: with BLAS's rounding its polishes take other paths
+    (the sword's 1,588 iterations became 1,681-1,939; docs/results.md)."""
     if a.size <= BLAS_SERIAL_DOT_MAX:
         return float(np.dot(a.reshape(-1), b.reshape(-1)))
     return dot(a, b)
