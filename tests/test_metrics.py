@@ -210,7 +210,9 @@ def test_compiled_face_tests_count_as_numpy(case):
             pytest.skip("numba not installed")
         compiled = metrics.certify(U, F)
         compiled_bad = faces.has_bad_faces(U, F)
+        compiled_flipped = faces.flipped_count(U, F)
     expected = metrics.certify(U, F)
+    assert compiled_flipped == faces.flipped_count(U, F) == expected.flipped
     assert (compiled.flipped, compiled.degenerate) == (expected.flipped, expected.degenerate)
     assert compiled.degree == pytest.approx(expected.degree, abs=1e-12)
     assert compiled.certified == expected.certified == (name == "certified")

@@ -281,22 +281,6 @@ if HAVE_NUMBA:
 
 
     @_jit
-    def _negative_det_count_numba(U, F):
-        count = 0
-        for t in prange(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            # (u_j - u_i) x (u_k - u_i) . (u_i + u_j + u_k), as metrics.face_orientation
-            ax, ay, az = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
-            bx, by, bz = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            d = (nx * (U[i, 0] + U[j, 0] + U[k, 0]) + ny * (U[i, 1] + U[j, 1] + U[k, 1])
-                 + nz * (U[i, 2] + U[j, 2] + U[k, 2]))
-            if d < 0.0:
-                count += 1
-        return count
-
-
-    @_jit
     def _csr_matmul_numba(indptr, indices, data, X, out):
         n, k = out.shape
         for r in prange(n):
@@ -405,12 +389,6 @@ def has_bad_face(U, F, G):
     """
     return bool(_has_bad_face_numba(np.ascontiguousarray(U, dtype=np.float64),
                                     np.ascontiguousarray(F, dtype=np.int64), G))
-
-
-def negative_det_count(U, F):
-    """Number of faces with det[u0, u1, u2] < 0, int (numba only; see :func:`.faces.flipped_count`)."""
-    return int(_negative_det_count_numba(np.ascontiguousarray(U, dtype=np.float64),
-                                         np.ascontiguousarray(F, dtype=np.int64)))
 
 
 def csr_matmul(indptr, indices, data, X):

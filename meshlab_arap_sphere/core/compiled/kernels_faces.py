@@ -2,12 +2,13 @@
 
 :func:`~meshlab_arap_sphere.core.metrics.certify` counts the flipped and the
 degenerate faces of a map and sums its faces' signed solid angles (its
-degree).  In numpy that is several passes of (m, 3) temporaries, and as many
-again for each check that a stage's map has no bad face; here it is one pass
-that keeps nothing per face but the doubled area (docs/results.md, "The checks
-and the set-up").  The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s
-(the same float operations, summed in another order).  Only used when numba
-is installed.
+degree), and the stages count their flipped or bad faces
+(:func:`.faces.flipped_count`, :func:`.faces.has_bad_faces`).  In numpy each is
+several passes of (m, 3) temporaries; here it is one pass that keeps nothing
+per face but the doubled area (docs/results.md, "The checks and the set-up").
+The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s (the
+same float operations, summed in another order).  Only used when numba is
+installed.
 """
 import math
 
@@ -19,7 +20,7 @@ if HAVE_NUMBA:
     from numba import njit
 
     @njit(cache=True, nogil=True, error_model="numpy")
-    def _face_tests_numba(U, P, F, degenerate_rel):
+    def _face_tests_numba(U, P, F, degenerate_rel, with_degree):
         m = F.shape[0]
         doubled = np.empty(m)
         flipped = nonpositive = 0
@@ -36,6 +37,8 @@ if HAVE_NUMBA:
             nonpositive += side <= 0.0
             doubled[t] = math.sqrt(nx * nx + ny * ny + nz * nz)
             largest = max(largest, doubled[t])
+            if not with_degree:
+                continue
             # Van Oosterom and Strackee on the unit directions P (metrics.map_degree)
             a0, a1, a2 = P[i, 0], P[i, 1], P[i, 2]
             b0, b1, b2 = P[j, 0], P[j, 1], P[j, 2]
@@ -52,7 +55,7 @@ if HAVE_NUMBA:
         return flipped, nonpositive, degenerate, solid / (4.0 * math.pi)
 
 
-def face_tests(U, F, degenerate_rel):
+def face_tests(U, F, degenerate_rel, with_degree=True):
     """The certificate's counts and degree of the map ``U`` (n, 3) on the faces ``F`` (m, 3).
 
     Returns
@@ -64,11 +67,12 @@ def face_tests(U, F, degenerate_rel):
     degenerate : int
         Faces whose doubled area is at most ``degenerate_rel`` times the largest.
     degree : float
-        The summed signed solid angles over 4 pi (:func:`.metrics.map_degree`).
+        The summed signed solid angles over 4 pi (:func:`.metrics.map_degree`); 0 without
+        ``with_degree``.
     """
     U = np.ascontiguousarray(U, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        P = U / np.sqrt(np.einsum("ij,ij->i", U, U))[:, None]
+        P = U / np.sqrt(np.einsum("ij,ij->i", U, U))[:, None] if with_degree else U
     flipped, nonpositive, degenerate, degree = _face_tests_numba(
-        U, P, np.ascontiguousarray(F, dtype=np.int64), float(degenerate_rel))
+        U, P, np.ascontiguousarray(F, dtype=np.int64), float(degenerate_rel), bool(with_degree))
     return int(flipped), int(nonpositive), int(degenerate), float(degree)

@@ -88,11 +88,10 @@ def flipped_faces(U, F):
 
 def flipped_count(U, F):
     """Number of :func:`flipped_faces` (compiled for the meshes :mod:`.jit` compiles for), int."""
-    if jit.compiled_for(len(F)):
-        from ..compiled import kernels
-
-        return kernels.negative_det_count(U, F)
-    return int(np.sum(flipped_faces(U, F)))
+    compiled = jit.compiled_module("kernels_faces", len(F))
+    if compiled is None:
+        return int(np.sum(flipped_faces(U, F)))
+    return compiled.face_tests(U, F, DEGENERATE_REL, with_degree=False)[0]
 
 
 def degenerate_faces(U, F):
@@ -113,7 +112,7 @@ def has_bad_faces(U, F):
     compiled = jit.compiled_module("kernels_faces", len(F))
     if compiled is None:
         return bool(bad_faces(U, F).any())
-    _, not_positive, degenerate, _ = compiled.face_tests(U, F, DEGENERATE_REL)
+    _, not_positive, degenerate, _ = compiled.face_tests(U, F, DEGENERATE_REL, with_degree=False)
     return not_positive + degenerate > 0
 
 
