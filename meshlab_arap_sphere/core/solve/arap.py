@@ -129,10 +129,9 @@ class ArapSphereSolver:
         self.compiled = compiled is not None
         self._terms = compiled or kernels_numpy
         self._tetra = jit.compiled_module("kernels_tetra", self.m, True) if compiled else kernels_numpy
-        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
-        self.face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
         self.layout = self._tetra.triangle_layouts(self.V, self.F)
+        self.face_area = 0.5 * self.layout[:, 9]        # the layout's doubled areas
+        self.r0 = float(np.sqrt(self.face_area.sum() / (4.0 * np.pi)))
         self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
         self.factorizations = 0
         self.cg_rtol = 1e-2             # CG stops at this residual relative to the start's
