@@ -29,6 +29,7 @@ from meshlab_arap_sphere.apps.batch import files as batch_files
 from meshlab_arap_sphere.apps.batch import lock, scan, summary, worker
 from meshlab_arap_sphere.cli.common import EXIT_INPUTS_FAILED
 from meshlab_arap_sphere.errors import BatchError
+from meshlab_arap_sphere.mesh.io import STAGING_PREFIX
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -196,6 +197,18 @@ def test_resume_of_complete_batch_does_no_mapping_work(baseline, tmp_path):
     check_outputs_valid(out, summary)
 
 
+def _published_reports(out):
+    """The reports published below ``out`` (not those still in a staging folder).
+
+    ``out`` may be live: a staging folder can vanish while it is walked.
+    """
+    found = []
+    for dirpath, dirs, names in os.walk(out):
+        dirs[:] = [d for d in dirs if not d.startswith(STAGING_PREFIX)]
+        found += [pathlib.Path(dirpath, n) for n in names if n.endswith(".report.json")]
+    return found
+
+
 def test_kill9_mid_run_then_resume(tmp_path, bad_dir):
     indir = make_tree(tmp_path / "in", bad_dir)
     out = tmp_path / "out"
@@ -206,18 +219,18 @@ def test_kill9_mid_run_then_resume(tmp_path, bad_dir):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     try:
-        while not list(out.rglob("*.report.json")):
+        while not _published_reports(out):
             assert proc.poll() is None, "batch ended before it could be killed"
             assert time.monotonic() < deadline
             time.sleep(0.05)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-    assert list(out.rglob("*.report.json"))
+    assert _published_reports(out)
     assert not (out / "summary.json").exists() or not json.loads(
         (out / "summary.json").read_text())["complete"]
     # what was certified before the kill must be reused, not recomputed
-    finished = {p: p.stat().st_mtime_ns for p in out.rglob("*.report.json")}
+    finished = {p: p.stat().st_mtime_ns for p in _published_reports(out)}
     time.sleep(0.05)
     res = run_batch(indir, "-o", out, "-j", 2, "--resume")
     assert res.returncode == 0, res.stderr

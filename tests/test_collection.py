@@ -42,13 +42,25 @@ def _folder(root, count=4, bad=False):
 
 
 def _tree(root):
-    """{relative path: (size, mtime_ns)} of every file below ``root``."""
+    """{relative path: (size, mtime_ns)} of every file below ``root``.
+
+    The tree may be live (a run writing it): a file published or removed between the walk
+    and its stat is left out, not an error.
+    """
     out = {}
     for dirpath, _, names in os.walk(root):
         for name in names:
-            st = os.stat(os.path.join(dirpath, name))
+            try:
+                st = os.stat(os.path.join(dirpath, name))
+            except FileNotFoundError:
+                continue
             out[os.path.relpath(os.path.join(dirpath, name), root)] = (st.st_size, st.st_mtime_ns)
     return out
+
+
+def _published(tree):
+    """The part of a ``_tree`` outside the runs' staging directories."""
+    return {p: v for p, v in tree.items() if "staging" not in p}
 
 
 def _check_outputs(out, count, level, degree):
@@ -193,10 +205,10 @@ def test_twenty_meshes_resume_after_kill(tmp_path):
     indir = _folder(tmp_path / "in", 20)
     out = tmp_path / "out"
     args = (indir, "-o", out, "--level", "5", "-j", "2", "-v")
-    reports = lambda: [p for p in _tree(out / "maps") if p.endswith(".report.json")] \
+    reports = lambda: [p for p in _published(_tree(out / "maps")) if p.endswith(".report.json")] \
         if (out / "maps").exists() else []                              # noqa: E731
     assert _kill_when(_start(*args), lambda: len(reports()) >= 6), "finished before the kill"
-    finished = {p: v for p, v in _tree(out / "maps").items() if p.endswith(".sphere.ply")
+    finished = {p: v for p, v in _published(_tree(out / "maps")).items() if p.endswith(".sphere.ply")
                 and p.replace(".sphere.ply", ".report.json") in reports()}
     assert len(finished) >= 6
 
