@@ -76,7 +76,16 @@ class HierarchyError(ArapSphereError):
 
 
 class InitialMapError(ArapSphereError):
-    """No initial map without flipped faces could be built."""
+    """No initial map without flipped faces could be built.
+
+    ``tutte_map`` is the Tutte map that was tried and failed ((n, 3) float64,
+    with its folds), when one was, so that a fallback which repairs it need not
+    build it again; else None.
+    """
+
+    def __init__(self, message, tutte_map=None):
+        super().__init__(message)
+        self.tutte_map = tutte_map
 
 
 class HarmonicDegreeError(ArapSphereError, ValueError):

@@ -91,6 +91,26 @@ def test_mobius_balance_centres_without_flipping():
     assert metrics.distortion_metrics(V, F, balanced)["D_rigidity"] < 1e-8
 
 
+def test_compiled_mobius_step_is_numpys_bit_for_bit():
+    """The balancing's compiled automorphism (:mod:`.kernels_faces`) is the numpy one, exactly,
+    so a start map is the same whichever path makes it; and balancing ends at the same map."""
+    from meshlab_arap_sphere.core.compiled import jit
+
+    V, F = icosphere(3)                     # under jit.COMPILED_MIN_FACES: numpy unless forced
+    assert not jit.compiled_for(len(F))
+    U = initial._mobius_automorphism(V, np.array([0.3, -0.1, 0.5]), len(F))
+    rng = np.random.default_rng(3)
+    balls = rng.normal(size=(20, 3)) * rng.uniform(1e-6, 0.3, size=(20, 1))
+    expected = [initial._mobius_automorphism(U, c, len(F)) for c in balls]
+    expected_balanced = initial.mobius_balance(U, F)
+    with jit.forced():
+        if jit.compiled_module("kernels_faces", len(F)) is None:
+            pytest.skip("numba not installed")
+        for c, numpy_image in zip(balls, expected):
+            assert np.array_equal(initial._mobius_automorphism(U, c, len(F)), numpy_image)
+        assert np.array_equal(initial.mobius_balance(U, F), expected_balanced)
+
+
 def test_laplacians_are_symmetric_with_zero_row_sums():
     V, F = icosphere(2)
     for L in (initial.cotan_laplacian(V, F), initial.uniform_laplacian(F, len(V))):
@@ -162,11 +182,14 @@ def test_initial_maps_on_all_clean_meshes(name):
 @pytest.mark.parametrize("name, n_vertices, rigidity_bar", [
     ("fandisk.off", 606, 0.1426),          # the paper's size; its Table 3 gives D_rigidity 0.1426
     ("spot.obj", 800, None)])              # spot at 801 vertices: 4 conformal, 1 Tutte flip
-def test_folded_tutte_fallback_is_re_embedded(load_shared, name, n_vertices, rigidity_bar):
-    """Decimated (fast-simplification) until the conformal and Tutte maps both flip slivers."""
+def test_folded_tutte_fallback_is_re_embedded(load_shared, monkeypatch, name, n_vertices,
+                                             rigidity_bar):
+    """Decimated (fast-simplification) until the conformal and Tutte maps both flip slivers;
+    the re-embedding repairs the Tutte map the fallback built (not a second one)."""
     import fast_simplification
 
     from meshlab_arap_sphere import parametrize
+    from meshlab_arap_sphere.core import start
     from meshlab_arap_sphere.core.start import start_map
     from meshlab_arap_sphere.core.metrics import certify
 
@@ -176,7 +199,13 @@ def test_folded_tutte_fallback_is_re_embedded(load_shared, name, n_vertices, rig
     Vd, Fd = np.asarray(Vd, np.float64), np.asarray(Fd, np.int64)
     with pytest.raises(InitialMapError, match="Tutte fallback has"):
         initial.initial_map(Vd, Fd, "conformal")
+    built, tutte = [], initial.tutte_map
+    counted = lambda *a, **k: built.append(1) or tutte(*a, **k)       # noqa: E731
+    for module in (initial, start):
+        monkeypatch.setattr(module, "tutte_map", counted)
     U0, info = start_map(Vd, Fd, "conformal")
+    monkeypatch.undo()
+    assert len(built) == 1
     assert info["used"] == "tutte" and "re-embedded" in info["fallback_reason"]
     assert certify(U0, Fd).certified
     sphere = parametrize(Vd, Fd)

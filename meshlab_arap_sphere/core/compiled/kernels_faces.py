@@ -1,4 +1,5 @@
-"""The certificate's face tests of a sphere map in one compiled pass, for the meshes numba maps.
+"""The certificate's face tests of a sphere map in one compiled pass, for the meshes numba maps;
+and the Möbius balancing's automorphism of the sphere, whose candidates those tests accept.
 
 :func:`~meshlab_arap_sphere.core.metrics.certify` counts the flipped and the
 degenerate faces of a map and sums its faces' signed solid angles (its
@@ -7,8 +8,10 @@ degree), and the stages count their flipped or bad faces
 several passes of (m, 3) temporaries; here it is one pass that keeps nothing
 per face but the doubled area (docs/results.md, "The checks and the set-up").
 The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s (the
-same float operations, summed in another order).  Only used when numba is
-installed.
+same float operations, summed in another order).  :func:`mobius_automorphism`
+is :func:`.initial.mobius_balance`'s step, bit for bit numpy's (each of its
+tries was several numpy passes: a crushed Tutte map tries hundreds).  Only used
+when numba is installed.
 """
 import math
 
@@ -53,6 +56,31 @@ if HAVE_NUMBA:
         for t in range(m):
             degenerate += doubled[t] <= threshold
         return flipped, nonpositive, degenerate, solid / (4.0 * math.pi)
+
+    @njit(cache=True, nogil=True, error_model="numpy")
+    def _mobius_automorphism_numba(U, c, one_minus, out):
+        c0, c1, c2 = c[0], c[1], c[2]
+        for v in range(U.shape[0]):
+            d0, d1, d2 = U[v, 0] - c0, U[v, 1] - c1, U[v, 2] - c2
+            squared = (d0 * d0 + d2 * d2) + d1 * d1          # numpy's einsum order, 3 columns
+            x0 = one_minus * d0 / squared - c0
+            x1 = one_minus * d1 / squared - c1
+            x2 = one_minus * d2 / squared - c2
+            norm = math.sqrt((x0 * x0 + x1 * x1) + x2 * x2)
+            out[v, 0], out[v, 1], out[v, 2] = x0 / norm, x1 / norm, x2 / norm
+
+
+def mobius_automorphism(U, c, one_minus):
+    """``x -> (1 - |c|^2)(x - c) / |x - c|^2 - c``, renormalised, of the rows of ``U`` (n, 3).
+
+    ``c`` (3,) float64 is the ball point sent to 0 and ``one_minus`` its
+    ``1 - |c|^2`` (as :func:`.initial._mobius_automorphism` computes it);
+    returns a new (n, 3) float64 array.
+    """
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    out = np.empty_like(U)
+    _mobius_automorphism_numba(U, np.ascontiguousarray(c, dtype=np.float64), float(one_minus), out)
+    return out
 
 
 def face_tests(U, F, degenerate_rel, with_degree=True):

@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from ...errors import InitialMapError
+from ..compiled import jit
 from ..geometry.charts import (inverse_stereographic, inverse_stereographic_from_south,
                                rotation_to_north, stereographic_from_south)
 from ..geometry.faces import (defect_counts, degenerate_faces, face_orientation, flipped_count,
@@ -49,15 +50,19 @@ def _face_doubled_areas(P, F):
 # --------------------------------------------------------------------------
 # Möbius balancing
 # --------------------------------------------------------------------------
-def _mobius_automorphism(U, c):
+def _mobius_automorphism(U, c, n_faces=0):
     """Conformal automorphism of the unit sphere sending the ball point c to 0.
 
     ``x -> (1 - |c|^2)(x - c) / |x - c|^2 - c`` (restriction of the ball
     isometry; orientation preserving, and the points gather *away* from
-    ``c/|c|``, so the weighted centroid moves towards the origin).
+    ``c/|c|``, so the weighted centroid moves towards the origin).  One
+    compiled pass for the meshes of ``n_faces`` faces :mod:`.jit` compiles for.
     """
-    diff = U - c
     one_minus = (1.0 - np.linalg.norm(c)) * (1.0 + np.linalg.norm(c))
+    compiled = jit.compiled_module("kernels_faces", n_faces)
+    if compiled is not None:
+        return compiled.mobius_automorphism(U, c, one_minus)
+    diff = U - c
     out = one_minus * diff / np.einsum("ij,ij->i", diff, diff)[:, None] - c
     return out / np.linalg.norm(out, axis=1)[:, None]
 
@@ -113,7 +118,7 @@ def mobius_balance(U, F, weights=None, max_iter=50, tol=1e-10):
             step = centroid
         accepted = False
         for _ in range(30):
-            candidate = _mobius_automorphism(U, step)
+            candidate = _mobius_automorphism(U, step, len(F))
             candidate_centroid = w @ candidate
             if np.all(np.isfinite(candidate)) and np.linalg.norm(candidate_centroid) < norm_c:
                 candidate_flips = flipped_count(candidate, F)
@@ -441,7 +446,8 @@ def initial_map(V, F, method=DEFAULT_METHOD):
     ValueError
         Unknown method.
     InitialMapError
-        Even the Tutte map has flipped, degenerate or non-finite faces.
+        Even the Tutte map has flipped, degenerate or non-finite faces (it is
+        the error's ``tutte_map``).
     """
     if method not in _BUILDERS:
         raise ValueError(f"unknown initial map method {method!r}; choose one of {', '.join(METHODS)}")
@@ -456,14 +462,15 @@ def initial_map(V, F, method=DEFAULT_METHOD):
         else:
             problem = f"{flipped} flipped and {degenerate} degenerate of {len(F)} faces"
         if method == "tutte":
-            raise InitialMapError(f"the Tutte map has {problem}; no flip-free initial map")
+            raise InitialMapError(f"the Tutte map has {problem}; no flip-free initial map",
+                                  tutte_map=U)
         U = _BUILDERS["tutte"](V, F)
         t_flipped, t_degenerate, t_nonfinite = defect_counts(U, F)
         if t_flipped or t_degenerate or t_nonfinite:
             raise InitialMapError(
                 f"the {method} map has {problem}, and the Tutte fallback has "
                 f"{t_flipped} flipped, {t_degenerate} degenerate faces and "
-                f"{t_nonfinite} non-finite vertices")
+                f"{t_nonfinite} non-finite vertices", tutte_map=U)
         info["used"] = "tutte"
         info["fallback_reason"] = f"the {method} map had {problem}, so the Tutte map was used instead."
     info["seconds"] = time.perf_counter() - t0

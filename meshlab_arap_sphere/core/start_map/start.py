@@ -74,8 +74,9 @@ def start_map(V, F, method):
     except InitialMapError as exc:
         from .reembed import tutte_reembed          # here: it imports scipy.sparse
 
+        folded = exc.tutte_map if exc.tutte_map is not None else tutte_map(V, F)
         try:
-            U0, fix = tutte_reembed(tutte_map(V, F), F)
+            U0, fix = tutte_reembed(folded, F)
         except HierarchyError as again:
             raise InitialMapError(f"{exc}; re-embedding the Tutte map's folds failed too: "
                                   f"{again}") from None
