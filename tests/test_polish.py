@@ -393,6 +393,36 @@ def test_crawling_is_a_steady_slow_fall_after_1000_iterations():
     assert not _crawling(list(tiny[:CRAWL_FROM + 1]))
 
 
+def test_a_polish_stops_once_its_objective_stops_moving():
+    """Converged after 10 iterations that fell under tolerance * P, or 3 under a hundredth
+    of it (a stall: 10 more iterations would only confirm it); a steady fall goes on."""
+    from meshlab_arap_sphere.core.stopping import CONVERGED, early_stop
+
+    tolerance = 1e-5
+    settled = [2.0, 1.5, 1.2, 1.1, 1.1 - 1e-8, 1.1 - 2e-8, 1.1 - 3e-8]
+    steady = list(1.0 - 9e-7 * np.arange(30))        # 9e-7 per iteration: 9e-6 per 10
+    assert early_stop(settled[:6], tolerance, False) is None       # 3 iterations fell 0.1
+    assert early_stop(settled, tolerance, False) == CONVERGED      # 3 fell 3e-8 < 1.1e-7
+    assert all(early_stop(steady[:k], tolerance, False) is None for k in range(2, 11))
+    assert early_stop(steady[:11], tolerance, False) == CONVERGED  # 10 fell 9e-6 < 1e-5 P
+
+
+def test_a_stalled_polish_ends_without_ten_confirming_iterations():
+    """A start near the optimum (the icosphere's identity, nudged) converges to rounding in a
+    few iterations; the polish stops then, not WINDOW iterations later."""
+    from meshlab_arap_sphere.core.stopping import WINDOW
+
+    V, F = icosphere(3)
+    rng = np.random.default_rng(5)
+    U = _unit(V + 1e-3 * rng.normal(size=V.shape))
+    solver = ArapSphereSolver(V, F)
+    result = polish_map(V, F, U, solve=solver.preconditioner_solve())
+    h = result.objective
+    assert result.converged and result.iterations < WINDOW
+    assert h[-4] - h[-1] < 1e-7 * h[-1]
+    assert h[0] - h[-1] > 1e3 * (h[-4] - h[-1])            # it did fall first
+
+
 def test_a_crawling_polish_is_replaced_only_by_a_map_it_could_not_reach(fish_loop, monkeypatch):
     from meshlab_arap_sphere.core import parametrize as stages
     from meshlab_arap_sphere.core.stopping import CRAWLING

@@ -3,6 +3,10 @@
 CONVERGED = "converged"
 #: P fell by less than tolerance * P in this many iterations
 WINDOW = 10
+#: ... or by less than STALL_FRACTION * tolerance * P in the last STALL_WINDOW: P has stopped
+#: moving, and WINDOW more iterations would only confirm it (537k vertices: P still at
+#: 0.68265449 after iteration 6 of 13, at 0.6 s each; docs/results.md "Stalled polishes")
+STALL_WINDOW, STALL_FRACTION = 3, 0.01
 #: from iteration 1000 on and every 100: P's relative fall in the last 100 iterations is over
 #: 1e-3 and at least half the fall 300 iterations earlier (long fingers of stretched
 #: triangles: ~1 % per 100 iterations up to the cap; the polishes that converge, in 73-834
@@ -17,7 +21,11 @@ def crawl_rate(history):
 
 def early_stop(history, tolerance, stop_when_crawling):
     """:data:`CONVERGED`, :data:`CRAWLING` (only with ``stop_when_crawling``) or None."""
-    if len(history) > WINDOW and history[-WINDOW - 1] - history[-1] < tolerance * abs(history[-1]):
+    value = abs(history[-1])
+    if len(history) > WINDOW and history[-WINDOW - 1] - history[-1] < tolerance * value:
+        return CONVERGED
+    if (len(history) > STALL_WINDOW
+            and history[-STALL_WINDOW - 1] - history[-1] < STALL_FRACTION * tolerance * value):
         return CONVERGED
     if stop_when_crawling and _crawling(history):
         return CRAWLING
