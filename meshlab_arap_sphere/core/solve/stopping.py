@@ -4,8 +4,8 @@ CONVERGED = "converged"
 #: P fell by less than tolerance * P in this many iterations
 WINDOW = 10
 #: ... or by less than STALL_FRACTION * tolerance * P in the last STALL_WINDOW: P has stopped
-#: moving, and WINDOW more iterations would only confirm it (537k vertices: P still at
-#: 0.68265449 after iteration 6 of 13, at 0.6 s each; docs/results.md "Stalled polishes")
+#: moving, and WINDOW more iterations would only confirm it (igea subdivided to 537k vertices:
+#: P the same to 8 digits from iteration 6 of 13; docs/results.md "Stalled polishes")
 STALL_WINDOW, STALL_FRACTION = 3, 0.01
 #: from iteration 1000 on and every 100: P's relative fall in the last 100 iterations is over
 #: 1e-3 and at least half the fall 300 iterations earlier (long fingers of stretched
