@@ -73,10 +73,15 @@ def twin(tmp_path_factory):
 
 
 def _same_sphere(report, reference):
+    """The same polished optimum: the polish objective to 1e-9; its terms, such as D_rigidity, to
+    1e-5 (near the optimum they trade against each other at first order, so two polishes whose
+    rounding differs stop on the same P with D_rigidity a few 1e-6 apart)."""
     assert report["vertices"] == reference["vertices"] == 642
     assert report["certificate"]["certified"]
+    p, p0 = report["polish"]["objective_after"], reference["polish"]["objective_after"]
+    assert abs(p - p0) <= 1e-9 * p0, (p, p0)
     d, d0 = report["metrics"]["D_rigidity"], reference["metrics"]["D_rigidity"]
-    assert d0 > 1e-3 and abs(d - d0) <= 1e-6 * d0, (d, d0)
+    assert d0 > 1e-3 and abs(d - d0) <= 1e-5 * d0, (d, d0)
 
 
 # ---------------------------------------------------------------- writers of the dialects

@@ -398,8 +398,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
     angle_weight, area_weight : float
     max_iterations : int
     tolerance : float
-        Stop when P fell by less than ``tolerance * P`` in the last 10 iterations, or by
-        less than a hundredth of that in the last 3 (:func:`.stopping.early_stop`).
+        Stop when P fell under ``tolerance * P`` in 10 iterations (:func:`.stopping.early_stop`).
     log : callable(str), optional
     use_kernels : bool or None
         As :class:`PolishObjective`'s.
