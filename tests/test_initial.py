@@ -201,8 +201,8 @@ def test_folded_tutte_fallback_is_re_embedded(load_shared, monkeypatch, name, n_
         initial.initial_map(Vd, Fd, "conformal")
     built, tutte = [], initial.tutte_map
     counted = lambda *a, **k: built.append(1) or tutte(*a, **k)       # noqa: E731
-    for module in (initial, start):
-        monkeypatch.setattr(module, "tutte_map", counted)
+    monkeypatch.setattr(initial, "tutte_map", counted)
+    monkeypatch.setattr(start, "tutte_map", counted, raising=False)   # were start to build one
     U0, info = start_map(Vd, Fd, "conformal")
     monkeypatch.undo()
     assert len(built) == 1

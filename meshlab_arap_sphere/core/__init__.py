@@ -10,7 +10,7 @@ Grouped by stage, each a folder:
     the numba kernels: ``jit`` (compiled or numpy, per mesh), ``kernels`` and
     ``kernels_numpy`` (the loop's, compiled and reference), ``kernels_polish``,
     ``kernels_hessian`` (the polish's Hessian blocks), ``kernels_tetra``, ``kernels_graph``,
-    ``kernels_faces`` (the certificate's face tests),
+    ``kernels_faces`` (the certificate's face tests, the Möbius balancing's step),
     ``warmup``;
 ``start_map/``
     the start: ``initial`` (global maps), ``reembed``, ``decimate``,

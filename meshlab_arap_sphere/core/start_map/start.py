@@ -28,7 +28,7 @@ from ...errors import HierarchyError, InitialMapError
 from ...options import MappingOptions
 from ..compiled import jit
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, doubled_areas
-from .initial import DEFAULT_METHOD, initial_map, tutte_map
+from .initial import DEFAULT_METHOD, initial_map
 
 #: 'auto' means this start (for the meshes mapped with the compiled kernels)
 AUTO_START = "progressive"
@@ -74,9 +74,8 @@ def start_map(V, F, method):
     except InitialMapError as exc:
         from .reembed import tutte_reembed          # here: it imports scipy.sparse
 
-        folded = exc.tutte_map if exc.tutte_map is not None else tutte_map(V, F)
         try:
-            U0, fix = tutte_reembed(folded, F)
+            U0, fix = tutte_reembed(exc.tutte_map, F)     # the folded Tutte map initial_map tried
         except HierarchyError as again:
             raise InitialMapError(f"{exc}; re-embedding the Tutte map's folds failed too: "
                                   f"{again}") from None
