@@ -242,12 +242,18 @@ def test_compiled_kernels_match_numpy(load_shared, name):
         assert np.array_equal(fast.G, slow.G) and np.array_equal(fast.volume, slow.volume)
         assert np.array_equal(fast.K.data, slow.K.data)
     U = fast.project(U0)
-    for mu, beta in [(0.0, 0.0), (1e-3, 0.0), (1e-3, 0.5), (0.0, 0.5)]:
-        pf, tf, Jf, Rf = fast.energies(U, mu, similarity=beta)
-        ps, ts, Js, Rs = slow.energies(U, mu, similarity=beta)
+    beyond = []
+    for mu, beta, knee in [(0.0, 0.0, np.inf), (1e-3, 0.0, np.inf), (1e-3, 0.5, np.inf),
+                           (0.0, 0.5, np.inf), (1e-3, 0.0, 10.0), (1e-3, 0.5, 10.0)]:
+        pf, tf, Jf, Rf = fast.energies(U, mu, similarity=beta, knee=knee)
+        ps, ts, Js, Rs = slow.energies(U, mu, similarity=beta, knee=knee)
         assert pf == pytest.approx(ps, rel=1e-12)
         assert tf == pytest.approx(ts, rel=1e-10)
         assert np.allclose(Rf, Rs, atol=1e-11)
+        Bf = fast.right_hand_side(Jf, Rf, mu, beta, knee=knee)
+        Bs = slow.right_hand_side(Js, Rs, mu, beta, knee=knee)
+        assert np.allclose(Bf, Bs, rtol=1e-9, atol=1e-9 * np.abs(Bs).max())
+        beyond.append(np.count_nonzero(_inverse_norms2(Js) > knee))
         w = slow.barrier_weights(Js, 1e-3)
         assert np.allclose(fast.barrier_weights(Jf, 1e-3), w, rtol=1e-10)
         for solver in (fast, slow):
@@ -255,6 +261,7 @@ def test_compiled_kernels_match_numpy(load_shared, name):
         Pf = fast.global_step(Jf, Rf, mu, beta, x0=U)
         Ps = slow.global_step(Js, Rs, mu, beta, x0=U)
         assert np.allclose(Pf, Ps, rtol=1e-8, atol=1e-8 * np.abs(Ps).max())
+    assert 0 < beyond[-1] < len(F)          # the knee's two branches both checked
     assert fast.optimal_radius(U) == pytest.approx(slow.optimal_radius(U), rel=1e-9)
     # a flipped triangle: signed polar (det R = +1) on both paths
     Uf = U.copy()
@@ -275,6 +282,35 @@ def test_compiled_kernels_match_numpy(load_shared, name):
     T = rng.integers(0, 500, size=(2000, 3))
     assert faces.flipped_count(P, T) == int(flipped_faces(P, T).sum()) > 0
     assert faces.flipped_count(Uf, F) == int(flipped_faces(Uf, F).sum()) > 0
+
+
+def _inverse_norms2(J):
+    """||J_t^{-1}||_F^2 of (m, 3, 3) Jacobians, (m,)."""
+    inverse = np.linalg.inv(J)
+    return np.einsum("mij,mij->m", inverse, inverse)
+
+
+@pytest.mark.parametrize("use_kernels", [False, True])
+def test_the_barrier_with_a_knee_has_the_right_hand_side_as_its_half_gradient(use_kernels):
+    """K U - B is half the gradient of the energy with barrier, also where the barrier's term turns
+    logarithmic (the short loop's step is a descent direction only if it is): central differences
+    along a random direction, the knee at the median face so both branches count."""
+    from meshlab_arap_sphere.core import kernels
+    if use_kernels and not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    V, F = load_mesh(data_mesh(HUMAN))
+    solver = ArapSphereSolver(V, F, use_kernels=use_kernels)
+    U = solver.project(initial_map(V, F, "conformal")[0])
+    mu = 1e-2
+    J, R = solver.energies(U, mu)[2:]
+    knee = float(np.median(_inverse_norms2(J)))
+    half_gradient = solver.K @ U - solver.right_hand_side(J, R, mu, knee=knee)
+    D = np.random.default_rng(3).normal(size=U.shape)
+    step = 1e-9 * solver.radius / np.abs(D).max()      # the conformal map has tiny faces
+    rise, fall = (solver.energies(U + sign * step * D, mu, knee=knee)[1] for sign in (1, -1))
+    slope = (rise - fall) / (2 * step)
+    assert slope == pytest.approx(2 * float(np.sum(half_gradient * D)), rel=1e-5)
+    assert solver.energies(U, mu, knee=knee)[1] < solver.energies(U, mu)[1]   # the knee acts
 
 
 @pytest.fixture(scope="module")
@@ -323,3 +359,33 @@ def test_short_loop_handover_follows_the_objective_it_is_given(spot_progressive,
     plain, _ = _short_loop(V, F, U0)
     handed, _ = _short_loop(V, F, U0, handover=counter)
     assert handed.iterations == (plain.iterations if expected is None else expected)
+
+
+def _with_needles(U, F, count=5, squash=0.999):
+    """U (unit rows) with ``count`` faces squashed into needles: one corner moved most of the way
+    to the midpoint of the opposite edge (a move that would turn a face over is not made)."""
+    U = U / np.linalg.norm(U, axis=1)[:, None]
+    for t in np.random.default_rng(0).choice(len(F), count, replace=False):
+        a, b, c = F[t]
+        old = U[a].copy()
+        U[a] = (1 - squash) * U[a] + squash * 0.5 * (U[b] + U[c])
+        U[a] /= np.linalg.norm(U[a])
+        if flipped_faces(U, F).any():
+            U[a] = old
+    return U
+
+
+def test_short_loop_steps_from_a_start_with_needles(spot_progressive, monkeypatch):
+    """A few needles in the start (corners under 0.5 degrees) do not stop the short loop: the
+    barrier's pull is bounded there (BARRIER_KNEE).  With the plain barrier their pull
+    dominates the step, every halving turns faces over, and the loop takes no step."""
+    from meshlab_arap_sphere.core.solve import shortloop
+    V, F, U0, _ = spot_progressive
+    U = _with_needles(U0, F)
+    _, _, J, _ = ArapSphereSolver(V, F).energies(U)
+    assert _inverse_norms2(J).max() > 1e4 * shortloop.BARRIER_KNEE     # needles, well past it
+    bounded = ArapSphereSolver(V, F).run(U, short=True)
+    assert bounded.iterations >= 1 and bounded.total_energy[-1] < bounded.total_energy[0]
+    assert certify(bounded.U, F).certified
+    monkeypatch.setattr(shortloop, "BARRIER_KNEE", np.inf)
+    assert ArapSphereSolver(V, F).run(U, short=True).iterations == 0

@@ -129,7 +129,7 @@ if HAVE_NUMBA:
         return x0, x1, x2, x3, x4, x5, x6, x7, x8
 
     @_jit
-    def _evaluate_numba(U, F, G, volume, mu, similarity, J, R, bad):
+    def _evaluate_numba(U, F, G, volume, mu, similarity, knee, J, R, bad):
         m = F.shape[0]
         paper = 0.0
         asap_sum = 0.0
@@ -178,7 +178,10 @@ if HAVE_NUMBA:
             if mu != 0.0:
                 nc = (c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4 + c5 * c5
                       + c6 * c6 + c7 * c7 + c8 * c8)
-                barrier += volume[t] * (nc / (det * det) - 3.0)
+                inv2 = nc / (det * det)
+                if inv2 > knee:
+                    inv2 = knee * (1.0 + np.log(inv2 / knee))
+                barrier += volume[t] * (inv2 - 3.0)
         return paper, asap_sum, barrier, nbad
 
     @njit(cache=True, nogil=True)
@@ -193,7 +196,7 @@ if HAVE_NUMBA:
         return False
 
     @_jit
-    def _rhs_faces_numba(J, R, G, wv, weights, use_weights, mu, similarity, M):
+    def _rhs_faces_numba(J, R, G, wv, weights, use_weights, mu, similarity, knee, M):
         m = J.shape[0]
         for t in prange(m):
             j0, j1, j2 = J[t, 0, 0], J[t, 0, 1], J[t, 0, 2]
@@ -234,15 +237,19 @@ if HAVE_NUMBA:
                 p11 = c3 * c3 + c4 * c4 + c5 * c5
                 p12 = c3 * c6 + c4 * c7 + c5 * c8
                 p22 = c6 * c6 + c7 * c7 + c8 * c8
-                h0 -= mu * (p00 * c0 + p01 * c3 + p02 * c6)
-                h1 -= mu * (p00 * c1 + p01 * c4 + p02 * c7)
-                h2 -= mu * (p00 * c2 + p01 * c5 + p02 * c8)
-                h3 -= mu * (p01 * c0 + p11 * c3 + p12 * c6)
-                h4 -= mu * (p01 * c1 + p11 * c4 + p12 * c7)
-                h5 -= mu * (p01 * c2 + p11 * c5 + p12 * c8)
-                h6 -= mu * (p02 * c0 + p12 * c3 + p22 * c6)
-                h7 -= mu * (p02 * c1 + p12 * c4 + p22 * c7)
-                h8 -= mu * (p02 * c2 + p12 * c5 + p22 * c8)
+                pull = mu
+                inv2 = p00 + p11 + p22          # ||J^{-1}||_F^2
+                if inv2 > knee:
+                    pull = mu * knee / inv2     # the log branch's derivative
+                h0 -= pull * (p00 * c0 + p01 * c3 + p02 * c6)
+                h1 -= pull * (p00 * c1 + p01 * c4 + p02 * c7)
+                h2 -= pull * (p00 * c2 + p01 * c5 + p02 * c8)
+                h3 -= pull * (p01 * c0 + p11 * c3 + p12 * c6)
+                h4 -= pull * (p01 * c1 + p11 * c4 + p12 * c7)
+                h5 -= pull * (p01 * c2 + p11 * c5 + p12 * c8)
+                h6 -= pull * (p02 * c0 + p12 * c3 + p22 * c6)
+                h7 -= pull * (p02 * c1 + p12 * c4 + p22 * c7)
+                h8 -= pull * (p02 * c2 + p12 * c5 + p22 * c8)
             w = weights[t] if use_weights else 1.0
             t0, t1, t2 = j0 - h0 / w, j1 - h1 / w, j2 - h2 / w
             t3, t4, t5 = j3 - h3 / w, j4 - h4 / w, j5 - h5 / w
@@ -292,7 +299,7 @@ if HAVE_NUMBA:
                     out[r, j] += d * X[c, j]
 
 
-def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False, knee=np.inf):
     """Jacobians, rotations and energies of the map ``U``.
 
     Parameters
@@ -305,6 +312,9 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
         Barrier weight (0: no barrier).
     similarity : float
         ASAP weight beta.
+    knee : float
+        Where the barrier's per-face term s = ||J_t^{-1}||_F^2 turns logarithmic,
+        knee (1 + ln(s / knee)) beyond it (:func:`.kernels_numpy.barrier_term`; inf: s throughout).
 
     Returns
     -------
@@ -326,7 +336,7 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
     R = np.empty((m, 3, 3))
     bad = np.empty(m, dtype=np.bool_)
     paper, mixed, barrier, nbad = _evaluate_numba(U, F, G, volume, float(mu),
-                                                  float(similarity), J, R, bad)
+                                                  float(similarity), float(knee), J, R, bad)
     if nbad and mu != 0.0 and infeasible_fast:
         return np.inf, np.inf, J, R
     if nbad:
@@ -353,13 +363,13 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
 RHS_CHUNK_FACES = 1 << 20
 
 
-def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
+def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0, knee=np.inf):
     """Right-hand side B of the global step K U = B (Eq. 10), (n, 3) float64.
 
     ``weights`` (m,) are the proxy weights of the current factorization
     (None: all 1, the paper's matrix); the proxy's target is
     T_t = J_t - (dE_t / dJ_t) / (2 w_t V_t), so the proxy's gradient at the
-    current map equals the energy's.
+    current map equals the energy's (with the barrier's ``knee`` as in :func:`evaluate`).
     """
     use_weights = weights is not None
     wv = volume if not use_weights else volume * weights
@@ -369,7 +379,7 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
         faces = slice(first, first + RHS_CHUNK_FACES)
         M = np.empty((len(F[faces]), 3, 3))
         _rhs_faces_numba(J[faces], R[faces], G[faces], wv[faces], w[faces] if use_weights else w,
-                         use_weights, float(mu), float(similarity), M)
+                         use_weights, float(mu), float(similarity), float(knee), M)
         part = scatter_corners(F[faces], M, n)
         B = part if B is None else B + part
     return B

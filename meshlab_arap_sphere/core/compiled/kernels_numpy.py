@@ -1,8 +1,9 @@
 """The per-triangle terms of the ARAP loop in vectorised numpy: the reference of :mod:`.kernels`.
 
 Same functions and signatures as the compiled kernels (:func:`evaluate`,
-:func:`rhs`, :func:`barrier_weights`; and as :mod:`.kernels_tetra`'s, :func:`reference_inverses`,
-:func:`radius_terms` and :func:`radius_energy`); the solver
+:func:`rhs`, :func:`barrier_weights`, with the barrier's per-face :func:`barrier_term`; and as
+:mod:`.kernels_tetra`'s, :func:`reference_inverses`, :func:`radius_terms` and
+:func:`radius_energy`); the solver
 uses these when numba is missing or disabled, and the tests check that both
 give the same results to rounding.
 
@@ -22,7 +23,7 @@ def jacobians(U, F, G):
     return np.matmul(U[F].transpose(0, 2, 1), G)
 
 
-def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
+def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False, knee=np.inf):
     """Jacobians, rotations (Eq. 8) and energies of the map ``U``.
 
     Returns
@@ -54,11 +55,11 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False):
         return paper, np.inf, J, R
     C = cofactor3(J)
     inv_norm2 = np.einsum("mij,mij->m", C, C) / (det * det)
-    total += mu * float(np.dot(volume, inv_norm2 - 3.0))
+    total += mu * float(np.dot(volume, barrier_term(inv_norm2, knee) - 3.0))
     return paper, total, J, R
 
 
-def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
+def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0, knee=np.inf):
     """Right-hand side B of the global step K U = B (Eq. 10), (n, 3) float64.
 
     The proxy's target is T_t = J_t - (dE_t / dJ_t) / (2 w_t V_t), so the
@@ -73,8 +74,9 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     half_grad = J - target
     if mu > 0.0:
         Jinv_T = cofactor3(J) / det3(J)[:, None, None]
-        # d/dJ ||J^{-1}||^2 = -2 J^{-T} J^{-1} J^{-T}
-        half_grad = half_grad - mu * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
+        # d/dJ ||J^{-1}||^2 = -2 J^{-T} J^{-1} J^{-T}, times the barrier term's slope
+        pull = mu * barrier_slope(np.einsum("mij,mij->m", Jinv_T, Jinv_T), knee)
+        half_grad = half_grad - pull[:, None, None] * (Jinv_T @ Jinv_T.transpose(0, 2, 1) @ Jinv_T)
     if weights is None:
         T, wv = J - half_grad, volume
     else:
@@ -82,6 +84,26 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0):
     M = ((G @ T.transpose(0, 2, 1)) * wv[:, None, None]).reshape(-1, 3)
     corners = F.reshape(-1)
     return np.stack([np.bincount(corners, weights=M[:, c], minlength=n) for c in range(3)], axis=1)
+
+
+def barrier_term(inv_norm2, knee=np.inf):
+    """The barrier's per-face term of s = ||J_t^{-1}||_F^2, (m,) float64.
+
+    s itself up to ``knee``, knee (1 + ln(s / knee)) beyond: the same value and
+    slope at the knee, and still infinite at a collapse, but a needle's pull
+    (the slope times the gradient of s, which grows like 1 / sigma_min^3) then
+    grows only like 1 / sigma_min.
+    """
+    s = np.asarray(inv_norm2, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(s > knee, knee * (1.0 + np.log(s / knee)), s)
+
+
+def barrier_slope(inv_norm2, knee=np.inf):
+    """d barrier_term / ds, (m,) float64: 1 up to ``knee``, knee / s beyond."""
+    s = np.asarray(inv_norm2, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(s > knee, knee / s, 1.0)
 
 
 def barrier_weights(J, mu, cap=1e30):

@@ -250,7 +250,7 @@ class ArapSphereSolver:
         """J_t = U_t X_t^{-1}, (m, 3, 3); U_t has the mapped corners as columns."""
         return kernels_numpy.jacobians(U, self.F, self.G if G is None else G)
 
-    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0, trial=False):
+    def energies(self, U, mu=0.0, G=None, volume=None, similarity=0.0, trial=False, knee=np.inf):
         """Paper energy and the energy minimised, for the map U.
 
         Parameters
@@ -267,6 +267,8 @@ class ArapSphereSolver:
             A line-search trial: with mu > 0 and a flipped or degenerate face
             both energies are ``inf`` (the trial is rejected whatever its
             paper energy) and J, R are None.
+        knee : float
+            Where the barrier's per-face term turns logarithmic (kernels' ``evaluate``).
 
         Returns
         -------
@@ -279,7 +281,7 @@ class ArapSphereSolver:
         """
         return self._terms.evaluate(U, self.F, self.G if G is None else G,
                                     self.volume if volume is None else volume, mu, similarity,
-                                    infeasible_fast=trial)
+                                    infeasible_fast=trial, knee=knee)
 
     def global_step(self, J, R, mu=0.0, similarity=0.0, x0=None):
         """One global step (Eq. 10): the minimiser of the quadratic proxy.
@@ -304,10 +306,10 @@ class ArapSphereSolver:
         """
         return self.solve(self.right_hand_side(J, R, mu, similarity), x0)
 
-    def right_hand_side(self, J, R, mu=0.0, similarity=0.0):
+    def right_hand_side(self, J, R, mu=0.0, similarity=0.0, knee=np.inf):
         """B of the global step K U = B (Eq. 10) with the current proxy weights, (n, 3) float64."""
         return self._terms.rhs(J, R, self.G, self.F, self.n, self.volume, self.weights, mu,
-                               similarity)
+                               similarity, knee)
 
     def barrier_weights(self, J, mu, cap=1e30):
         """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.

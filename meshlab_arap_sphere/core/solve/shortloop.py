@@ -10,6 +10,13 @@ input mesh only takes the steps that are cheap and large, then hands over:
   that no step can be placed: bimba from the progressive start rises even
   at a hundredth of the step; at the small weight a quarter step lowers the
   energy by 2.6 %);
+* that barrier with a bounded pull at needles: its per-face term
+  s = ||J^{-1}||^2 turns logarithmic beyond ``BARRIER_KNEE`` (still infinite
+  at a collapse).  The plain term's pull grows like 1 / sigma_min^3, so a few
+  needles the start leaves on a large mesh dominate the right-hand side,
+  K^{-1} spreads their push over a wide region, and every halving of the
+  step turns faces over: the loop then takes no step and the polish is
+  turning-limited (docs/results.md, the loop at 2.15M vertices);
 * the paper's K factored once (the polish then reuses the factorization);
   each step is the tangent-projected gradient step in the K metric,
   U - K^{-1} P_T (K U - B): K U - B is half the gradient of the energy with
@@ -43,6 +50,9 @@ TOLERANCE = 1e-3
 ANDERSON_DEPTH = 5
 #: step halvings before the loop hands over to the polish
 MAX_BACKTRACKS = 5
+#: ||J^{-1}||_F^2 beyond which the barrier's term is logarithmic (3 at a rigid face; 100 is
+#: a face compressed about tenfold)
+BARRIER_KNEE = 100.0
 
 
 def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance=TOLERANCE,
@@ -81,20 +91,21 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
         U = U * (r_new / solver.radius)
         solver.set_radius(r_new)
     solve = solver.preconditioner_solve()
-    paper, total, J, R = solver.energies(U, mu, similarity=similarity)
+    paper, total, J, R = solver.energies(U, mu, similarity=similarity, knee=BARRIER_KNEE)
     solver.converged = False
     yield _state(0, U, paper, total, solver, mu, 0.0)
     history = _Anderson(depth)
     handover_value = None
+    H = _tangent_residual(solver, U, J, R, mu, similarity)
+    J = R = None                # (m, 3, 3) each: held only until the next residual is made (memory)
     for it in range(1, max_iterations + 1):
-        H = _tangent_residual(solver, U, J, R, mu, similarity)
-        J = R = None            # (m, 3, 3) each: not held beside the solve's and trials' (memory)
         P = U - solve(H)
         G = solver.project(P)
-        found, alpha = None, -1.0
+        H, found, alpha = None, None, -1.0
         candidate = history.candidate(U, G, solver)
         if candidate is not None:
-            energies = solver.energies(candidate, mu, similarity=similarity, trial=True)
+            energies = solver.energies(candidate, mu, similarity=similarity, trial=True,
+                                       knee=BARRIER_KNEE)
             if np.isfinite(energies[1]) and energies[1] <= total:
                 found = (candidate, energies)
             energies = None
@@ -105,14 +116,18 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
             if found is None:
                 solver.converged = True
                 return
-        U_new, (paper_new, total_new, J, R) = found
+        (U_new, (paper_new, total_new, J, R)), found = found, None
+        relative = (total - total_new) / max(abs(total), 1e-300)
+        last = abs(relative) < tolerance or it == max_iterations
+        if not last:            # before the handover's per-face terms, so J, R are not beside them
+            H = _tangent_residual(solver, U_new, J, R, mu, similarity)
+        J = R = None
         if handover is not None:
             new_value = handover(U_new)
             if handover_value is not None and new_value > handover_value:
                 solver.converged = True
                 return
             handover_value = new_value
-        relative = (total - total_new) / max(abs(total), 1e-300)
         U, paper, total = U_new, paper_new, total_new
         yield _state(it, U, paper, total, solver, mu, alpha)
         if abs(relative) < tolerance:
@@ -127,7 +142,7 @@ def _state(it, U, paper, total, solver, mu, step):
 
 def _tangent_residual(solver, U, J, R, mu, similarity):
     """P_T (K U - B), (n, 3): U - K^{-1} of it is the gradient step in the K metric."""
-    H = solver.K @ U - solver.right_hand_side(J, R, mu, similarity)
+    H = solver.K @ U - solver.right_hand_side(J, R, mu, similarity, knee=BARRIER_KNEE)
     H -= U * (np.einsum("ij,ij->i", H, U) / np.einsum("ij,ij->i", U, U))[:, None]
     return H
 
@@ -142,7 +157,8 @@ def _line_search(solver, U, P, G, total, mu, similarity, max_backtracks, toleran
     for _ in range(max_backtracks):
         trial = G if alpha == 1.0 else solver.project(U + alpha * step)
         energies = None         # the last trial's per-face arrays freed before the next's
-        energies = solver.energies(trial, mu, similarity=similarity, trial=True)
+        energies = solver.energies(trial, mu, similarity=similarity, trial=True,
+                                   knee=BARRIER_KNEE)
         if np.isfinite(energies[1]) and energies[1] <= total:
             return (trial, energies), alpha
         if alpha == 1.0 and np.isfinite(energies[1]) and energies[1] - total <= tolerance * abs(total):
