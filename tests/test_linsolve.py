@@ -95,3 +95,62 @@ def test_the_refactor_budget_follows_the_backends_cost(load_shared):
         solver.run(U0, mode="certified", max_iterations=60)
         counts[backend] = solver.factorizations
     assert counts["cvxopt"] > 1.5 * counts["cholespy"] > 1
+
+
+def _dense_fill(K, order):
+    """Nonzeros of the Cholesky factor of the (dense) K in the elimination ``order``."""
+    D = K.to_scipy().toarray()[np.ix_(order, order)]
+    L = np.linalg.cholesky(D)
+    return int(np.count_nonzero(np.abs(L) > 1e-14 * np.abs(L).max()))
+
+
+def test_nested_dissection_factors_with_half_the_fill_of_a_banded_order():
+    """The geometric nested dissection is a permutation whose factor of the paper's K has at
+    most 0.6 times the fill of reverse Cuthill-McKee's (icosphere(4): 88.8k against 175k)."""
+    from meshlab_arap_sphere.core.compiled import kernels_graph
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+    if not kernels_graph.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    V, F = icosphere(4)
+    K = ArapSphereSolver(V * [1.0, 1.5, 0.7], F).K
+    order = kernels_graph.nested_dissection(V, K.indptr, K.indices, linsolve.DISSECTION_LEAF)
+    assert np.array_equal(np.sort(order), np.arange(len(V)))
+    banded = reverse_cuthill_mckee(K.to_scipy(), symmetric_mode=True)
+    assert _dense_fill(K, order) <= 0.6 * _dense_fill(K, banded)
+
+
+@pytest.mark.parametrize("n", [0, 1, 16, 17, 1000])
+def test_nested_dissection_of_coincident_points_is_a_permutation(n):
+    """Ties at every median (all points at one place), parts at and just over the leaf size,
+    and nothing at all: a permutation every time (the identity up to the leaf size)."""
+    from meshlab_arap_sphere.core.compiled import kernels_graph
+    if not kernels_graph.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    indptr = np.arange(n + 1) * 2 if n > 1 else np.zeros(n + 1, dtype=np.int64)
+    indices = np.stack([(np.arange(n) - 1) % n, (np.arange(n) + 1) % n], axis=1).ravel() if n > 1 \
+        else np.zeros(0, dtype=np.int64)                          # a cycle
+    order = kernels_graph.nested_dissection(np.zeros((n, 3)), indptr, indices, 16)
+    assert np.array_equal(np.sort(order), np.arange(n))
+    if n <= 16:
+        assert np.array_equal(order, np.arange(n))
+
+
+def test_cvxopt_in_the_dissection_order_solves_alike_and_restores_cholmods_options(paper_matrix,
+                                                                                   monkeypatch):
+    """Given the unknowns' positions, cvxopt factors in the nested-dissection order: the same
+    solutions as in AMD's, and CHOLMOD's options (one ordering method only) restored after."""
+    cholmod = pytest.importorskip("cvxopt.cholmod")
+    K, B = paper_matrix
+    V, _ = icosphere(3)
+    if linsolve.fill_reducing_order(K, V) is None:
+        pytest.skip("numba not installed")
+    ordered = []
+    analyse = linsolve._symbolic_in_order
+    monkeypatch.setattr(linsolve, "_symbolic_in_order",
+                        lambda *args: ordered.append(args[2]) or analyse(*args))
+    before = dict(cholmod.options)
+    dissected = SPDSolver(K, backend="cvxopt", coordinates=V).solve(B)
+    assert dict(cholmod.options) == before and len(ordered) == 1
+    amd = SPDSolver(K, backend="cvxopt").solve(B)
+    assert _relative_residual(K, dissected, B) < 1e-12
+    assert np.allclose(dissected, amd, rtol=1e-10, atol=1e-12 * np.abs(amd).max())

@@ -1,5 +1,5 @@
-"""Connected components with a compiled union-find, and the ARAP matrix's pattern from the faces,
-for the meshes numba maps.
+"""Connected components with a compiled union-find, the ARAP matrix's pattern from the faces, and
+a nested-dissection ordering of it, for the meshes numba maps.
 
 The checks of every input (:mod:`.validation`) label the components of
 graphs as large as three nodes per face (the corners around each vertex).
@@ -7,7 +7,9 @@ numpy's hook-and-compress rounds (:func:`.sparse.connected_components`)
 take about 0.4 s for one such graph at 537k vertices; one pass of
 union-find takes a few hundredths.  :func:`face_pattern` builds K's pattern a
 vertex at a time from the faces around it, not by a general sort of its 9 m
-entries.  Only used when numba is installed.
+entries.  :func:`nested_dissection` orders a mesh's unknowns for a sparse Cholesky
+factorization by cutting the vertices at the median of their widest coordinate, again
+and again.  Only used when numba is installed.
 """
 import numpy as np
 
@@ -124,3 +126,97 @@ def face_pattern(F, n):
     """K's pattern, entries (F[t, a], F[t, b]) of every face t: as :func:`.sparse.csr_pattern` of
     them in face-major order, (indices, indptr, slot), slot[9 t + 3 a + b] the entry's place."""
     return _face_pattern_numba(np.ascontiguousarray(F, dtype=np.int64), int(n))
+
+
+if HAVE_NUMBA:
+    @njit(cache=True, nogil=True)
+    def _widest_axis(X, verts, lo, hi):
+        best, axis = -1.0, 0
+        for a in range(3):
+            low, high = np.inf, -np.inf
+            for i in range(lo, hi):
+                c = X[verts[i], a]
+                low = min(low, c)
+                high = max(high, c)
+            if high - low > best:
+                best, axis = high - low, a
+        return axis
+
+    @njit(cache=True, nogil=True)
+    def _bisect(X, indptr, indices, verts, lo, hi, mark, buffer):
+        """Reorder verts[lo:hi] as [A, B, S]: the lower half along the widest axis less the
+        separator S (its vertices with a neighbour in the upper half B); returns (|A|, |B|)."""
+        k = hi - lo
+        axis = _widest_axis(X, verts, lo, hi)
+        coords = np.empty(k)
+        for i in range(k):
+            coords[i] = X[verts[lo + i], axis]
+        half = k // 2
+        median = np.partition(coords, half)[half]
+        below = 0
+        for i in range(k):
+            below += coords[i] < median
+        ties = half - below                 # vertices at the median that go below: halves exact
+        for i in range(k):
+            v = verts[lo + i]
+            lower = coords[i] < median or (coords[i] == median and ties > 0)
+            if coords[i] == median and ties > 0:
+                ties -= 1
+            mark[v] = 1 if lower else 2
+        separator = 0
+        for i in range(lo, hi):
+            v = verts[i]
+            if mark[v] == 1:
+                for p in range(indptr[v], indptr[v + 1]):
+                    if mark[indices[p]] == 2:
+                        mark[v] = 3
+                        separator += 1
+                        break
+        size_a, size_b = half - separator, k - half
+        slot = np.array([0, 0, size_a, size_a + size_b])
+        for i in range(lo, hi):
+            v = verts[i]
+            buffer[slot[mark[v]]] = v
+            slot[mark[v]] += 1
+            mark[v] = 0
+        verts[lo:hi] = buffer[:k]
+        return size_a, size_b
+
+    @njit(cache=True, nogil=True)
+    def _nested_dissection_numba(X, indptr, indices, leaf):
+        n = X.shape[0]
+        verts = np.arange(n)
+        mark = np.zeros(n, np.int8)
+        buffer = np.empty(n, np.int64)
+        stack = np.empty((n // max(leaf, 1) + 64, 2), np.int64)    # parts still to cut
+        stack[0, 0], stack[0, 1], top = 0, n, int(n > leaf)
+        while top > 0:
+            top -= 1
+            lo, hi = stack[top, 0], stack[top, 1]
+            size_a, size_b = _bisect(X, indptr, indices, verts, lo, hi, mark, buffer)
+            for first, size in ((lo, size_a), (lo + size_a, size_b)):
+                if size > leaf:
+                    stack[top, 0], stack[top, 1] = first, first + size
+                    top += 1
+        return verts
+
+
+def nested_dissection(X, indptr, indices, leaf=16):
+    """A fill-reducing elimination order of a mesh's unknowns, (n,) int64 (a permutation).
+
+    Geometric nested dissection: the vertices are cut at the median of the coordinate along
+    which they spread most, the lower half's vertices with a neighbour in the upper half form
+    the separator, and each half is cut again until at most ``leaf`` vertices are left; a
+    part's separator is eliminated after both halves.
+
+    Parameters
+    ----------
+    X : (n, 3) float64
+        Positions of the unknowns (a mesh's vertices).
+    indptr : (n + 1,) int64; indices : (nnz,) int64
+        The matrix's pattern in compressed rows (symmetric; the diagonal is ignored).
+    leaf : int
+    """
+    return _nested_dissection_numba(np.ascontiguousarray(X, dtype=np.float64),
+                                    np.asarray(indptr, dtype=np.int64),
+                                    np.asarray(indices, dtype=np.int64), int(leaf))

@@ -100,7 +100,7 @@ def warm_up():
 
     from ..products.resample import icosphere
     from ..solve.parametrize import parametrize
-    from . import kernels, kernels_faces, kernels_hessian
+    from . import kernels, kernels_faces, kernels_graph, kernels_hessian
 
     marker = _marker() if kernels.HAVE_NUMBA else None
     if marker is not None and marker.parent.is_dir():
@@ -109,11 +109,14 @@ def warm_up():
     with jit.forced():
         parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
     if kernels.HAVE_NUMBA:       # what the ellipsoid's map does not reach: the long polishes'
-        # Hessian blocks (core/solve/hessian.py) and the global starts' Moebius balancing
+        # Hessian blocks (core/solve/hessian.py), the global starts' Moebius balancing and the
+        # large matrices' ordering (core/geometry/linsolve.py)
         U = V / np.linalg.norm(V, axis=1)[:, None]
         kernels_hessian.face_blocks(U, np.zeros((len(U), 3, 2)), np.asarray(F, dtype=np.int64),
                                     *(np.ones(len(F)),) * 6, 1.0, 0.3, 0.02, 1e-3)
         kernels_faces.mobius_automorphism(U, np.zeros(3), 1.0)
+        indices, indptr, _ = kernels_graph.face_pattern(F, len(U))
+        kernels_graph.nested_dissection(U, indptr, indices, 4)
     if marker is not None:
         try:
             marker.parent.mkdir(exist_ok=True)

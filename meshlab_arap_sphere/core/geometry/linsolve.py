@@ -5,10 +5,13 @@ matrix for the x, y and z coordinates, and the matrix depends only on the
 reference geometry and the radius.  We factor it once and back-substitute
 every iteration.  cholespy (CHOLMOD with wheels) is used when it is
 installed, and for large matrices CHOLMOD's supernodal code through cvxopt
-when that is installed; scipy's SuperLU is the fallback.
+when that is installed; scipy's SuperLU is the fallback.  Given the unknowns'
+positions (a mesh's vertices), cvxopt's CHOLMOD factors in a geometric
+nested-dissection order (:func:`fill_reducing_order`) instead of its AMD one.
 """
 import numpy as np
 
+from ..compiled import jit
 from .sparse import triplets_of
 
 #: from this many unknowns 'auto' factors with cvxopt's CHOLMOD, supernodal on OpenBLAS
@@ -31,6 +34,10 @@ SUPERNODAL_SOLVES = 40
 #: cholespy 38 at 30k rows, 66 at 134k; cvxopt 8 at 70k and 134k, 10 at 537k; SuperLU 62 at
 #: 134k)
 SOLVES_PER_FACTORIZATION = {"cvxopt": 8, "cholespy": 40, "scipy": 40}
+
+#: the nested dissection's parts are cut down to this many vertices (docs/results.md: 16 and 32
+#: factor alike, 64 and more slower)
+DISSECTION_LEAF = 16
 
 
 def _backend_for(backend, n):
@@ -61,15 +68,19 @@ class SPDSolver:
         rows when importable, else cholespy when importable, else scipy.
         A cvxopt factorization is replaced by cholespy's after
         :data:`SUPERNODAL_SOLVES` solves (its solves cost about twice cholespy's).
+    coordinates : (n, 3) float64, optional
+        Positions of the unknowns: cvxopt's factorization then uses
+        :func:`fill_reducing_order` (when numba is installed; else CHOLMOD's AMD).
     """
 
-    def __init__(self, K, backend="auto"):
+    def __init__(self, K, backend="auto", coordinates=None):
         rows, cols, values = triplets_of(K)
         self.n = K.shape[0]
         self.backend = _backend_for(backend, self.n)
         self._solves = 0
         if self.backend == "cvxopt":
-            self._lower = self._factor_cvxopt(rows, cols, values)
+            order = None if coordinates is None else fill_reducing_order(K, coordinates)
+            self._lower = self._factor_cvxopt(rows, cols, values, order)
         elif self.backend == "cholespy":
             self._factor_cholespy(rows, cols, values)
         elif self.backend == "scipy":
@@ -98,17 +109,21 @@ class SPDSolver:
             MatrixType.COO,
         )
 
-    def _factor_cvxopt(self, rows, cols, values):
-        """Factor with cvxopt's CHOLMOD; returns the lower triangle it read (a cvxopt spmatrix),
-        kept for a later switch to cholespy (which reads only it) in place of K's own arrays,
-        so that K can be freed (:meth:`.ArapSphereSolver.release_assembly`)."""
-        from cvxopt import cholmod, spmatrix
+    def _factor_cvxopt(self, rows, cols, values, order=None):
+        """Factor with cvxopt's CHOLMOD (in ``order``, (n,) int64, if given; else AMD's); returns
+        the lower triangle it read (a cvxopt spmatrix), kept for a later switch to cholespy
+        (which reads only it) in place of K's own arrays, so that K can be freed
+        (:meth:`.ArapSphereSolver.release_assembly`)."""
+        from cvxopt import cholmod, matrix, spmatrix
 
         lower = rows >= cols                  # CHOLMOD reads the lower triangle
         A = spmatrix(np.ascontiguousarray(values[lower], dtype=np.float64),
                      np.ascontiguousarray(rows[lower], dtype=np.int64),
                      np.ascontiguousarray(cols[lower], dtype=np.int64), (self.n, self.n))
-        self._factor = cholmod.symbolic(A)
+        if order is None:
+            self._factor = cholmod.symbolic(A)
+        else:
+            self._factor = _symbolic_in_order(cholmod, A, matrix(order))
         try:
             cholmod.numeric(A, self._factor)
         except ArithmeticError as exc:         # the ValueError cholespy raises
@@ -146,6 +161,37 @@ class SPDSolver:
             self._solver.solve(rhs, X)
             return X.reshape(B.shape)
         return self._lu.solve(B)
+
+
+def fill_reducing_order(K, coordinates):
+    """A nested-dissection elimination order of K's unknowns, (n,) int64, or None without numba.
+
+    K : (n, n) :class:`.sparse.CsrMatrix` (its pattern is read as it is) or scipy.sparse
+    coordinates : (n, 3) float64
+    """
+    if not jit.numba_installed():
+        return None
+    from ..compiled import kernels_graph
+
+    if not kernels_graph.HAVE_NUMBA:
+        return None
+    if not hasattr(K, "indptr"):      # scipy's coo; a symmetric csc's pattern is its csr's
+        K = K.tocsr()
+    return kernels_graph.nested_dissection(coordinates, K.indptr, K.indices, DISSECTION_LEAF)
+
+
+def _symbolic_in_order(cholmod, A, order):
+    """CHOLMOD's analysis in the given order only (its default also runs AMD and keeps the
+    better of the two: 4-5 s more at 2.15M rows)."""
+    saved = cholmod.options.get("nmethods")
+    cholmod.options["nmethods"] = 1
+    try:
+        return cholmod.symbolic(A, p=order)
+    finally:
+        if saved is None:
+            cholmod.options.pop("nmethods", None)
+        else:
+            cholmod.options["nmethods"] = saved
 
 
 def preconditioned_cg(K, B, precondition, x0=None, rtol=1e-2, max_iterations=30):

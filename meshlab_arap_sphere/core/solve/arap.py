@@ -209,7 +209,7 @@ class ArapSphereSolver:
         return self._precond.solve
 
     def _refactor(self):
-        self._precond = SPDSolver(self.K, backend=self.backend)
+        self._precond = SPDSolver(self.K, backend=self.backend, coordinates=self.V)
         self._precond_exact = True
         self.factorizations += 1
         self._cg_since_factor = 0
