@@ -222,6 +222,16 @@ def igea_at(n_target, folder, out_dir):
     return path
 
 
+def resized_igeas(sizes, folder, out_dir):
+    """:func:`igea_at` for each size, in a spawned process: this one stays small, since a run's
+    peak memory (``wait4``) counts the pages its process was forked with (a 30k run showed
+    2014 MB after the 2.15M mesh was made here)."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.starmap(igea_at, [(n, folder, out_dir) for n in sizes])
+
+
 def plot_scaling(rows, path):
     import numpy as np
     import matplotlib
@@ -266,7 +276,7 @@ def main(argv=None):
         out_dir.mkdir(parents=True, exist_ok=True)
     else:
         out_dir = pathlib.Path(tempfile.mkdtemp(prefix="arap-bench-"))
-    paths = ([igea_at(int(n), folder, str(out_dir)) for n in args.scaling.split(",")]
+    paths = (resized_igeas([int(n) for n in args.scaling.split(",")], folder, str(out_dir))
              if args.scaling else [resolve(n, folder) for n in names])
     checker = folder.parent / "tools" / "sphere_eval.py"
     checker = str(checker) if checker.exists() else None
