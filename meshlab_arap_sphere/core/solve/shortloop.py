@@ -96,7 +96,7 @@ def iterate_accelerated(solver, U0, mu, max_iterations=MAX_ITERATIONS, tolerance
     yield _state(0, U, paper, total, solver, mu, 0.0)
     history = _Anderson(depth)
     handover_value = None
-    H = _tangent_residual(solver, U, J, R, mu, similarity)
+    H = _tangent_residual(solver, U, J, R, mu, similarity) if max_iterations >= 1 else None
     J = R = None                # (m, 3, 3) each: held only until the next residual is made (memory)
     for it in range(1, max_iterations + 1):
         P = U - solve(H)
