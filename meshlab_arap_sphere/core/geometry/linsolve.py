@@ -169,12 +169,10 @@ def fill_reducing_order(K, coordinates):
     K : (n, n) :class:`.sparse.CsrMatrix` (its pattern is read as it is) or scipy.sparse
     coordinates : (n, 3) float64
     """
-    if not jit.numba_installed():
+    kernels_graph = jit.compiled_module("kernels_graph", 0, use_kernels=True)
+    if kernels_graph is None:
         return None
-    from ..compiled import kernels_graph
-
-    if not kernels_graph.HAVE_NUMBA:
-        return None
+    jit.prepare()
     if not hasattr(K, "indptr"):      # scipy's coo; a symmetric csc's pattern is its csr's
         K = K.tocsr()
     return kernels_graph.nested_dissection(coordinates, K.indptr, K.indices, DISSECTION_LEAF)
