@@ -259,7 +259,7 @@ def test_released_assembly_keeps_the_factorization_and_is_rebuilt_alike(fish_loo
     K_before, G_before = solver.K.to_scipy().toarray(), solver.G.copy()
     count = solver.factorizations
     solver.release_assembly()
-    assert solver.K is None
+    assert solver._K is None                           # freed; the property rebuilds it
     assert np.array_equal(solver.G, G_before)           # rebuilt when asked for
     B = np.random.default_rng(1).normal(size=(len(V), 3))
     X = solve(B)

@@ -19,16 +19,14 @@ mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
 collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
 the triangle is not flipped on the sphere).  Its gradient only changes the
 target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}); the
-matrix is the paper's K, except that strongly compressed triangles get a larger
-proxy weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or
-radius only rebuilds its values; the solve is conjugate gradients
-preconditioned with the last factorization, refreshed only when CG has cost
-about as much as a factorization.  Every step is followed by a line search that
-keeps all triangles positively oriented and the energy decreasing, and mu is
-lowered geometrically, an interior-point path whose limit is the paper's energy.
-Starting from a bijective map the loop therefore never folds a triangle: the
-paper's loop (mode='paper') can fold ears, fingers and fins, which then need
-flip repair.
+matrix is the paper's K, except that strongly compressed triangles get a larger proxy
+weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or radius only rebuilds
+its values; the solve is conjugate gradients preconditioned with the last factorization,
+refreshed only when CG has cost about as much as a factorization.  Every step is followed
+by a line search that keeps all triangles positively oriented and the energy decreasing,
+and mu is lowered geometrically, an interior-point path whose limit is the paper's energy.
+From a bijective map the loop therefore never folds a triangle: the paper's loop
+(mode='paper') can fold ears, fingers and fins, which then need flip repair.
 
 The radius step replaces the paper's rule r_{k+1} = sqrt(S_{k+1}/S_k) r_k (Eq. 11),
 which read literally drifts and can fold the map, by a majorize-minimize step in r
@@ -56,10 +54,6 @@ MU_FLOOR = 1e-3
 MAX_BACKTRACKS = 10
 #: cap on stages (radius or barrier changes)
 MAX_STAGES = 40
-
-# ---------------------------------------------------------------------------
-# The solver
-
 
 @dataclasses.dataclass
 class ArapResult:
@@ -139,41 +133,54 @@ class ArapSphereSolver:
         self.converged = False
         self.radius = None
         self._precond = None
-        self.weights = None
+        self.weights = self._K = self._K_radius = None
         self.set_radius(self.r0 if radius is None else float(radius))
 
     def release_assembly(self):
         """Free K, its pattern, G and G G^T (a third of the polish's memory at 2M vertices),
         keeping K's last factorization; each is rebuilt when needed again."""
-        self.K = self._G = self._GG = self._pattern = None
+        self._K = self._G = self._GG = self._pattern = None
+
+    @property
+    def K(self):
+        """K (Eq. 10) at the current radius and proxy weights, assembled when first needed (the
+        loops replace the start's radius before their first solve)."""
+        if self._K is None:
+            if self._pattern is None:                   # after release_assembly
+                self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
+            if self._GG is None:
+                self._GG = kernels_numpy.gram(self.G)
+            wv = self.volume if self.weights is None else self.volume * self.weights
+            self._K = self._pattern.matrix(self._GG, wv)
+        return self._K
 
     @property
     def G(self):
         """X_t^{-1} (Eq. 4), (m, 3, 3), made with ``volume`` when first needed at a radius."""
+        return self._reference()[0]
+
+    @property
+    def volume(self):
+        """The reference tetrahedra's volumes V_t (Eq. 4), (m,) float64, made with ``G``."""
+        return self._reference()[1]
+
+    def _reference(self):
         if self._G is None:
-            self._G, self.volume = self._tetra.reference_inverses(self.layout, self.radius)
-        return self._G
+            self._G, self._volume = self._tetra.reference_inverses(self.layout, self.radius)
+        return self._G, self._volume
 
     # -- geometry that depends on the radius ---------------------------------
     def set_radius(self, radius):
-        """Rebuild the reference tetrahedra (G = X^{-1}, Eq. 4) and K (Eq. 10) for ``radius``."""
+        """Use ``radius``: the reference tetrahedra (G = X^{-1}, Eq. 4) and K (Eq. 10) follow."""
         self.radius = float(radius)
         self._G = self._GG = None                   # rebuilt for the new radius
         self.set_weights(None)
 
     def set_weights(self, weights):
         """Use proxy weights w_t (None: all 1, the paper's matrix) in K."""
-        if weights is None and self.weights is None and getattr(self, "K", None) is not None \
-                and self._K_radius == self.radius:
+        if weights is None and self.weights is None and self._K_radius == self.radius:
             return
-        if self._pattern is None:                   # after release_assembly
-            self._pattern = KPattern(self.F, self.n, self._terms if self.compiled else None)
-        if self._GG is None:
-            self._GG = kernels_numpy.gram(self.G)
-        self._K_radius = self.radius
-        self.weights = weights
-        wv = self.volume if weights is None else self.volume * weights
-        self.K = self._pattern.matrix(self._GG, wv)
+        self._K, self._K_radius, self.weights = None, self.radius, weights
         self._precond_exact = False
 
     def _update_weights(self, w):
@@ -229,8 +236,6 @@ class ArapSphereSolver:
         at ``x0`` (the current map), so every iterate lowers the quadratic
         proxy from there: an inexact solve is still a descent step.
         """
-        if self.K is None:
-            self.set_weights(self.weights)
         if self._precond is None:
             self._refactor()
         if self._precond_exact:
@@ -287,9 +292,8 @@ class ArapSphereSolver:
         """One global step (Eq. 10): the minimiser of the quadratic proxy.
 
         With per-face weights w_t (current factorization) the proxy is
-        sum_t w_t V_t ||U_t G_t - T_t||^2 whose gradient at the current map
-        equals the gradient of the energy, i.e.
-        T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1, mu = 0 and
+        sum_t w_t V_t ||U_t G_t - T_t||^2 whose gradient at the current map equals the gradient
+        of the energy, i.e. T_t = J_t - (dE_t/dJ_t) / (2 w_t V_t).  For w = 1, mu = 0 and
         similarity = 0 this is exactly the paper's step with T_t = R_t.
 
         Parameters
@@ -297,8 +301,7 @@ class ArapSphereSolver:
         J, R : (m, 3, 3) float64
             Jacobians and rotations of the current map.
         x0 : (n, 3) float64, optional
-            The current map: start of the conjugate-gradient solve when the
-            factorization is of an older matrix (see :meth:`solve`).
+            The current map: CG's start when the factorization is of an older K (:meth:`solve`).
 
         Returns
         -------
@@ -314,10 +317,9 @@ class ArapSphereSolver:
     def barrier_weights(self, J, mu, cap=1e30):
         """Per-face proxy stiffness 1 + 3 mu ||J^{-1}||_F^4.
 
-        This bounds the barrier's largest curvature 1 + 3 mu / sigma_min^4
-        from above (SLIM-style reweighting with one weight per face, so the
-        matrix stays the same for x, y and z): the proxy step cannot
-        overshoot on compressed faces, and the line search rarely backtracks.
+        This bounds the barrier's largest curvature 1 + 3 mu / sigma_min^4 from above (SLIM-style
+        reweighting, one weight per face so that K is the same for x, y and z): the proxy step
+        cannot overshoot on compressed faces, and the line search rarely backtracks.
         """
         return self._terms.barrier_weights(J, mu, cap)
 
@@ -329,11 +331,10 @@ class ArapSphereSolver:
         """Radius that lowers the paper energy with the directions of U fixed.
 
         With the rotations R_t of the current map held fixed, the energy
-        E_R(r) = sum_t V_t(r) ||r D_t G_t(r) - R_t||^2 (D: unit directions;
-        reference tetrahedra and volumes depend on r) bounds the true energy
-        from above and touches it at the current radius, so minimising E_R
-        over r can only lower E: a majorize-minimize radius step, instead of
-        the paper's S_{k+1}/S_k rule (Eq. 11), which can drift and fold.
+        E_R(r) = sum_t V_t(r) ||r D_t G_t(r) - R_t||^2 (D: unit directions; reference tetrahedra
+        and volumes depend on r) bounds the true energy from above and touches it at the current
+        radius, so minimising E_R over r can only lower E: a majorize-minimize radius step,
+        instead of the paper's S_{k+1}/S_k rule (Eq. 11), which can drift and fold.
 
         Parameters
         ----------
@@ -348,10 +349,9 @@ class ArapSphereSolver:
         def energy_at(log_r):
             return self._tetra.radius_energy(terms, self.layout, self.radius * np.exp(log_r))
 
-        # one step searches bounds x the current radius, and the radius never
-        # leaves limits x r0: on meshes whose triangles are as large as the
-        # sphere (no isometric placement exists) the energy can keep asking
-        # for a smaller sphere, which only crushes the map.
+        # one step searches bounds x the current radius, and the radius never leaves limits x r0:
+        # on meshes whose triangles are as large as the sphere (no isometric placement exists)
+        # the energy can keep asking for a smaller sphere, which only crushes the map.
         low = max(np.log(bounds[0]), np.log(limits[0] * self.r0 / self.radius))
         high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
         if high <= low:
