@@ -173,23 +173,30 @@ def test_other_backends_give_the_same_map(load_shared, backend):
     assert abs(a.radius - b.radius) <= 1e-2 * a.radius
 
 
-def test_right_hand_side_in_chunks_is_the_whole_ones(monkeypatch):
-    """The compiled right-hand side sums its faces a chunk at a time (memory on large meshes):
-    the same B as in one pass, with and without weights and barrier."""
+def test_right_hand_side_in_blocks_is_the_whole_ones(monkeypatch):
+    """The compiled right-hand side and evaluation run a block of faces at a time (threads on
+    large meshes): the same B and energies as in one pass, with and without weights and barrier."""
     from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core.compiled import blocks
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     V, F = load_mesh(data_mesh(HUMAN))
     solver = ArapSphereSolver(V, F, use_kernels=True)
     U0, _ = initial_map(V, F, "tutte")
-    _, _, J, R = solver.energies(solver.project(U0), 1e-3)
-    solver.set_weights(solver.barrier_weights(J, 1e-3))
-    whole = [solver.right_hand_side(J, R, mu, beta) for mu, beta in [(0.0, 0.0), (1e-3, 0.5)]]
-    monkeypatch.setattr(kernels, "RHS_CHUNK_FACES", 1000)
-    assert len(F) > 3 * kernels.RHS_CHUNK_FACES
-    chunked = [solver.right_hand_side(J, R, mu, beta) for mu, beta in [(0.0, 0.0), (1e-3, 0.5)]]
-    for a, b in zip(whole, chunked):
+    U = solver.project(U0)
+
+    def outcome():
+        paper, total, J, R = solver.energies(U, 1e-3)
+        solver.set_weights(solver.barrier_weights(J, 1e-3))
+        return [paper, total, J, R] + [solver.right_hand_side(J, R, mu, beta)
+                                       for mu, beta in [(0.0, 0.0), (1e-3, 0.5)]]
+    whole = outcome()
+    monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", 500)
+    assert len(blocks.face_slices(len(F))) == blocks.MAX_BLOCKS
+    in_blocks = outcome()
+    for a, b in zip(whole, in_blocks):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    assert np.array_equal(whole[2], in_blocks[2]) and np.array_equal(whole[3], in_blocks[3])
 
 
 @pytest.mark.parametrize("use_kernels", [False, True])

@@ -5,9 +5,10 @@ J_t = U_t G_t (G_t = X_t^{-1}, paper Eq. 4), its rotation R_t = polar(J_t)
 (the local step, Eq. 8) with the energy terms, and the right-hand side of the
 global step (Eq. 10).  In numpy each of these is a chain of (m, 3, 3)
 temporaries; here each is one pass over the faces with the nine entries in
-registers (``prange`` loops, run on all cores with MESHLAB_ARAP_SPHERE_PARALLEL=1).  Without numba the same functions
-fall back to the vectorised numpy code in :mod:`.kernels_numpy` (same results to
-rounding).
+registers (``prange`` loops, run on all cores with MESHLAB_ARAP_SPHERE_PARALLEL=1).  On large
+meshes the evaluation and the right-hand side run a block of faces at a time on
+the cores (:mod:`.blocks`).  Without numba the same functions fall back to the
+vectorised numpy code in :mod:`.kernels_numpy` (same results to rounding).
 
 All functions take and return float64 arrays:
 
@@ -21,6 +22,7 @@ import os
 import numpy as np
 
 from ..geometry.linalg3 import polar_rotations
+from .blocks import add_in_order, run_blocks
 
 try:  # pragma: no cover - exercised through both branches in the tests
     if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):
@@ -264,15 +266,13 @@ if HAVE_NUMBA:
                 M[t, a, 2] = v * (ga0 * t6 + ga1 * t7 + ga2 * t8)
 
     @njit(cache=True, nogil=True)
-    def scatter_corners(F, M, n):
-        B = np.zeros((n, 3))
+    def _scatter_add_numba(F, M, B):
         for t in range(F.shape[0]):
             for a in range(3):
                 v = F[t, a]
                 B[v, 0] += M[t, a, 0]
                 B[v, 1] += M[t, a, 1]
                 B[v, 2] += M[t, a, 2]
-        return B
 
     @_jit
     def _barrier_weights_numba(J, mu, cap, out):
@@ -335,8 +335,8 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False, kne
     J = np.empty((m, 3, 3))
     R = np.empty((m, 3, 3))
     bad = np.empty(m, dtype=np.bool_)
-    paper, mixed, barrier, nbad = _evaluate_numba(U, F, G, volume, float(mu),
-                                                  float(similarity), float(knee), J, R, bad)
+    paper, mixed, barrier, nbad = _evaluate_blocks(U, F, G, volume, float(mu), float(similarity),
+                                                   float(knee), J, R, bad)
     if nbad and mu != 0.0 and infeasible_fast:
         return np.inf, np.inf, J, R
     if nbad:
@@ -358,9 +358,38 @@ def evaluate(U, F, G, volume, mu=0.0, similarity=0.0, infeasible_fast=False, kne
     return float(paper), float(total), J, R
 
 
-#: faces whose corner terms the right-hand side holds at once: 72 MB, where all of a 4.3M-face
-#: mesh's took 310 MB at the loop's peak of memory (beside its J, R and K's factorization)
-RHS_CHUNK_FACES = 1 << 20
+def _evaluate_blocks(U, F, G, volume, mu, similarity, knee, J, R, bad):
+    """:func:`_evaluate_numba` a block of faces at a time (:mod:`.blocks`); its sums added in order."""
+    def work(b):
+        return _evaluate_numba(U, F[b], G[b], volume[b], mu, similarity, knee, J[b], R[b], bad[b])
+    return add_in_order(run_blocks(work, len(F)))
+
+
+#: faces whose corner terms are held at once: 72 MB, where all of a 4.3M-face mesh's took
+#: 310 MB at the loop's peak of memory (beside its J, R and K's factorization)
+CORNER_CHUNK_FACES = 1 << 20
+
+
+def corner_sums(F, n, corner_terms):
+    """Per-corner terms summed at their vertices, face by face in order, (n, 3) float64.
+
+    ``corner_terms(faces, M)`` writes the (k, 3, 3) terms of the faces ``F[faces]``
+    (a slice) into M, corner by corner; it runs on blocks of faces on several threads
+    (:mod:`.blocks`), and the sums are added serially in face order, as one pass would:
+    the same bits whatever the blocks.
+    """
+    B = np.zeros((n, 3))
+    for first in range(0, len(F), CORNER_CHUNK_FACES):
+        chunk = slice(first, min(first + CORNER_CHUNK_FACES, len(F)))
+        M = np.empty((chunk.stop - first, 3, 3))
+        _chunk_terms(corner_terms, first, M)
+        _scatter_add_numba(F[chunk], M, B)
+    return B
+
+
+def _chunk_terms(corner_terms, first, M):
+    """corner_terms of the faces first, first + 1, ... into M, a block of them at a time."""
+    run_blocks(lambda b: corner_terms(slice(first + b.start, first + b.stop), M[b]), len(M))
 
 
 def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0, knee=np.inf):
@@ -374,15 +403,11 @@ def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0, knee=np.inf
     use_weights = weights is not None
     wv = volume if not use_weights else volume * weights
     w = weights if use_weights else np.empty(0)
-    B = None
-    for first in range(0, len(F), RHS_CHUNK_FACES):     # the corners' (k, 3, 3) a chunk at a time
-        faces = slice(first, first + RHS_CHUNK_FACES)
-        M = np.empty((len(F[faces]), 3, 3))
-        _rhs_faces_numba(J[faces], R[faces], G[faces], wv[faces], w[faces] if use_weights else w,
-                         use_weights, float(mu), float(similarity), float(knee), M)
-        part = scatter_corners(F[faces], M, n)
-        B = part if B is None else B + part
-    return B
+
+    def corner_terms(b, M):
+        _rhs_faces_numba(J[b], R[b], G[b], wv[b], w[b] if use_weights else w, use_weights,
+                         float(mu), float(similarity), float(knee), M)
+    return corner_sums(F, n, corner_terms)
 
 
 def barrier_weights(J, mu, cap=1e30):

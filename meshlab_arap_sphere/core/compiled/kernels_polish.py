@@ -1,13 +1,16 @@
 """Per-face kernels of the polish (:mod:`.polish`), compiled with numba.
 
-Serial on purpose: between these calls the polish runs numpy reductions and
-back-substitutions, and parallel regions there made each call up to 10x
-slower on 2 cores (the OpenMP workers spin against BLAS threads).  Only used
-when numba is installed (the polish has a numpy path of its own).
+Serial loops on purpose: between these calls the polish runs numpy reductions and
+back-substitutions, and numba's parallel regions there made each call up to 10x
+slower on 2 cores (the OpenMP workers spin against BLAS threads).  On large meshes
+the wrappers run them a block of faces at a time on plain threads instead
+(:mod:`.blocks`), with the same bits as one pass but for the order of the sums over
+faces.  Only used when numba is installed (the polish has a numpy path of its own).
 """
 import numpy as np
 
-from .kernels import HAVE_NUMBA
+from .blocks import add_in_order, run_blocks
+from .kernels import HAVE_NUMBA, corner_sums
 from ..solve.turning import halvings_before
 
 if HAVE_NUMBA:
@@ -96,9 +99,9 @@ if HAVE_NUMBA:
                       + A[t, 2] * (p0 * p0 + p1 * p1 + p2 * p2))
 
     @_jit_serial
-    def _metric_gradient_numba(U, F, g00, g01, g11, A, d_stretch, B):
-        """Adds to B the tangent gradient of sum_t d_stretch_t tr(A_t adj(J_t^T J_t))."""
-        G = np.zeros_like(B)
+    def _metric_corners_numba(U, F, g00, g01, g11, A, d_stretch, M):
+        """Into M (m, 3, 3), corner by corner, each face's gradient of
+        d_stretch_t tr(A_t adj(J_t^T J_t))."""
         for t in range(F.shape[0]):
             a, b, c = g00[t], g01[t], g11[t]
             (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
@@ -110,21 +113,27 @@ if HAVE_NUMBA:
             w0, w1, w2 = k00 * q0 - k01 * p0, k00 * q1 - k01 * p1, k00 * q2 - k01 * p2
             x0, x1, x2 = u0 * a + w0 * b, u1 * a + w1 * b, u2 * a + w2 * b
             y0, y1, y2 = w0 * c, w1 * c, w2 * c
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            G[i, 0] -= x0 + y0
-            G[i, 1] -= x1 + y1
-            G[i, 2] -= x2 + y2
-            G[j, 0] += x0
-            G[j, 1] += x1
-            G[j, 2] += x2
-            G[k, 0] += y0
-            G[k, 1] += y1
-            G[k, 2] += y2
+            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = -(x0 + y0), -(x1 + y1), -(x2 + y2)
+            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = x0, x1, x2
+            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = y0, y1, y2
+
+    @_jit_serial
+    def _add_tangent_numba(U, G, B):
+        """B += G less its component along U (unit rows), row by row."""
         for v in range(U.shape[0]):
             d = G[v, 0] * U[v, 0] + G[v, 1] * U[v, 1] + G[v, 2] * U[v, 2]
             B[v, 0] += G[v, 0] - U[v, 0] * d
             B[v, 1] += G[v, 1] - U[v, 1] * d
             B[v, 2] += G[v, 2] - U[v, 2] * d
+
+    @_jit_serial
+    def _to_tangent_numba(U, B):
+        """B less its component along U (unit rows), in place."""
+        for v in range(U.shape[0]):
+            d = B[v, 0] * U[v, 0] + B[v, 1] * U[v, 1] + B[v, 2] * U[v, 2]
+            B[v, 0] -= U[v, 0] * d
+            B[v, 1] -= U[v, 1] * d
+            B[v, 2] -= U[v, 2] * d
 
     @njit(cache=True, inline="always")
     def _corner_gradients(geometry, a, b, c, f2, ka, kt):
@@ -150,29 +159,15 @@ if HAVE_NUMBA:
                 z0 + y0, z1 + y1, z2 + y2)
 
     @_jit_serial
-    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, B):
-        # corner gradients scattered straight into B (serial), then projected to the tangent planes
-        B[:] = 0.0
+    def _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow, M):
+        """Into M (m, 3, 3), corner by corner, each face's gradient (:func:`_corner_gradients`)."""
         for t in range(F.shape[0]):
             a, b, c = g00[t], g01[t], g11[t]
             g = _corner_gradients(_polish_face(U, F, t, a, b, c), a, b, c, 2.0 * d_frob[t],
                                   k_area[t] + k_area_shift, k_tow[t])
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            B[i, 0] += g[0]
-            B[i, 1] += g[1]
-            B[i, 2] += g[2]
-            B[j, 0] += g[3]
-            B[j, 1] += g[4]
-            B[j, 2] += g[5]
-            B[k, 0] += g[6]
-            B[k, 1] += g[7]
-            B[k, 2] += g[8]
-        for v in range(U.shape[0]):
-            d = B[v, 0] * U[v, 0] + B[v, 1] * U[v, 1] + B[v, 2] * U[v, 2]
-            B[v, 0] -= U[v, 0] * d
-            B[v, 1] -= U[v, 1] * d
-            B[v, 2] -= U[v, 2] * d
-
+            M[t, 0, 0], M[t, 0, 1], M[t, 0, 2] = g[0], g[1], g[2]
+            M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = g[3], g[4], g[5]
+            M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = g[6], g[7], g[8]
 
     #: no fastmath: reassociated dot products (1.6x faster again) changed the polish's
     #: course on sliver meshes (dirty Y.off: D_rigidity 1.61 -> 4.53 after 2000 iterations)
@@ -218,27 +213,28 @@ if HAVE_NUMBA:
             z[v] = -z[v]
 
     @_jit_serial
-    def _polish_trial_numba(U, D, step, F, g00, g01, g11, margin, trial, out):
+    def _project_trial_numba(U, D, step, trial):
         for v in range(U.shape[0]):
             x, y, z = U[v, 0] + step * D[v, 0], U[v, 1] + step * D[v, 1], U[v, 2] + step * D[v, 2]
             r = np.sqrt(x * x + y * y + z * z)
             trial[v, 0], trial[v, 1], trial[v, 2] = x / r, y / r, z / r
-        largest = 0.0
+
+    @_jit_serial
+    def _trial_faces_numba(trial, F, g00, g01, g11, out):
+        """(smallest, largest) doubled area of the faces into out; (-1, -1) at a turned face."""
+        smallest, largest = np.inf, 0.0
         for t in range(F.shape[0]):
             (ax, ay, az, bx, by, bz, nx, ny, nz, cx, cy, cz, cn,
              p0, p1, p2, q0, q1, q2) = _polish_face(trial, F, t, g00[t], g01[t], g11[t])
             toward = (nx * cx + ny * cy + nz * cz) / max(cn, 1e-300)
             if not toward > 0.0:
-                return False                   # a turned face: the trial is rejected here
+                return -1.0, -1.0              # a turned face: the trial is rejected here
             doubled = np.sqrt(nx * nx + ny * ny + nz * nz)
-            largest = max(largest, doubled)
+            smallest, largest = min(smallest, doubled), max(largest, doubled)
             out[t, 0] = doubled
             out[t, 1] = toward
             out[t, 2] = p0 * p0 + p1 * p1 + p2 * p2 + q0 * q0 + q1 * q1 + q2 * q2
-        for t in range(F.shape[0]):
-            if not out[t, 0] > margin * largest:
-                return False
-        return True
+        return smallest, largest
 
     @_jit_serial
     def _turning_grid_numba(U, D, F, step, grid, max_halvings):
@@ -280,7 +276,7 @@ def polish_faces(U, F, g00, g01, g11):
     triangle's inverse, see :class:`meshlab_arap_sphere.polish.PolishObjective`.
     """
     out = np.empty((len(F), 3))
-    _polish_faces_numba(U, F, g00, g01, g11, out)
+    run_blocks(lambda b: _polish_faces_numba(U, F[b], g00[b], g01[b], g11[b], out[b]), len(F))
     return out
 
 
@@ -296,8 +292,14 @@ def polish_trial(U, D, step, F, g00, g01, g11, margin):
         most ``margin`` times the largest.
     """
     trial, out = np.empty_like(U), np.empty((len(F), 3))
-    feasible = _polish_trial_numba(U, D, float(step), F, g00, g01, g11, float(margin), trial, out)
+    _project_trial_numba(U, D, float(step), trial)
+    ends = run_blocks(lambda b: _trial_faces_numba(trial, F[b], g00[b], g01[b], g11[b], out[b]),
+                      len(F))
+    smallest = min(e[0] for e in ends)
+    largest = max(e[1] for e in ends)
+    feasible = smallest >= 0.0 and smallest > margin * largest
     return trial, (out if feasible else None)
+
 
 def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_weight,
                  area_weight, stretch_weight=0.0, density=None, metric_frob=None, stretch_power=1.0):
@@ -322,10 +324,15 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
     density = np.ones(m) if density is None else density
     split = metric_frob is not None
     d_stretch = np.empty(m if split else 0)
-    sums = _polish_terms_numba(doubled, toward, frob, metric_frob if split else frob,
-                               reference_area, weights, float(scale), float(angle_weight),
-                               float(area_weight), float(stretch_weight), density, split,
-                               float(stretch_power), d_frob, d_stretch, k_area, k_tow)
+    metric_frob = metric_frob if split else frob
+    constants = (float(scale), float(angle_weight), float(area_weight), float(stretch_weight))
+
+    def work(b):
+        return _polish_terms_numba(doubled[b], toward[b], frob[b], metric_frob[b],
+                                   reference_area[b], weights[b], *constants, density[b], split,
+                                   float(stretch_power), d_frob[b], d_stretch[b], k_area[b],
+                                   k_tow[b])
+    sums = add_in_order(run_blocks(work, m))
     if split:
         return sums, d_frob, k_area, k_tow, d_stretch
     return sums, d_frob, k_area, k_tow
@@ -334,21 +341,26 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
 def metric_frob(U, F, g00, g01, g11, A):
     """tr(A_t adj(J_t^T J_t)) of every face, (m,) float64; ``A`` (m, 3) holds (A00, A01, A11)."""
     out = np.empty(len(F))
-    _metric_frob_numba(U, F, g00, g01, g11, A, out)
+    run_blocks(lambda b: _metric_frob_numba(U, F[b], g00[b], g01[b], g11[b], A[b], out[b]), len(F))
     return out
 
 
 def metric_gradient(U, F, g00, g01, g11, A, d_stretch, B):
     """Adds to ``B`` (n, 3) the tangent gradient of sum_t d_stretch_t tr(A_t adj(J_t^T J_t))."""
-    _metric_gradient_numba(U, F, g00, g01, g11, A, d_stretch, B)
+    def corner_terms(b, M):
+        _metric_corners_numba(U, F[b], g00[b], g01[b], g11[b], A[b], d_stretch[b], M)
+    _add_tangent_numba(U, corner_sums(F, len(U), corner_terms), B)
     return B
 
 
 def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow):
     """Vertex gradient (n, 3) of the polish objective from its per-face partials, projected to
     the tangent planes at U (unit vectors); ``k_area_shift`` is added to every ``k_area``."""
-    B = np.empty_like(U)
-    _polish_corners_numba(U, F, g00, g01, g11, d_frob, k_area, float(k_area_shift), k_tow, B)
+    def corner_terms(b, M):
+        _polish_corners_numba(U, F[b], g00[b], g01[b], g11[b], d_frob[b], k_area[b],
+                              float(k_area_shift), k_tow[b], M)
+    B = corner_sums(F, len(U), corner_terms)
+    _to_tangent_numba(U, B)
     return B
 
 
@@ -372,5 +384,6 @@ def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
 def safe_halvings(U, D, F, step, max_halvings):
     """:func:`.turning.safe_halvings`, compiled (the same result)."""
     grid = step * 0.5 ** np.arange(max_halvings + 1)
-    worst = _turning_grid_numba(U, D, F, float(step), grid, int(max_halvings))
+    worst = max(run_blocks(lambda b: _turning_grid_numba(U, D, F[b], float(step), grid,
+                                                         int(max_halvings)), len(F)))
     return halvings_before(int(worst), max_halvings)

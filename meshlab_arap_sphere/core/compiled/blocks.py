@@ -1,0 +1,70 @@
+"""Large meshes' per-face kernels run on all cores: the faces cut into fixed blocks, one kernel
+call per block, the calls shared among a few threads.
+
+The compiled kernels release the GIL (``nogil``), so plain threads run them side
+by side; numba's own parallel loops were slower on 2 busy cores (:mod:`.kernels`,
+:mod:`.kernels_polish`).  The blocks depend on the face count only, never on the
+number of threads: per-face outputs are the same bits as in one pass, sums over
+the faces are added block by block in block order, and sums at the vertices are
+added serially in face order (:func:`.kernels.corner_sums`), as one pass does.  So
+a map is the same to the last bit with any thread count, and meshes under
+2 x :data:`MIN_BLOCK_FACES` faces (one block, run in the calling thread) are
+mapped exactly as without blocks.
+"""
+import concurrent.futures
+import os
+import threading
+
+#: the smallest block: a call of the evaluation on 60k faces takes about 20 ms, on which a
+#: thread's hand-over (tens of microseconds) is lost
+MIN_BLOCK_FACES = 60_000
+#: at most this many blocks, whatever the cores
+MAX_BLOCKS = 8
+
+_pool = None
+_pool_lock = threading.Lock()
+
+
+def face_slices(m):
+    """The blocks of ``m`` faces: a list of slices in order, covering range(m), set by m alone."""
+    count = max(1, min(MAX_BLOCKS, m // MIN_BLOCK_FACES))
+    bounds = [m * b // count for b in range(count + 1)]
+    return [slice(bounds[b], bounds[b + 1]) for b in range(count)]
+
+
+def thread_count():
+    """Threads for the blocks: the cores this process may use, or NUMBA_NUM_THREADS if set lower."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:                     # pragma: no cover - not on Linux
+        cores = os.cpu_count() or 1
+    wanted = os.environ.get("NUMBA_NUM_THREADS", "")
+    if wanted.isdigit() and int(wanted) > 0:
+        cores = min(cores, int(wanted))
+    return max(1, min(cores, MAX_BLOCKS))
+
+
+def _shared_pool(threads):
+    global _pool
+    with _pool_lock:
+        if _pool is None or _pool._max_workers != threads:
+            _pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="arap-faces")
+        return _pool
+
+
+def run_blocks(work, m):
+    """``work(block)`` for the blocks of ``m`` faces (:func:`face_slices`), on the shared threads
+    when there are several; the results in a list, in block order."""
+    blocks = face_slices(m)
+    threads = min(thread_count(), len(blocks))
+    if threads == 1:
+        return [work(b) for b in blocks]
+    return list(_shared_pool(threads).map(work, blocks))
+
+
+def add_in_order(parts):
+    """The sum of ``parts`` (numbers, or tuples of numbers added entry by entry) in their order."""
+    total = parts[0]
+    for part in parts[1:]:
+        total = tuple(a + b for a, b in zip(total, part)) if isinstance(part, tuple) else total + part
+    return total

@@ -1,0 +1,94 @@
+"""Large meshes' per-face kernels in blocks of faces on several threads (:mod:`.blocks`): the
+blocks are set by the face count alone, the threads change no bit, and the blocks agree
+with one pass to rounding."""
+import numpy as np
+import pytest
+
+from conftest import HUMAN, data_mesh
+from meshlab_arap_sphere.mesh.io import load_mesh
+from meshlab_arap_sphere.core.compiled import blocks
+from meshlab_arap_sphere.core.compiled.jit import numba_installed
+from meshlab_arap_sphere import parametrize
+from meshlab_arap_sphere.core.solve.polish import PolishObjective
+from meshlab_arap_sphere.core.solve.sampling import polish_objective
+from meshlab_arap_sphere.options import MappingOptions
+
+needs_numba = pytest.mark.skipif(not numba_installed(), reason="numba not installed")
+
+
+@pytest.mark.parametrize("m", [0, 1, 59_999, 120_000, 479_999, 10_000_001])
+def test_face_slices_cover_the_faces_in_order(m):
+    parts = blocks.face_slices(m)
+    assert parts[0].start == 0 and parts[-1].stop == m
+    assert all(a.stop == b.start for a, b in zip(parts, parts[1:]))
+    assert 1 <= len(parts) <= blocks.MAX_BLOCKS
+    if len(parts) > 1:
+        assert min(p.stop - p.start for p in parts) >= blocks.MIN_BLOCK_FACES
+    assert len(parts) == 1 or m >= 2 * blocks.MIN_BLOCK_FACES
+
+
+def test_thread_count_follows_numba_num_threads(monkeypatch):
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")
+    assert blocks.thread_count() == 1
+    monkeypatch.delenv("NUMBA_NUM_THREADS")
+    assert 1 <= blocks.thread_count() <= blocks.MAX_BLOCKS
+
+
+def test_add_in_order_adds_numbers_and_tuples():
+    assert blocks.add_in_order([(1.0, 2), (0.5, 3)]) == (1.5, 5)
+    assert blocks.add_in_order([0.1, 0.2, 0.3]) == (0.1 + 0.2) + 0.3
+
+
+@pytest.fixture(scope="module")
+def human_map():
+    V, F = load_mesh(data_mesh(HUMAN))
+    U0 = parametrize(V, F).U
+    U = U0 / np.linalg.norm(U0, axis=1)[:, None]
+    direction = np.random.default_rng(1).normal(scale=1e-3, size=U.shape)
+    direction -= U * np.einsum("ij,ij->i", direction, U)[:, None]
+    return V, F, U, direction
+
+
+def _polish_outcome(objective, U, direction):
+    value, grad = objective._evaluate(U, gradient=True)
+    parts = objective._evaluate(U, gradient=False, parts=True)
+    trial, trial_value, trial_grad = objective.trial(U, 1e-3 * direction, 1.0)
+    halvings = objective.safe_halvings(U, 50 * direction, 1.0, 30)
+    return value, grad, parts, trial, trial_value, trial_grad, halvings
+
+
+@needs_numba
+@pytest.mark.parametrize("objective_name", ["rigidity", "sampling"])
+def test_polish_kernels_in_blocks_agree_with_one_pass_and_threads_change_no_bit(
+        monkeypatch, human_map, objective_name):
+    V, F, U, direction = human_map
+    objective = polish_objective(V, F, MappingOptions(objective=objective_name), use_kernels=True)
+    assert isinstance(objective, PolishObjective) and objective.use_kernels
+    one_pass = _polish_outcome(objective, U, direction)
+    monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", 500)
+    assert len(blocks.face_slices(len(F))) == blocks.MAX_BLOCKS
+    outcomes = []
+    for threads in (1, 2):
+        monkeypatch.setattr(blocks, "thread_count", lambda: threads)
+        outcomes.append(_polish_outcome(objective, U, direction))
+    serial, threaded = outcomes
+    assert serial[0] == threaded[0] and np.array_equal(serial[1], threaded[1])
+    assert serial[2] == threaded[2] and np.array_equal(serial[3], threaded[3])
+    assert serial[4] == threaded[4] and serial[6] == threaded[6]
+    assert np.isclose(serial[0], one_pass[0], rtol=1e-12)
+    assert np.allclose(serial[1], one_pass[1], rtol=1e-10, atol=1e-12 * np.abs(one_pass[1]).max())
+    assert all(np.isclose(serial[2][k], one_pass[2][k], rtol=1e-12) for k in one_pass[2])
+    assert np.array_equal(serial[3], one_pass[3]) and serial[6] == one_pass[6]
+    assert np.isfinite(one_pass[4]) and np.isclose(serial[4], one_pass[4], rtol=1e-12)
+
+
+@needs_numba
+def test_a_turned_trial_is_rejected_in_blocks(monkeypatch, human_map):
+    V, F, U, direction = human_map
+    objective = polish_objective(V, F, MappingOptions(), use_kernels=True)
+    monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", 500)
+    flip = np.zeros_like(U)
+    last = F[-1]                                   # a face of the last block only
+    flip[last[0]] = -2.0 * U[last[0]] + 0.5 * (U[last[1]] + U[last[2]])
+    trial, value, grad = objective.trial(U, flip, 1.0)
+    assert value == np.inf and grad is None
