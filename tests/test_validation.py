@@ -1,9 +1,11 @@
-"""Tests of meshlab_arap_sphere.validation on small synthetic meshes."""
+"""Tests of meshlab_arap_sphere.validation on small synthetic meshes, each with the numpy checks
+and with the compiled test of a closed surface that large meshes take first."""
 import numpy as np
 import pytest
 
 from conftest import icosphere
 from meshlab_arap_sphere import errors
+from meshlab_arap_sphere.core.compiled import jit
 from meshlab_arap_sphere.core.validation import (
     MeshFacts, check_mesh, mesh_facts, orient_outward, signed_volume, validate_mesh, vertex_fan_counts,
 )
@@ -33,6 +35,35 @@ def two_spheres(touching):
         remap = np.concatenate([np.arange(len(V)), len(V) + np.cumsum(keep) - 1])
         return np.vstack([V, V2[keep]]), remap[np.vstack([F, F2])]
     return np.vstack([V, V2]), np.vstack([F, F2])
+
+
+@pytest.fixture(autouse=True, params=["numpy", "compiled"])
+def checks(request):
+    """Every test twice: as small meshes are checked, and as large ones (compiled first)."""
+    if request.param == "numpy":
+        yield request.param
+        return
+    if not jit.numba_installed():
+        pytest.skip("numba not installed")
+    with jit.forced():
+        yield request.param
+
+
+def test_the_compiled_closed_surface_test_accepts_exactly_closed_oriented_surfaces(ico, checks):
+    if checks == "numpy":
+        pytest.skip("the compiled test")
+    from meshlab_arap_sphere.core.compiled import kernels_graph
+    V, F = ico
+    assert kernels_graph.closed_surface(F, len(V))
+    assert kernels_graph.closed_surface(torus()[1], 96)             # genus is not its business
+    broken = {"hole": (F[1:], len(V)), "flip": (np.vstack([F[:1, [0, 2, 1]], F[1:]]), len(V)),
+              "repeated face": (np.vstack([F, F[:1]]), len(V)),
+              "fin": (np.vstack([F, [[F[0, 0], F[0, 1], len(V)]]]), len(V) + 1),
+              "unreferenced": (F, len(V) + 1)}
+    broken["apart"] = two_spheres(touching=False)[1], 84
+    broken["pinched"] = two_spheres(touching=True)[1], 83
+    for name, (faces, n) in broken.items():
+        assert not kernels_graph.closed_surface(faces, n), name
 
 
 # ---------------------------------------------------------------- facts

@@ -1,5 +1,6 @@
-"""Connected components with a compiled union-find, the ARAP matrix's pattern from the faces, and
-a nested-dissection ordering of it, for the meshes numba maps.
+"""Connected components with a compiled union-find, the ARAP matrix's pattern from the faces, a
+nested-dissection ordering of it, and a one-pass test of a closed surface, for the meshes numba
+maps.
 
 The checks of every input (:mod:`.validation`) label the components of
 graphs as large as three nodes per face (the corners around each vertex).
@@ -220,3 +221,64 @@ def nested_dissection(X, indptr, indices, leaf=16):
     return _nested_dissection_numba(np.ascontiguousarray(X, dtype=np.float64),
                                     np.asarray(indptr, dtype=np.int64),
                                     np.asarray(indices, dtype=np.int64), int(leaf))
+
+
+if HAVE_NUMBA:
+    @njit(cache=True, nogil=True)
+    def _closed_surface_numba(F, n):
+        """validation's closed, edge- and vertex-manifold, consistently oriented, connected."""
+        m = F.shape[0]
+        start, corners = _vertex_corners(F, n)
+        out_stamp = np.full(n, -1, np.int64)      # v at w: v -> w seen
+        in_stamp = np.full(n, -1, np.int64)       # v at w: w -> v seen
+        in_corner = np.empty(n, np.int64)         # the corner at v of the face holding w -> v
+        for v in range(n):
+            lo, hi = start[v], start[v + 1]
+            if hi == lo:
+                return False
+            for i in range(lo, hi):
+                c = corners[i]
+                t, a = c // 3, c % 3
+                head = F[t, (a + 1) % 3]
+                if out_stamp[head] == v:
+                    return False                  # v -> head twice
+                out_stamp[head] = v
+            for i in range(lo, hi):
+                c = corners[i]
+                t, a = c // 3, c % 3
+                tail = F[t, (a + 2) % 3]
+                if out_stamp[tail] != v or in_stamp[tail] == v:
+                    return False                  # tail -> v without v -> tail, or twice
+                in_stamp[tail] = v
+                in_corner[tail] = c
+            c, steps = corners[lo], 0             # around v: each face to the one across v's edge
+            while True:
+                t, a = c // 3, c % 3
+                c = in_corner[F[t, (a + 1) % 3]]
+                steps += 1
+                if c == corners[lo] or steps > hi - lo:
+                    break
+            if steps != hi - lo:
+                return False                      # more than one fan
+        parent = np.arange(n)
+        for t in range(m):
+            for a in range(2):
+                x, y = _root(parent, F[t, a]), _root(parent, F[t, a + 1])
+                if x != y:
+                    parent[max(x, y)] = min(x, y)
+        for v in range(n):
+            if _root(parent, v) != 0:
+                return False                      # more than one component
+        return True
+
+
+def closed_surface(F, n):
+    """Whether the faces F (m, 3) int64 on n vertices form one closed, consistently oriented
+    manifold surface (any genus), bool.
+
+    Every vertex is used; every directed edge u -> v occurs once and so does v -> u (so each
+    edge has two faces turning it opposite ways); the faces at each vertex form one fan
+    (walked across its edges); one component.  O(m); the check that :func:`.validation.check_mesh`
+    runs first on large meshes, whose own tests then say what is wrong when this is False.
+    """
+    return bool(_closed_surface_numba(np.ascontiguousarray(F, dtype=np.int64), int(n)))

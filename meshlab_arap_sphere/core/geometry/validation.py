@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..compiled import jit
 from .faces import mesh_degenerate_faces
 from .sparse import connected_components
 from ...errors import (
@@ -388,10 +389,9 @@ def check_mesh(V, F) -> MeshFacts:
     if n == 0 or m == 0:
         raise EmptyMeshError(f"mesh is empty: {n} vertices and {m} faces")
     _check_indices(V, F)
-    edges, edge_of_halfedge, valence = _edge_table(F, n)
-    _check_closed_manifold(F, n, edges, valence, edge_of_halfedge)
+    n_edges = _closed_surface_edges(F, n)
 
-    chi = int(n - len(edges) + m)
+    chi = int(n - n_edges + m)
     if chi != 2:
         genus = (2 - chi) / 2
         raise GenusError(
@@ -406,7 +406,7 @@ def check_mesh(V, F) -> MeshFacts:
             f"mean face area {areas.mean():.3g})")
 
     return MeshFacts(
-        n_vertices=n, n_faces=m, n_edges=len(edges), euler_characteristic=chi, genus=0.0,
+        n_vertices=n, n_faces=m, n_edges=n_edges, euler_characteristic=chi, genus=0.0,
         n_components=1, boundary_edges=0, nonmanifold_edges=0, nonmanifold_vertices=0,
         signed_volume=signed_volume(V, F), min_face_area=float(areas.min()),
     )
@@ -438,6 +438,21 @@ def _check_indices(V, F):
         v = int(np.argmin(referenced))
         raise UnreferencedVertexError(
             f"{int((~referenced).sum())} vertices are used by no face (first: vertex {v})")
+
+
+def _closed_surface_edges(F, n):
+    """The edge count of a closed, manifold, connected, consistently oriented F, else the first
+    failing check's error.  Meshes that :mod:`.jit` compiles for are tested in one compiled pass
+    first (:func:`.kernels_graph.closed_surface`; 3m/2 edges when it holds), and only a mesh that
+    fails it takes the sorting checks, which say what is wrong."""
+    compiled = jit.compiled_module("kernels_graph", len(F))
+    if compiled is not None:
+        jit.prepare()
+        if compiled.closed_surface(F, n):
+            return 3 * len(F) // 2
+    edges, edge_of_halfedge, valence = _edge_table(F, n)
+    _check_closed_manifold(F, n, edges, valence, edge_of_halfedge)
+    return len(edges)
 
 
 def _check_closed_manifold(F, n, edges, valence, edge_of_halfedge):
