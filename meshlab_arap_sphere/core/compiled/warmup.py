@@ -98,8 +98,10 @@ def warm_up():
     # only here: checking the marker (every run of a large mesh, every batch) imports none of these
     import numpy as np
 
+    from ...options import MappingOptions
     from ..products.resample import icosphere
     from ..solve.parametrize import parametrize
+    from ..solve.sampling import polish_objective
     from . import kernels, kernels_faces, kernels_graph, kernels_hessian
 
     marker = _marker() if kernels.HAVE_NUMBA else None
@@ -109,9 +111,11 @@ def warm_up():
     with jit.forced():
         parametrize(V * np.array([1.6, 1.0, 0.7]), F, max_iterations=12)
     if kernels.HAVE_NUMBA:       # what the ellipsoid's map does not reach: the long polishes'
-        # Hessian blocks (core/solve/hessian.py), the global starts' Moebius balancing and the
-        # large matrices' ordering (core/geometry/linsolve.py)
+        # Hessian blocks (core/solve/hessian.py), the global starts' Moebius balancing, the
+        # large matrices' ordering (core/geometry/linsolve.py) and the sampling objective's
+        # stretch in its metric (remesh's default, core/solve/sampling.py)
         U = V / np.linalg.norm(V, axis=1)[:, None]
+        polish_objective(V, F, MappingOptions(objective="sampling"), use_kernels=True)(U)
         kernels_hessian.face_blocks(U, np.zeros((len(U), 3, 2)), np.asarray(F, dtype=np.int64),
                                     *(np.ones(len(F)),) * 6, 1.0, 0.3, 0.02, 1e-3)
         kernels_faces.mobius_automorphism(U, np.zeros(3), 1.0)
