@@ -5,13 +5,14 @@ Grouped by stage, each a folder:
 ``geometry/``
     meshes and maps as arrays: ``linalg3``, ``orient``, ``faces``, ``charts``,
     ``laplacians``, ``sparse``, ``linsolve``, ``bounded``, ``tetrahedra``,
-    ``validation``, ``metrics`` (measures and certificate), ``frame``;
+    ``topology`` (edge table, fans, boundary loops), ``validation`` (the checks),
+    ``metrics`` (measures and certificate), ``frame``;
 ``compiled/``
     the numba kernels: ``jit`` (compiled or numpy, per mesh), ``kernels`` and
     ``kernels_numpy`` (the loop's, compiled and reference), ``kernels_polish``,
     ``kernels_hessian`` (the polish's Hessian blocks), ``kernels_tetra``, ``kernels_graph``,
     ``kernels_faces`` (the certificate's face tests, the Möbius balancing's step),
-    ``warmup``;
+    ``blocks`` (large meshes' faces in blocks on the cores), ``warmup``;
 ``start_map/``
     the start: ``initial`` (global maps), ``reembed``, ``decimate``,
     ``collapse``, ``placement``, ``progressive`` (coarse to fine), ``start``;

@@ -24,18 +24,15 @@ from ..errors import (
     NotTriangulatedError,
 )
 from ..options import CleaningOptions
-from ..core.geometry.validation import (
-    _coerce_faces,
-    _coerce_vertices,
+from ..core.geometry.topology import (
     _edge_table,
     boundary_loops,
-    check_mesh,
     count_of,
     face_areas,
     face_components,
-    orient_outward,
     vertex_fan_counts,
 )
+from ..core.geometry.validation import _coerce_faces, _coerce_vertices, check_mesh, orient_outward
 
 __all__ = ["CleaningReport", "clean_mesh"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.geometry.faces import mesh_degenerate_faces
-from ..core.geometry.validation import boundary_loops, count_of, face_areas
+from ..core.geometry.topology import boundary_loops, count_of, face_areas
 from ..errors import OpenBoundaryError
 
 __all__ = ["flip_caps", "fill_small_holes", "refuse_large_holes"]
