@@ -1,6 +1,9 @@
 """Large meshes' per-face kernels in blocks of faces on several threads (:mod:`.blocks`): the
 blocks are set by the face count alone, the threads change no bit, and the blocks agree
 with one pass to rounding."""
+import multiprocessing
+import os
+
 import numpy as np
 import pytest
 
@@ -37,6 +40,25 @@ def test_thread_count_follows_numba_num_threads(monkeypatch):
 def test_add_in_order_adds_numbers_and_tuples():
     assert blocks.add_in_order([(1.0, 2), (0.5, 3)]) == (1.5, 5)
     assert blocks.add_in_order([0.1, 0.2, 0.3]) == (0.1 + 0.2) + 0.3
+
+
+def _blocks_in_a_child(queue):
+    blocks.MIN_BLOCK_FACES = 10
+    queue.put(sum(blocks.run_blocks(lambda b: b.stop - b.start, 100)))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork on this platform")
+def test_a_forked_child_runs_blocks_on_threads_of_its_own(monkeypatch):
+    """The pool's threads are not copied by fork: a child that used them would wait forever."""
+    monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", 10)
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+    assert sum(blocks.run_blocks(lambda b: b.stop - b.start, 100)) == 100    # the parent's pool
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    child = context.Process(target=_blocks_in_a_child, args=(queue,))
+    child.start()
+    child.join(60)
+    assert child.exitcode == 0 and queue.get(timeout=5) == 100
 
 
 @pytest.fixture(scope="module")

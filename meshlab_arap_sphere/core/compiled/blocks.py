@@ -21,7 +21,7 @@ MIN_BLOCK_FACES = 60_000
 #: at most this many blocks, whatever the cores
 MAX_BLOCKS = 8
 
-_pool = None
+_pool, _pool_threads = None, 0
 _pool_lock = threading.Lock()
 
 
@@ -45,11 +45,22 @@ def thread_count():
 
 
 def _shared_pool(threads):
-    global _pool
+    global _pool, _pool_threads
     with _pool_lock:
-        if _pool is None or _pool._max_workers != threads:
+        if _pool is None or _pool_threads != threads:
             _pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="arap-faces")
+            _pool_threads = threads
         return _pool
+
+
+def _forget_pool():
+    """In a forked child: the parent's threads are not there, so a new pool is made when needed."""
+    global _pool, _pool_lock, _pool_threads
+    _pool, _pool_lock, _pool_threads = None, threading.Lock(), 0
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
 
 
 def run_blocks(work, m):
