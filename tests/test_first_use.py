@@ -225,6 +225,9 @@ def test_first_run_says_the_kernels_are_compiling(tmp_path, monkeypatch, capsys)
     marker.parent.mkdir()
     monkeypatch.setattr(warmup, "_marker", lambda: marker)
     monkeypatch.setattr(jit, "_prepared", False)
+    # the warm-up runs, but from the cache that is there: clearing the installed kernels' cache
+    # made every later test that maps with them wait for a recompilation (70-100 s a suite)
+    monkeypatch.setattr(warmup, "_clear_cache_files", lambda folder=None: None)
     prepare_kernels(now=True)
     assert "compiling the numba kernels" in capsys.readouterr().err
     assert marker.exists()

@@ -49,9 +49,8 @@ def checks(request):
         yield request.param
 
 
+@pytest.mark.parametrize("checks", ["compiled"], indirect=True)
 def test_the_compiled_closed_surface_test_accepts_exactly_closed_oriented_surfaces(ico, checks):
-    if checks == "numpy":
-        pytest.skip("the compiled test")
     from meshlab_arap_sphere.core.compiled import kernels_graph
     V, F = ico
     assert kernels_graph.closed_surface(F, len(V))
