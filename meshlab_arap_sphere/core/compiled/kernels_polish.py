@@ -118,15 +118,6 @@ if HAVE_NUMBA:
             M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = y0, y1, y2
 
     @_jit_serial
-    def _add_tangent_numba(U, G, B):
-        """B += G less its component along U (unit rows), row by row."""
-        for v in range(U.shape[0]):
-            d = G[v, 0] * U[v, 0] + G[v, 1] * U[v, 1] + G[v, 2] * U[v, 2]
-            B[v, 0] += G[v, 0] - U[v, 0] * d
-            B[v, 1] += G[v, 1] - U[v, 1] * d
-            B[v, 2] += G[v, 2] - U[v, 2] * d
-
-    @_jit_serial
     def _to_tangent_numba(U, B):
         """B less its component along U (unit rows), in place."""
         for v in range(U.shape[0]):
@@ -349,7 +340,9 @@ def metric_gradient(U, F, g00, g01, g11, A, d_stretch, B):
     """Adds to ``B`` (n, 3) the tangent gradient of sum_t d_stretch_t tr(A_t adj(J_t^T J_t))."""
     def corner_terms(b, M):
         _metric_corners_numba(U, F[b], g00[b], g01[b], g11[b], A[b], d_stretch[b], M)
-    _add_tangent_numba(U, corner_sums(F, len(U), corner_terms), B)
+    G = corner_sums(F, len(U), corner_terms)
+    _to_tangent_numba(U, G)
+    B += G
     return B
 
 
