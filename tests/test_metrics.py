@@ -219,6 +219,44 @@ def test_compiled_face_tests_count_as_numpy(case):
     assert compiled_bad == bool(faces.bad_faces(U, F).any()) == (name in ("across", "collapsed"))
 
 
+def _fish_maps():
+    """The fish with a conformal map, a radial map (flipped faces) and one with a collapsed face."""
+    V, F = load_clean("fish_low_resolution.obj")
+    collapsed = conformal_map(V, F)
+    a, b, c = F[0]
+    collapsed[c] = 0.5 * (collapsed[a] + collapsed[b])
+    return V, F, [conformal_map(V, F), radial_map(V, 0.3), collapsed]
+
+
+@pytest.mark.parametrize("case", range(3))
+def test_compiled_measures_give_numpy_figures(case):
+    """The measures' compiled passes (:mod:`.kernels_measures`) give numpy's per-face values
+    (the same bits for the areas and circumradii) and its sums to rounding."""
+    from meshlab_arap_sphere.core.compiled import jit
+    from meshlab_arap_sphere.core.geometry import topology
+    V, F, maps = _fish_maps()
+    U = maps[case]
+    expected = (metrics.map_report(V, F, U), metrics.per_face_singular_values(V, F, U),
+                faces.doubled_areas(U, F), faces.circumradii(V, F), topology.signed_volume(V, F))
+    with jit.forced():
+        if jit.compiled_module("kernels_measures", len(F)) is None:
+            pytest.skip("numba not installed")
+        found = (metrics.map_report(V, F, U), metrics.per_face_singular_values(V, F, U),
+                 faces.doubled_areas(U, F), faces.circumradii(V, F), topology.signed_volume(V, F))
+    report, singular, areas, circles, volume = found
+    for kind in (None, "raw"):
+        ours, theirs = (report, expected[0]) if kind is None else (report["raw"], expected[0]["raw"])
+        for key in METRIC_KEYS + ["stretch_L2", "stretch_Linf"]:
+            assert ours[key] == pytest.approx(theirs[key], rel=1e-12, abs=1e-15), (kind, key)
+    for ours, theirs in zip(singular, expected[1]):
+        np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=0)
+    assert np.array_equal(areas, expected[2])
+    assert all(np.array_equal(x, y) for x, y in zip(circles, expected[3]))
+    assert volume == pytest.approx(expected[4], rel=1e-12)
+    if case:
+        assert expected[0]["flipped"] + expected[0]["degenerate"] > 0     # the bad branches ran
+
+
 def test_metrics_invariant_under_similarity_of_mesh():
     V, F = load_clean("fish_low_resolution.obj")
     U = conformal_map(V, F)

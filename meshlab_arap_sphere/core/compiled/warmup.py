@@ -18,7 +18,7 @@ from . import jit
 #: the modules whose numba functions are cached on disk
 COMPILED_MODULES = ("core.compiled.kernels", "core.compiled.kernels_polish",
                     "core.compiled.kernels_hessian", "core.compiled.kernels_graph", "core.compiled.kernels_tetra",
-                    "core.compiled.kernels_faces",
+                    "core.compiled.kernels_faces", "core.compiled.kernels_measures",
                     "core.geometry.orient", "core.start_map.collapse", "core.start_map.placement")
 _PACKAGE = __package__.rsplit(".", 2)[0]
 

@@ -55,8 +55,25 @@ def edge_frames(P, F):
 
 
 def doubled_areas(P, F):
-    """Doubled face areas ``|(p1 - p0) x (p2 - p0)|``, (m,) float64."""
-    return edge_frames(P, F)[3]
+    """Doubled face areas ``|(p1 - p0) x (p2 - p0)|``, (m,) float64 (the same bits compiled, for
+    the meshes :mod:`.jit` compiles for)."""
+    compiled = jit.compiled_module("kernels_measures", len(F))
+    if compiled is None:
+        return edge_frames(P, F)[3]
+    return compiled.doubled_areas(P, F)
+
+
+def circumradii(P, F):
+    """Circumradius ``|e0| |e1| |e2| / (4 area)`` and area of every face of ``P`` (n, 3) on
+    ``F`` (m, 3); (m,) float64 each (compiled for the meshes :mod:`.jit` compiles for)."""
+    compiled = jit.compiled_module("kernels_measures", len(F))
+    if compiled is not None:
+        return compiled.circumradii(P, F)
+    a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    lengths = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
+               * np.linalg.norm(a - c, axis=1))
+    return lengths / (4.0 * area), area
 
 
 def face_orientation(U, F):

@@ -114,7 +114,7 @@ def per_face_singular_values(V, F, U):
         degenerate mesh faces; mesh faces with doubled area
         ``<= 1e-14 * max`` count as degenerate, like the checker).
     """
-    return _singular_values(edge_frames(V, F), _map_frames(U, F))
+    return _face_singular_values(V, F, U)
 
 
 def _map_frames(U, F):
@@ -134,32 +134,78 @@ def _singular_values(mesh_frames, map_frames):
     e1, e2, _, mesh_area2 = mesh_frames
     f1, f2, map_area2, side = map_frames
     valid = mesh_area2 > SOURCE_DEGENERATE_REL * mesh_area2.max()
-    l1, x2, y2 = _flat_edges(e1[valid], e2[valid], mesh_area2[valid])
-    m1, m2, n2 = _flat_edges(f1[valid], f2[valid], map_area2[valid], side[valid])
-    # J = [[m1, m2], [0, n2]] [[l1, x2], [0, y2]]^{-1} = [[a, b], [0, d]]: closed-form
-    # singular values (s1 = (|(a+d, b)| + |(a-d, b)|) / 2, |s2| = |det| / s1), no batched SVD
+    flat = (*_flat_edges(e1[valid], e2[valid], mesh_area2[valid]),
+            *_flat_edges(f1[valid], f2[valid], map_area2[valid], side[valid]))
+    largest, smallest = _closed_form(*flat)
+    thin = _nearly_collapsed(largest, smallest)
+    if np.any(thin):
+        largest[thin], smallest[thin] = _lapack_singular_values(*(x[thin] for x in flat))
+    return _spread(largest, smallest, valid, mesh_area2)
+
+
+def _closed_form(l1, x2, y2, m1, m2, n2):
+    """Signed singular values (s1, s2) of J = [[m1, m2], [0, n2]] [[l1, x2], [0, y2]]^{-1}."""
+    # J = [[a, b], [0, d]]: s1 = (|(a+d, b)| + |(a-d, b)|) / 2, |s2| = |det| / s1, no batched SVD
     a, d = m1 / l1, n2 / y2
     b = (m2 - a * x2) / y2
     largest = 0.5 * (np.hypot(a + d, b) + np.hypot(a - d, b))
     smallest = np.divide(a * d, largest, out=np.zeros_like(largest), where=largest > 0)
-    # nearly collapsed map faces (|s2| << s1) go through LAPACK's SVD as the checker does:
-    # their 1 / (s1 s2) terms dominate D_area and D_angle, and agree with it only so
-    thin = ~(np.abs(smallest) > _CLOSED_FORM_MIN_RATIO * largest)
-    if np.any(thin):
-        map_flat, mesh_flat = np.zeros((2, int(thin.sum()), 2, 2))
-        map_flat[:, 0, 0], map_flat[:, 0, 1], map_flat[:, 1, 1] = m1[thin], m2[thin], n2[thin]
-        mesh_flat[:, 0, 0], mesh_flat[:, 0, 1], mesh_flat[:, 1, 1] = l1[thin], x2[thin], y2[thin]
-        J = np.einsum("nij,njk->nik", map_flat, np.linalg.inv(mesh_flat))
-        singular = np.linalg.svd(J, compute_uv=False)
-        largest[thin] = singular[:, 0]
-        smallest[thin] = singular[:, 1] * np.sign(np.linalg.det(J))
-    s1 = np.full(len(side), np.nan)
-    s2 = np.full(len(side), np.nan)
+    return largest, smallest
+
+
+def _nearly_collapsed(largest, smallest):
+    """The faces whose singular values go through LAPACK (bool): their 1 / (s1 s2) terms dominate
+    D_area and D_angle, and agree with the checker's only so."""
+    return ~(np.abs(smallest) > _CLOSED_FORM_MIN_RATIO * largest)
+
+
+def _lapack_singular_values(l1, x2, y2, m1, m2, n2):
+    """:func:`_closed_form`'s (s1, s2) by LAPACK's SVD, as the checker computes them."""
+    map_flat, mesh_flat = np.zeros((2, len(l1), 2, 2))
+    map_flat[:, 0, 0], map_flat[:, 0, 1], map_flat[:, 1, 1] = m1, m2, n2
+    mesh_flat[:, 0, 0], mesh_flat[:, 0, 1], mesh_flat[:, 1, 1] = l1, x2, y2
+    J = np.einsum("nij,njk->nik", map_flat, np.linalg.inv(mesh_flat))
+    singular = np.linalg.svd(J, compute_uv=False)
+    return singular[:, 0], singular[:, 1] * np.sign(np.linalg.det(J))
+
+
+def _spread(largest, smallest, valid, mesh_area2):
+    """(s1, s2, weights) on all faces from the values on the ``valid`` ones (NaN, weight 0 elsewhere)."""
+    s1 = np.full(len(valid), np.nan)
+    s2 = np.full(len(valid), np.nan)
     s1[valid] = largest
     s2[valid] = smallest
-    weights = np.zeros(len(side))
+    return s1, s2, _area_weights(valid, mesh_area2)
+
+
+def _area_weights(valid, mesh_area2):
+    weights = np.zeros(len(valid))
     weights[valid] = mesh_area2[valid] / mesh_area2[valid].sum()
-    return s1, s2, weights
+    return weights
+
+
+def _compiled_singular_values(compiled, V_unit, F, U, mesh_area2):
+    """:func:`_singular_values` of ``V_unit`` and ``U`` (scaled as compared) in compiled passes
+    (:mod:`..compiled.kernels_measures`), the nearly collapsed faces through LAPACK."""
+    valid = mesh_area2 > SOURCE_DEGENERATE_REL * mesh_area2.max()
+    s1, s2 = compiled.singular_values(V_unit, U, F, mesh_area2, valid)
+    thin = np.flatnonzero(valid & _nearly_collapsed(s1, s2))
+    if len(thin):
+        e1, e2, _, area2 = edge_frames(V_unit, F[thin])
+        f1, f2, map_area2, side = _map_frames(U, F[thin])
+        s1[thin], s2[thin] = _lapack_singular_values(*_flat_edges(e1, e2, area2),
+                                                     *_flat_edges(f1, f2, map_area2, side))
+    return s1, s2, _area_weights(valid, mesh_area2)
+
+
+def _face_singular_values(V_unit, F, U, mesh_area2=None):
+    """(s1, s2, weights) of :func:`per_face_singular_values`, compiled for the meshes numba maps;
+    ``mesh_area2`` the doubled areas of ``V_unit``'s faces when already measured."""
+    compiled = jit.compiled_module("kernels_measures", len(F))
+    if compiled is None:
+        return _singular_values(edge_frames(V_unit, F), _map_frames(U, F))
+    mesh_area2 = compiled.doubled_areas(V_unit, F) if mesh_area2 is None else mesh_area2
+    return _compiled_singular_values(compiled, V_unit, F, U, mesh_area2)
 
 
 def normalised_mesh(V):
@@ -176,7 +222,17 @@ def normalised_mesh(V):
     return centred / box_size, box_size
 
 
+_DISTORTION_KEYS = ("D_area", "D_angle", "D_rigidity", "collapse_share", "stretch_L2",
+                    "D_rigidity_worst", "area_ratio_min", "stretch_Linf")
+
+
 def _distortion_from_singular_values(s1, s2, weights):
+    """The measures of :func:`distortion_metrics` from the faces' (s1, s2, weights), (m,) each."""
+    compiled = jit.compiled_module("kernels_measures", len(s1))
+    if compiled is not None:
+        sums = list(compiled.distortion_sums(s1, s2, weights, COLLAPSE_RATIO))
+        sums[4] = np.sqrt(sums[4])                          # the L2 stretch
+        return {key: float(value) for key, value in zip(_DISTORTION_KEYS, sums)}
     valid = weights > 0
     s1, s2, w = s1[valid], s2[valid], weights[valid]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -204,9 +260,9 @@ def _distortion_from_singular_values(s1, s2, weights):
 
 def _matched_singular_values(V_unit, F, U):
     """(s1, s2, weights, scale) with ``U`` scaled to the area of the unit-box mesh ``V_unit``."""
-    mesh = edge_frames(V_unit, F)
-    scale = float(np.sqrt(mesh[3].sum() / doubled_areas(U, F).sum()))
-    return (*_singular_values(mesh, _map_frames(U * scale, F)), scale)
+    mesh_area2 = doubled_areas(V_unit, F)
+    scale = float(np.sqrt(mesh_area2.sum() / doubled_areas(U, F).sum()))
+    return (*_face_singular_values(V_unit, F, U * scale, mesh_area2), scale)
 
 
 def distortion_metrics(V, F, U, *, area_matched=True):
@@ -241,7 +297,7 @@ def distortion_metrics(V, F, U, *, area_matched=True):
         s1, s2, weights, scale = _matched_singular_values(V_unit, F, U)
     else:
         scale = 1.0 / box_size
-        s1, s2, weights = _singular_values(edge_frames(V_unit, F), _map_frames(U / box_size, F))
+        s1, s2, weights = _face_singular_values(V_unit, F, U / box_size)
     out = _distortion_from_singular_values(s1, s2, weights)
     out["radius"] = scale * float(np.linalg.norm(U, axis=1).mean())
     return out

@@ -13,6 +13,8 @@ Conventions
 """
 import numpy as np
 
+from ..compiled import jit
+from .faces import doubled_areas
 from .sparse import connected_components
 
 
@@ -35,9 +37,7 @@ def face_areas(V, F):
     F = np.asarray(F, dtype=np.int64)
     if len(F) == 0:
         return np.zeros(0)
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    return 0.5 * doubled_areas(V, F)
 
 
 def signed_volume(V, F):
@@ -58,6 +58,9 @@ def signed_volume(V, F):
     referenced = np.zeros(len(V), dtype=bool)
     referenced[F.reshape(-1)] = True                 # a mask, not np.unique: no sort
     centre = V[referenced].mean(axis=0)
+    compiled = jit.compiled_module("kernels_measures", len(F))
+    if compiled is not None:
+        return compiled.signed_volume_sum(V, F, centre) / 6.0
     a, b, c = (V[F[:, k]] - centre for k in range(3))
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 

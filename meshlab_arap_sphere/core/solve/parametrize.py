@@ -18,6 +18,7 @@ from . import shortloop
 from .arap import ArapSphereSolver
 from .outcomes import LoopOutcome, PolishOutcome, SphereMap
 from ..geometry.frame import in_frame
+from ..geometry.faces import circumradii
 from ..geometry.linalg3 import unit_rows
 from ..geometry.metrics import certify, map_report, per_face_rigidity
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START,
@@ -451,11 +452,8 @@ def _large_triangle_warning(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
     given only when those triangles' measured rigidity distortion is high
     (a cube's six faces, for one, map without any).
     """
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    lengths = (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1)
-               * np.linalg.norm(a - c, axis=1))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    large = lengths / (4.0 * area) > 0.5 * r0
+    radius, area = circumradii(V, F)
+    large = radius > 0.5 * r0
     share = float(area[large].sum() / area.sum())
     if share <= share_limit:
         return []
