@@ -114,3 +114,24 @@ def test_a_turned_trial_is_rejected_in_blocks(monkeypatch, human_map):
     flip[last[0]] = -2.0 * U[last[0]] + 0.5 * (U[last[1]] + U[last[2]])
     trial, value, grad = objective.trial(U, flip, 1.0)
     assert value == np.inf and grad is None
+
+
+def test_a_rounds_placement_in_blocks_is_one_pass_bit_for_bit(monkeypatch):
+    """A round's re-inserted vertices are independent: blocks of them on two threads give the
+    one pass's positions, statuses and margins to the last bit."""
+    from meshlab_arap_sphere.core.start_map.decimate import decimate
+    from meshlab_arap_sphere.core.start_map.placement import place_vertices
+    from meshlab_arap_sphere.core.start_map.progressive import progressive_start
+
+    V, F = load_mesh(data_mesh(HUMAN))
+    U, _ = progressive_start(V, F)
+    H = decimate(V, F)
+    placed = []
+    for smallest in (10**9, 10):
+        monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", smallest)
+        monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+        out = U.copy()
+        placed.append((out, *place_vertices(out, V, H, 0)))
+    assert len(blocks.face_slices(H.round_ptr[1] - H.round_ptr[0])) > 1
+    for one, many in zip(*placed):
+        assert np.array_equal(one, many)

@@ -5,7 +5,9 @@ import pytest
 from meshlab_arap_sphere.core.geometry.faces import folded_faces
 from meshlab_arap_sphere.core.products.resample import icosphere
 from meshlab_arap_sphere.core.start_map import progressive
-from meshlab_arap_sphere.core.start_map.relax import NEEDLE_ANGLE_DEGREES, _corner_angles, relax_needles
+from meshlab_arap_sphere.core.compiled import jit
+from meshlab_arap_sphere.core.start_map.relax import (NEEDLE_ANGLE_DEGREES, _corner_angles,
+                                                      needle_faces, relax_needles)
 
 
 def _smallest_angle_degrees(U, F):
@@ -38,6 +40,23 @@ def test_a_pinched_vertex_goes_back_to_its_place():
     near[F[needles].ravel()] = True
     near[F[near[F].any(axis=1)].ravel()] = True
     assert np.array_equal(relaxed[~near], U[~near])
+
+
+@pytest.mark.parametrize("level", [3, 4])
+def test_the_compiled_needle_test_finds_numpys_needles(level):
+    """The needle test in one compiled pass (kernels_measures) marks numpy's faces, on an
+    icosphere under and over the size the compiled kernels start at."""
+    _, F, U, _ = _pinched(level)
+    limit = np.radians(NEEDLE_ANGLE_DEGREES)
+    expected = _corner_angles(U, F).min(axis=1) < limit
+    with jit.forced():
+        if jit.compiled_module("kernels_measures", len(F)) is None:
+            pytest.skip("numba not installed")
+        found = needle_faces(U, F, limit)
+        from meshlab_arap_sphere.core.compiled import kernels_measures
+        smallest = kernels_measures.smallest_corner_angles(U, F)
+    assert expected.sum() > 0 and np.array_equal(found, expected)
+    np.testing.assert_allclose(smallest, _corner_angles(U, F).min(axis=1), rtol=1e-13, atol=1e-15)
 
 
 def test_a_map_without_needles_is_returned_as_it_is():

@@ -102,7 +102,7 @@ def warm_up():
     from ..products.resample import icosphere
     from ..solve.parametrize import parametrize
     from ..solve.sampling import polish_objective
-    from . import kernels, kernels_faces, kernels_graph, kernels_hessian
+    from . import kernels, kernels_faces, kernels_graph, kernels_hessian, kernels_measures
 
     marker = _marker() if kernels.HAVE_NUMBA else None
     if marker is not None and marker.parent.is_dir():
@@ -113,12 +113,14 @@ def warm_up():
     if kernels.HAVE_NUMBA:       # what the ellipsoid's map does not reach: the long polishes'
         # Hessian blocks (core/solve/hessian.py), the global starts' Moebius balancing, the
         # large matrices' ordering (core/geometry/linsolve.py) and the sampling objective's
-        # stretch in its metric (remesh's default, core/solve/sampling.py)
+        # stretch in its metric (remesh's default, core/solve/sampling.py), and the needle
+        # test of the progressive start (core/start_map/relax.py)
         U = V / np.linalg.norm(V, axis=1)[:, None]
         polish_objective(V, F, MappingOptions(objective="sampling"), use_kernels=True)(U)
         kernels_hessian.face_blocks(U, np.zeros((len(U), 3, 2)), np.asarray(F, dtype=np.int64),
                                     *(np.ones(len(F)),) * 6, 1.0, 0.3, 0.02, 1e-3)
         kernels_faces.mobius_automorphism(U, np.zeros(3), 1.0)
+        kernels_measures.smallest_corner_angles(U, F)
         indices, indptr, _ = kernels_graph.face_pattern(F, len(U))
         kernels_graph.nested_dissection(U, indptr, indices, 4)
     if marker is not None:

@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from ..geometry.faces import DEGENERATE_REL
+from ..compiled.blocks import run_blocks
 from ..compiled.kernels import HAVE_NUMBA
 from ..geometry.orient import star_ok
 
@@ -501,6 +502,13 @@ def place_vertices(U, V, hierarchy, rnd, *, beta=0.5, area_ref=1.0):
     lo, hi = int(hierarchy.round_ptr[rnd]), int(hierarchy.round_ptr[rnd + 1])
     status = np.zeros(hi - lo, dtype=np.int64)
     margins = np.zeros(hi - lo)
-    _place_kernel(U, V, hierarchy.order, lo, hi, hierarchy.ring_ptr, hierarchy.ring_idx,
-                  float(beta), float(AREA_FACTOR * DEGENERATE_REL * area_ref), status, margins)
+    area_tol = float(AREA_FACTOR * DEGENERATE_REL * area_ref)
+
+    def place(block):
+        _place_kernel(U, V, hierarchy.order, lo + block.start, lo + block.stop, hierarchy.ring_ptr,
+                      hierarchy.ring_idx, float(beta), area_tol, status[block], margins[block])
+
+    # a round's vertices are independent (no two adjacent, decimate.py): each reads only its
+    # ring, of the coarser level, so blocks of them on the cores give one pass's bits
+    run_blocks(place, hi - lo)
     return status, margins

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..compiled import jit
 from ..geometry.faces import folded_faces
 
 __all__ = ["NEEDLE_ANGLE_DEGREES", "RELAX_SWEEPS", "relax_needles"]
@@ -44,6 +45,15 @@ def _corner_angles(X, F):
         cosine = -np.einsum("ij,ij->i", edges[k], edges[k - 1]) / np.maximum(length, 1e-300)
         angles[:, k] = np.arccos(np.clip(cosine, -1.0, 1.0))
     return angles
+
+
+def needle_faces(X, F, angle):
+    """(m,) bool: the faces of ``X`` (n, 3) on ``F`` (m, 3) with a corner under ``angle`` radians
+    (compiled for the meshes :mod:`..compiled.jit` compiles for)."""
+    compiled = jit.compiled_module("kernels_measures", len(F))
+    if compiled is not None:
+        return compiled.smallest_corner_angles(X, F) < angle
+    return _corner_angles(X, F).min(axis=1) < angle
 
 
 def _surface_mean_value_rows(V, F, faces, n):
@@ -113,7 +123,7 @@ def relax_needles(U, V, F, *, needle_angle_degrees=NEEDLE_ANGLE_DEGREES, sweeps=
     """
     U = np.asarray(U, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    needles = _corner_angles(U, F).min(axis=1) < np.radians(needle_angle_degrees)
+    needles = needle_faces(U, F, np.radians(needle_angle_degrees))
     if not needles.any():
         return U, 0
     n = len(U)
@@ -123,10 +133,21 @@ def relax_needles(U, V, F, *, needle_angle_degrees=NEEDLE_ANGLE_DEGREES, sweeps=
     active = np.zeros(n, dtype=bool)
     active[F[touching].ravel()] = True               # the needles' vertices and their neighbours
     around = np.flatnonzero(active[F].any(axis=1))   # every face of an active vertex
-    W = _surface_mean_value_rows(np.asarray(V, dtype=np.float64), F, around, n)
-    F_check = F[around]
-    relaxed = U
+    # the sweeps work on these faces' vertices alone, numbered in their order (so every sum
+    # is added as over the whole mesh, and a large mesh's few needles cost what they touch)
+    local = np.unique(F[around])
+    number = np.full(n, -1, dtype=np.int64)
+    number[local] = np.arange(len(local))
+    F_check = number[F[around]]
+    W = _surface_mean_value_rows(np.asarray(V, dtype=np.float64)[local], F_check,
+                                 np.arange(len(around)), len(local))
+    start = U[local]
+    relaxed = start
     for _ in range(sweeps):
-        relaxed = _sweep(relaxed, W, F_check, active)
-    moved = int(np.sum(np.any(relaxed != U, axis=1)))
-    return relaxed, moved
+        relaxed = _sweep(relaxed, W, F_check, active[local])
+    moved = int(np.sum(np.any(relaxed != start, axis=1)))
+    if not moved:
+        return U, 0
+    out = U.copy()
+    out[local] = relaxed
+    return out, moved
