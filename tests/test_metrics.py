@@ -244,6 +244,7 @@ def test_compiled_measures_give_numpy_figures(case):
         found = (metrics.map_report(V, F, U), metrics.per_face_singular_values(V, F, U),
                  faces.doubled_areas(U, F), faces.circumradii(V, F), topology.signed_volume(V, F))
     report, singular, areas, circles, volume = found
+    assert list(report) == list(expected[0]) and list(report["raw"]) == list(expected[0]["raw"])
     for kind in (None, "raw"):
         ours, theirs = (report, expected[0]) if kind is None else (report["raw"], expected[0]["raw"])
         for key in METRIC_KEYS + ["stretch_L2", "stretch_Linf"]:

@@ -222,17 +222,18 @@ def normalised_mesh(V):
     return centred / box_size, box_size
 
 
-_DISTORTION_KEYS = ("D_area", "D_angle", "D_rigidity", "collapse_share", "stretch_L2",
-                    "D_rigidity_worst", "area_ratio_min", "stretch_Linf")
+_DISTORTION_KEYS = ("D_area", "D_angle", "D_rigidity", "D_rigidity_worst", "collapse_share",
+                    "area_ratio_min", "stretch_L2", "stretch_Linf")
 
 
 def _distortion_from_singular_values(s1, s2, weights):
     """The measures of :func:`distortion_metrics` from the faces' (s1, s2, weights), (m,) each."""
     compiled = jit.compiled_module("kernels_measures", len(s1))
     if compiled is not None:
-        sums = list(compiled.distortion_sums(s1, s2, weights, COLLAPSE_RATIO))
-        sums[4] = np.sqrt(sums[4])                          # the L2 stretch
-        return {key: float(value) for key, value in zip(_DISTORTION_KEYS, sums)}
+        area, angle, rigidity, collapsed, inverse_sq, worst, ratio_min, inverse_max = \
+            compiled.distortion_sums(s1, s2, weights, COLLAPSE_RATIO)
+        return _distortion_dict(area, angle, rigidity, worst, collapsed, ratio_min,
+                                np.sqrt(inverse_sq), inverse_max)
     valid = weights > 0
     s1, s2, w = s1[valid], s2[valid], weights[valid]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -246,16 +247,15 @@ def _distortion_from_singular_values(s1, s2, weights):
     with np.errstate(divide="ignore"):
         inverse_sq = 0.5 * (1.0 / (s1 * s1) + 1.0 / (s2 * s2))
         inverse_max = 1.0 / np.minimum(np.abs(s1), np.abs(s2))
-    return {
-        "D_area": float(np.sum(w[finite] * area_term[finite])),
-        "D_angle": float(np.sum(w[finite] * angle_term[finite])),
-        "D_rigidity": float(np.sum(w * rigidity_term)),
-        "D_rigidity_worst": float(rigidity_term.max()),
-        "collapse_share": float(np.sum(w[area_ratio < COLLAPSE_RATIO])),
-        "area_ratio_min": float(area_ratio.min()),
-        "stretch_L2": float(np.sqrt(np.sum(w * inverse_sq))),
-        "stretch_Linf": float(inverse_max.max()),
-    }
+    return _distortion_dict(np.sum(w[finite] * area_term[finite]),
+                            np.sum(w[finite] * angle_term[finite]), np.sum(w * rigidity_term),
+                            rigidity_term.max(), np.sum(w[area_ratio < COLLAPSE_RATIO]),
+                            area_ratio.min(), np.sqrt(np.sum(w * inverse_sq)), inverse_max.max())
+
+
+def _distortion_dict(*values):
+    """The measures' dict, in :data:`_DISTORTION_KEYS` order, of their values (floats)."""
+    return {key: float(value) for key, value in zip(_DISTORTION_KEYS, values)}
 
 
 def _matched_singular_values(V_unit, F, U):
