@@ -135,3 +135,25 @@ def test_a_rounds_placement_in_blocks_is_one_pass_bit_for_bit(monkeypatch):
     assert len(blocks.face_slices(H.round_ptr[1] - H.round_ptr[0])) > 1
     for one, many in zip(*placed):
         assert np.array_equal(one, many)
+
+
+@needs_numba
+def test_the_reference_tetrahedra_in_blocks_are_one_pass_bit_for_bit(monkeypatch, human_map):
+    """The layouts, the reference inverses and the radius step's terms are per-face outputs:
+    in blocks on two threads they are the one pass's bits."""
+    from meshlab_arap_sphere.core.compiled import kernels_tetra
+    from meshlab_arap_sphere.core.geometry.linalg3 import polar_rotations
+
+    V, F, U, _ = human_map
+    F = np.asarray(F, dtype=np.int64)
+    rotations = polar_rotations(np.random.default_rng(2).normal(size=(len(F), 3, 3)))
+    outputs = []
+    for smallest in (10**9, 10):
+        monkeypatch.setattr(blocks, "MIN_BLOCK_FACES", smallest)
+        monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+        layout = kernels_tetra.triangle_layouts(V, F)
+        G, volume = kernels_tetra.reference_inverses(layout, 0.9)
+        outputs.append((layout, G, volume, kernels_tetra.radius_terms(U, F, layout, rotations)))
+    assert len(blocks.face_slices(len(F))) > 1
+    for one, many in zip(*outputs):
+        assert np.array_equal(one, many)

@@ -6,7 +6,8 @@ face's reference tetrahedron X_t (paper Sec. 5, Fig. 4;
 Eq. 4), G_t G_t^T (the entries of K, Eq. 10) and its volume.  In numpy the
 tetrahedra and inverses are a chain of (m, 3, 3) temporaries (2.5 s a run at
 537k vertices, levels included); here they are one pass, with the numpy
-code's formulas in its order (bit-identical results).  The radius step's
+code's formulas in its order (bit-identical results), on large meshes a block of faces at a
+time on the cores (:mod:`.blocks`: per-face outputs, so the same bits).  The radius step's
 energy (:func:`radius_terms`, :func:`radius_energy`) is one pass for its
 coefficients and then a light pass per radius tried.  Only used when numba is
 installed.
@@ -15,6 +16,7 @@ import math
 
 import numpy as np
 
+from .blocks import run_blocks
 from .kernels import HAVE_NUMBA
 
 if HAVE_NUMBA:
@@ -135,7 +137,8 @@ def reference_inverses(layout, radius):
     """
     layout = np.ascontiguousarray(layout, dtype=np.float64)
     G, volume = np.empty((len(layout), 3, 3)), np.empty(len(layout))
-    _reference_numba(layout, float(radius), G, volume)
+    radius = float(radius)
+    run_blocks(lambda b: _reference_numba(layout[b], radius, G[b], volume[b]), len(layout))
     return G, volume
 
 
@@ -155,10 +158,10 @@ def radius_terms(D, F, layout, R):
     picks one by the radius), 8: kappa.
     """
     terms = np.empty((len(F), 9))
-    _radius_terms_numba(np.ascontiguousarray(D, dtype=np.float64),
-                        np.ascontiguousarray(F, dtype=np.int64),
-                        np.ascontiguousarray(layout, dtype=np.float64),
-                        np.ascontiguousarray(R, dtype=np.float64), terms)
+    D, F = np.ascontiguousarray(D, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+    layout = np.ascontiguousarray(layout, dtype=np.float64)
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    run_blocks(lambda b: _radius_terms_numba(D, F[b], layout[b], R[b], terms[b]), len(F))
     return terms
 
 
@@ -174,5 +177,5 @@ def triangle_layouts(V, F):
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     out = np.empty((len(F), 10))
-    _layouts_numba(V, F, out)
+    run_blocks(lambda b: _layouts_numba(V, F[b], out[b]), len(F))
     return out
