@@ -543,3 +543,22 @@ def test_a_third_start_when_the_second_stalls_too(fish_loop, monkeypatch):
     assert certify(kept.U, F).certified
     objective = PolishObjective(V, F, options.polish_angle_weight, options.polish_area_weight)
     assert objective(_unit(kept.U), gradient=False)[0] < objective(_unit(loop.U), gradient=False)[0]
+
+
+def test_the_compiled_reference_triangles_are_numpys_bits(monkeypatch):
+    """The polish's reference triangles in one compiled pass (kernels_measures) give the numpy
+    objective's weights and inverses to the last bit, so the maps do not move."""
+    from conftest import HUMAN, data_mesh
+    from meshlab_arap_sphere.core.compiled import jit
+
+    V, F = load_mesh(data_mesh(HUMAN))
+    compiled = PolishObjective(V, F, use_kernels=True)
+    if not compiled.use_kernels:
+        pytest.skip("numba not installed")
+    real = jit.compiled_module
+    monkeypatch.setattr(jit, "compiled_module", lambda name, n, use=None:
+                        None if name == "kernels_measures" else real(name, n, use))
+    plain = PolishObjective(V, F, use_kernels=True)
+    for name in ("_g00", "_g01", "_g11", "reference_area", "weights"):
+        assert np.array_equal(getattr(compiled, name), getattr(plain, name)), name
+    assert compiled.total_area == plain.total_area

@@ -1,6 +1,6 @@
 """The per-face measures of a mesh and of its sphere map in compiled passes, for the meshes numba
-maps: doubled areas, the signed volume, circumradii, the smallest corner angles, the Jacobians'
-singular values and the distortion sums.
+maps: doubled areas, the polish's reference triangles, the signed volume, circumradii, the
+smallest corner angles, the Jacobians' singular values and the distortion sums.
 
 In numpy each measure is a chain of (m, 3) temporaries: the validation's areas
 and volume, the frame's area weights, the certificate's distortion measures
@@ -30,6 +30,19 @@ if HAVE_NUMBA:
             bx, by, bz = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
             nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
             out[t] = math.sqrt(nx * nx + ny * ny + nz * nz)
+
+    @njit(cache=True, nogil=True, error_model="numpy")
+    def _flat_references_numba(P, F, doubled, length1, dot21):
+        # numpy's order: np.cross's components, norms summing x, y, z, and einsum's 3-column
+        # dot product summing (x, z) first, then y
+        for t in range(F.shape[0]):
+            i, j, k = F[t, 0], F[t, 1], F[t, 2]
+            ax, ay, az = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
+            bx, by, bz = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
+            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            doubled[t] = math.sqrt(nx * nx + ny * ny + nz * nz)
+            length1[t] = math.sqrt(ax * ax + ay * ay + az * az)
+            dot21[t] = (bx * ax + bz * az) + by * ay
 
     @njit(cache=True, nogil=True, error_model="numpy")
     def _volume_numba(P, F, c0, c1, c2):
@@ -152,6 +165,17 @@ def doubled_areas(P, F):
     out = np.empty(len(F))
     run_blocks(lambda b: _doubled_areas_numba(P, F[b], out[b]), len(F))
     return out
+
+
+def flat_references(P, F):
+    """(doubled area, |p1 - p0|, (p2 - p0) . (p1 - p0)) of every face of ``P`` (n, 3) on ``F``
+    (m, 3), (m,) float64 each: the polish's reference triangles (:class:`..solve.polish.
+    PolishObjective`), numpy's bits."""
+    P, F = _points(P), _faces(F)
+    doubled, length1, dot21 = np.empty(len(F)), np.empty(len(F)), np.empty(len(F))
+    run_blocks(lambda b: _flat_references_numba(P, F[b], doubled[b], length1[b], dot21[b]),
+               len(F))
+    return doubled, length1, dot21
 
 
 def signed_volume_sum(P, F, centre):

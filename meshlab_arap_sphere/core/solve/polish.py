@@ -72,6 +72,18 @@ REFUSED_START = "start has a flipped or degenerate face"
 _BACKTRACKS = 40
 
 
+def _reference_triangles(V, F, use_kernels=None):
+    """(doubled areas, |e1|, e2 . e1) of the faces of ``V`` (n, 3) on ``F`` (m, 3), e_k = p_k - p0,
+    (m,) float64 each; one compiled pass (numpy's bits) for the meshes numba maps."""
+    compiled = jit.compiled_module("kernels_measures", len(F), use_kernels)
+    if compiled is not None:
+        return compiled.flat_references(V, F)
+    a, b, c = (V[F[:, k]] for k in range(3))
+    e1, e2 = b - a, c - a
+    return (np.linalg.norm(np.cross(e1, e2), axis=1), np.linalg.norm(e1, axis=1),
+            np.einsum("ij,ij->i", e2, e1))
+
+
 class PolishObjective:
     """The polish objective P and its gradient on the unit sphere.
 
@@ -107,21 +119,19 @@ class PolishObjective:
         self.use_kernels = self.kernels is not None
         V_unit, _ = normalised_mesh(np.asarray(V, dtype=np.float64))
         self.F = np.ascontiguousarray(F, dtype=np.int64)
-        self._corners = tuple(np.ascontiguousarray(self.F[:, k]) for k in range(3))
+        self._corners = None if self.use_kernels else tuple(   # the numpy objective's gathers
+            np.ascontiguousarray(self.F[:, k]) for k in range(3))
         self._corner_slots = None         # numpy gradient's scatter, built on first use
         self.n, self.m = len(V_unit), len(self.F)
         self.angle_weight = float(angle_weight)
         self.area_weight = float(area_weight)
         self.stretch_weight = float(stretch_weight)
-        a, b, c = (V_unit[self.F[:, k]] for k in range(3))
-        e1, e2 = b - a, c - a
-        doubled = np.linalg.norm(np.cross(e1, e2), axis=1)
+        doubled, l1, e2_dot_e1 = _reference_triangles(V_unit, self.F, use_kernels)
         # Flattened reference triangle X_t = [[l1, x2], [0, y2]] (columns =
         # edges), the measures' convention; faces the measures ignore get
         # weight 0 (their orientation is still enforced).
         used = doubled > SOURCE_DEGENERATE_REL * doubled.max()
-        l1 = np.linalg.norm(e1, axis=1)
-        x2 = np.einsum("ij,ij->i", e2, e1) / np.where(l1 > 0, l1, 1.0)
+        x2 = e2_dot_e1 / np.where(l1 > 0, l1, 1.0)
         y2 = doubled / np.where(l1 > 0, l1, 1.0)
         safe = np.where(used, 1.0, 0.0)
         l1s, y2s = np.where(used, l1, 1.0), np.where(used, y2, 1.0)
