@@ -22,26 +22,37 @@ from .kernels import HAVE_NUMBA
 if HAVE_NUMBA:
     from numba import njit
 
+    @njit(cache=True, inline="always")
+    def _edges(P, i, j, k):
+        """p_j - p_i and p_k - p_i, six floats."""
+        return (P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2],
+                P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2])
+
+    @njit(cache=True, inline="always")
+    def _cross(ax, ay, az, bx, by, bz):
+        """a x b, np.cross's components."""
+        return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+    @njit(cache=True, inline="always")
+    def _norm(x, y, z):
+        """np.linalg.norm's: the squares summed x, y, z."""
+        return math.sqrt(x * x + y * y + z * z)
+
     @njit(cache=True, nogil=True, error_model="numpy")
     def _doubled_areas_numba(P, F, out):
         for t in range(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            ax, ay, az = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
-            bx, by, bz = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            out[t] = math.sqrt(nx * nx + ny * ny + nz * nz)
+            ax, ay, az, bx, by, bz = _edges(P, F[t, 0], F[t, 1], F[t, 2])
+            nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+            out[t] = _norm(nx, ny, nz)
 
     @njit(cache=True, nogil=True, error_model="numpy")
     def _flat_references_numba(P, F, doubled, length1, dot21):
-        # numpy's order: np.cross's components, norms summing x, y, z, and einsum's 3-column
-        # dot product summing (x, z) first, then y
+        # numpy's order: its einsum's 3-column dot product sums (x, z) first, then y
         for t in range(F.shape[0]):
-            i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            ax, ay, az = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
-            bx, by, bz = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            doubled[t] = math.sqrt(nx * nx + ny * ny + nz * nz)
-            length1[t] = math.sqrt(ax * ax + ay * ay + az * az)
+            ax, ay, az, bx, by, bz = _edges(P, F[t, 0], F[t, 1], F[t, 2])
+            nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+            doubled[t] = _norm(nx, ny, nz)
+            length1[t] = _norm(ax, ay, az)
             dot21[t] = (bx * ax + bz * az) + by * ay
 
     @njit(cache=True, nogil=True, error_model="numpy")
@@ -60,13 +71,12 @@ if HAVE_NUMBA:
     def _circumradii_numba(P, F, radius, area):
         for t in range(F.shape[0]):
             i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            ax, ay, az = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
-            bx, by, bz = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
-            cx, cy, cz = P[k, 0] - P[j, 0], P[k, 1] - P[j, 1], P[k, 2] - P[j, 2]
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            area[t] = 0.5 * math.sqrt(nx * nx + ny * ny + nz * nz)
-            lengths = (math.sqrt(ax * ax + ay * ay + az * az) * math.sqrt(cx * cx + cy * cy + cz * cz)
-                       * math.sqrt(bx * bx + by * by + bz * bz))
+            ax, ay, az, bx, by, bz = _edges(P, i, j, k)
+            nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+            area[t] = 0.5 * _norm(nx, ny, nz)
+            lengths = (_norm(ax, ay, az)
+                       * _norm(P[k, 0] - P[j, 0], P[k, 1] - P[j, 1], P[k, 2] - P[j, 2])
+                       * _norm(bx, by, bz))
             radius[t] = lengths / (4.0 * area[t])
 
     @njit(cache=True, nogil=True, error_model="numpy")
@@ -97,22 +107,20 @@ if HAVE_NUMBA:
                 s1[t] = s2[t] = np.nan
                 continue
             i, j, k = F[t, 0], F[t, 1], F[t, 2]
-            e1x, e1y, e1z = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
-            e2x, e2y, e2z = V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2]
-            l1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+            e1x, e1y, e1z, e2x, e2y, e2z = _edges(V, i, j, k)
+            l1 = _norm(e1x, e1y, e1z)
             safe_l1 = max(l1, 1e-300)
             x2 = (e2x * e1x + e2y * e1y + e2z * e1z) / safe_l1
             y2 = mesh_area2[t] / safe_l1
-            f1x, f1y, f1z = U[j, 0] - U[i, 0], U[j, 1] - U[i, 1], U[j, 2] - U[i, 2]
-            f2x, f2y, f2z = U[k, 0] - U[i, 0], U[k, 1] - U[i, 1], U[k, 2] - U[i, 2]
-            nx, ny, nz = f1y * f2z - f1z * f2y, f1z * f2x - f1x * f2z, f1x * f2y - f1y * f2x
+            f1x, f1y, f1z, f2x, f2y, f2z = _edges(U, i, j, k)
+            nx, ny, nz = _cross(f1x, f1y, f1z, f2x, f2y, f2z)
             orientation = (nx * (U[i, 0] + U[j, 0] + U[k, 0]) + ny * (U[i, 1] + U[j, 1] + U[k, 1])
                            + nz * (U[i, 2] + U[j, 2] + U[k, 2]))
             side = -1.0 if orientation < 0.0 else (1.0 if orientation >= 0.0 else np.nan)
-            m1 = math.sqrt(f1x * f1x + f1y * f1y + f1z * f1z)
+            m1 = _norm(f1x, f1y, f1z)
             safe_m1 = max(m1, 1e-300)
             m2 = (f2x * f1x + f2y * f1y + f2z * f1z) / safe_m1
-            n2 = math.sqrt(nx * nx + ny * ny + nz * nz) / safe_m1 * side
+            n2 = _norm(nx, ny, nz) / safe_m1 * side
             a, d = m1 / l1, n2 / y2
             b = (m2 - a * x2) / y2
             largest = 0.5 * (math.hypot(a + d, b) + math.hypot(a - d, b))
