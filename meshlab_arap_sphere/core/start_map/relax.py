@@ -141,10 +141,10 @@ def relax_needles(U, V, F, *, needle_angle_degrees=NEEDLE_ANGLE_DEGREES, sweeps=
     F_check = number[F[around]]
     W = _surface_mean_value_rows(np.asarray(V, dtype=np.float64)[local], F_check,
                                  np.arange(len(around)), len(local))
-    start = U[local]
+    start, active_local = U[local], active[local]
     relaxed = start
     for _ in range(sweeps):
-        relaxed = _sweep(relaxed, W, F_check, active[local])
+        relaxed = _sweep(relaxed, W, F_check, active_local)
     moved = int(np.sum(np.any(relaxed != start, axis=1)))
     if not moved:
         return U, 0
