@@ -157,3 +157,51 @@ def test_the_reference_tetrahedra_in_blocks_are_one_pass_bit_for_bit(monkeypatch
     assert len(blocks.face_slices(len(F))) > 1
     for one, many in zip(*outputs):
         assert np.array_equal(one, many)
+
+
+@pytest.mark.parametrize("m", [0, 1, 15_999, 16_000, 119_999, 120_000])
+def test_run_split_covers_the_faces_in_order(monkeypatch, m):
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+    parts = blocks.run_split(lambda part: part, m)
+    assert parts[0].start == 0 and parts[-1].stop == m
+    assert all(a.stop == b.start for a, b in zip(parts, parts[1:]))
+    if blocks.MIN_SPLIT_FACES <= m < 2 * blocks.MIN_BLOCK_FACES:
+        assert len(parts) == 2
+    else:
+        assert parts == blocks.face_slices(m)
+
+
+def test_run_split_runs_its_first_part_in_the_calling_thread(monkeypatch):
+    import threading
+
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+    names = blocks.run_split(lambda part: threading.current_thread().name, 20_000)
+    assert names[0] == threading.current_thread().name
+    assert names[1].startswith("arap-faces")
+
+
+@needs_numba
+def test_order_free_kernels_split_on_two_threads_are_one_pass_bit_for_bit(monkeypatch, human_map):
+    """Per-face outputs, and the smallest or largest of them, do not depend on the cut: the
+    polish's geometry, trial, gradient and turning check, the Hessian's blocks and the
+    measures split on two threads are the one pass's bits."""
+    from meshlab_arap_sphere.core.compiled import kernels_measures
+    from meshlab_arap_sphere.core.solve.hessian import HessianPreconditioner
+
+    V, F, U, direction = human_map
+    objective = polish_objective(V, F, MappingOptions(), use_kernels=True)
+    outcomes = []
+    for smallest in (10**9, 100):
+        monkeypatch.setattr(blocks, "MIN_SPLIT_FACES", smallest)
+        monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+        hessian_solve = HessianPreconditioner(objective).solve_at(U)
+        outcomes.append((*_polish_outcome(objective, U, direction), hessian_solve(direction),
+                         *kernels_measures.singular_values(V, U, F, kernels_measures.doubled_areas(
+                             V, F), np.ones(len(F), dtype=bool)),
+                         kernels_measures.smallest_corner_angles(U, F)))
+    assert len(blocks.face_slices(len(F))) == 1 and len(F) >= 100
+    for one, split in zip(*outcomes):
+        if isinstance(one, dict):
+            assert one == split
+        else:
+            assert np.array_equal(one, split)

@@ -10,6 +10,11 @@ added serially in face order (:func:`.kernels.corner_sums`), as one pass does.  
 a map is the same to the last bit with any thread count, and meshes under
 2 x :data:`MIN_BLOCK_FACES` faces (one block, run in the calling thread) are
 mapped exactly as without blocks.
+
+Kernels whose result does not depend on how the faces are cut (per-face outputs, and the
+smallest or largest of a per-face value) run through :func:`run_split` instead: from
+:data:`MIN_SPLIT_FACES` faces, below the blocks' size, they are cut into one part per
+thread, so mid-sized meshes use both cores too, with the same bits as one pass.
 """
 import concurrent.futures
 import os
@@ -20,6 +25,10 @@ import threading
 MIN_BLOCK_FACES = 60_000
 #: at most this many blocks, whatever the cores
 MAX_BLOCKS = 8
+#: the smallest mesh whose order-free kernels (:func:`run_split`) are cut into one part per
+#: thread: the polish's geometry of a 44k-face mesh takes 0.55 ms in one pass and 0.35 ms
+#: in two (docs/results.md)
+MIN_SPLIT_FACES = 16_000
 
 _pool, _pool_threads = None, 0
 _pool_lock = threading.Lock()
@@ -70,7 +79,32 @@ def run_blocks(work, m):
     threads = min(thread_count(), len(blocks))
     if threads == 1:
         return [work(b) for b in blocks]
-    return list(_shared_pool(threads).map(work, blocks))
+    return list(_shared_pool(thread_count()).map(work, blocks))
+
+
+def split_slices(m):
+    """The parts :func:`run_split` cuts ``m`` faces into (one per thread, in order), or None
+    where it runs the blocks of :func:`face_slices` instead."""
+    threads = thread_count()
+    if len(face_slices(m)) > 1 or threads == 1 or m < MIN_SPLIT_FACES:
+        return None
+    bounds = [m * p // threads for p in range(threads + 1)]
+    return [slice(bounds[p], bounds[p + 1]) for p in range(threads)]
+
+
+def run_split(work, m):
+    """``work(part)`` for parts of ``m`` faces, for kernels whose results do not depend on the
+    cut (per-face outputs, smallest or largest values); the results in a list, in order.
+
+    Meshes with blocks (:func:`face_slices`) keep them; from :data:`MIN_SPLIT_FACES` faces
+    below that, one part per thread.
+    """
+    parts = split_slices(m)
+    if parts is None:
+        return run_blocks(work, m)
+    others = [_shared_pool(thread_count()).submit(work, part) for part in parts[1:]]
+    first = work(parts[0])                     # in this thread: one hand-over fewer
+    return [first] + [future.result() for future in others]
 
 
 def add_in_order(parts):

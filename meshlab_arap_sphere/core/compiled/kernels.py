@@ -22,7 +22,7 @@ import os
 import numpy as np
 
 from ..geometry.linalg3 import polar_rotations
-from .blocks import add_in_order, run_blocks
+from .blocks import add_in_order, run_blocks, run_split
 
 try:  # pragma: no cover - exercised through both branches in the tests
     if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):
@@ -389,7 +389,7 @@ def corner_sums(F, n, corner_terms):
 
 def _chunk_terms(corner_terms, first, M):
     """corner_terms of the faces first, first + 1, ... into M, a block of them at a time."""
-    run_blocks(lambda b: corner_terms(slice(first + b.start, first + b.stop), M[b]), len(M))
+    run_split(lambda b: corner_terms(slice(first + b.start, first + b.stop), M[b]), len(M))
 
 
 def rhs(J, R, G, F, n, volume, weights=None, mu=0.0, similarity=0.0, knee=np.inf):

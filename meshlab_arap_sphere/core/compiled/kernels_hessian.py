@@ -7,11 +7,13 @@ curvature term -(u . grad) I of each corner that is the face's Riemannian
 Hessian in the tangent planes.  The 6 x 6 block is
 made positive semidefinite by clamping its negative eigenvalues to 0, and a
 small multiple of the face's rigidity Gauss-Newton block (2 w s^2 D^T D,
-the cotangent Laplacian's part, the ARAP matrix K's) is added.  Serial, as
-:mod:`.kernels_polish`.
+the cotangent Laplacian's part, the ARAP matrix K's) is added.  A serial
+kernel, as :mod:`.kernels_polish`'s; each face's block is its own, so the
+wrapper cuts the faces across the threads (:func:`.blocks.run_split`).
 """
 import numpy as np
 
+from .blocks import run_split
 from .kernels import HAVE_NUMBA
 
 #: central-difference step as a fraction of the face's shortest edge on the sphere: truncation
@@ -202,6 +204,7 @@ def face_blocks(U, T, F, g00, g01, g11, reference_area, weights, density, scale,
     2 k + r are corner k's tangent coordinate r.
     """
     out = np.empty((len(F), 6, 6))
-    _face_blocks_numba(U, T, F, g00, g01, g11, reference_area, weights, density, float(scale),
-                       float(wa), float(wr), float(regularise), out)
+    constants = (float(scale), float(wa), float(wr), float(regularise))
+    run_split(lambda b: _face_blocks_numba(U, T, F[b], g00[b], g01[b], g11[b], reference_area[b],
+                                           weights[b], density[b], *constants, out[b]), len(F))
     return out

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .blocks import run_blocks
+from .blocks import run_blocks, run_split
 from .kernels import HAVE_NUMBA
 
 if HAVE_NUMBA:
@@ -171,7 +171,7 @@ def doubled_areas(P, F):
     :func:`..geometry.faces.doubled_areas`' bits."""
     P, F = _points(P), _faces(F)
     out = np.empty(len(F))
-    run_blocks(lambda b: _doubled_areas_numba(P, F[b], out[b]), len(F))
+    run_split(lambda b: _doubled_areas_numba(P, F[b], out[b]), len(F))
     return out
 
 
@@ -181,7 +181,7 @@ def flat_references(P, F):
     PolishObjective`), numpy's bits."""
     P, F = _points(P), _faces(F)
     doubled, length1, dot21 = np.empty(len(F)), np.empty(len(F)), np.empty(len(F))
-    run_blocks(lambda b: _flat_references_numba(P, F[b], doubled[b], length1[b], dot21[b]),
+    run_split(lambda b: _flat_references_numba(P, F[b], doubled[b], length1[b], dot21[b]),
                len(F))
     return doubled, length1, dot21
 
@@ -199,7 +199,7 @@ def circumradii(P, F):
     """(circumradius, area) of every face, (m,) float64 each: ``|e0| |e1| |e2| / (4 area)``."""
     P, F = _points(P), _faces(F)
     radius, area = np.empty(len(F)), np.empty(len(F))
-    run_blocks(lambda b: _circumradii_numba(P, F[b], radius[b], area[b]), len(F))
+    run_split(lambda b: _circumradii_numba(P, F[b], radius[b], area[b]), len(F))
     return radius, area
 
 
@@ -207,7 +207,7 @@ def smallest_corner_angles(X, F):
     """The smallest corner angle of every face of ``X`` (n, 3) on ``F`` (m, 3), radians, (m,)."""
     X, F = _points(X), _faces(F)
     out = np.empty(len(F))
-    run_blocks(lambda b: _smallest_corner_numba(X, F[b], out[b]), len(F))
+    run_split(lambda b: _smallest_corner_numba(X, F[b], out[b]), len(F))
     return out
 
 
@@ -223,7 +223,7 @@ def singular_values(V, U, F, mesh_area2, valid):
     mesh_area2 = np.ascontiguousarray(mesh_area2, dtype=np.float64)
     valid = np.ascontiguousarray(valid, dtype=np.bool_)
     s1, s2 = np.empty(len(F)), np.empty(len(F))
-    run_blocks(lambda b: _singular_values_numba(V, U, F[b], mesh_area2[b], valid[b], s1[b], s2[b]),
+    run_split(lambda b: _singular_values_numba(V, U, F[b], mesh_area2[b], valid[b], s1[b], s2[b]),
                len(F))
     return s1, s2
 

@@ -2,14 +2,17 @@
 
 Serial loops on purpose: between these calls the polish runs numpy reductions and
 back-substitutions, and numba's parallel regions there made each call up to 10x
-slower on 2 cores (the OpenMP workers spin against BLAS threads).  On large meshes
-the wrappers run them a block of faces at a time on plain threads instead
-(:mod:`.blocks`), with the same bits as one pass but for the order of the sums over
-faces.  Only used when numba is installed (the polish has a numpy path of its own).
+slower on 2 cores (the OpenMP workers spin against BLAS threads).  The wrappers
+run them on plain threads instead (:mod:`.blocks`): on large meshes a block of faces
+at a time, with the same bits as one pass but for the order of the sums over faces;
+from 16k faces the kernels whose results do not depend on the cut (per-face
+outputs, per-face addends summed afterwards in face order, smallest step) one part
+per thread, with the same bits as one pass.  Only used when numba is installed (the
+polish has a numpy path of its own).
 """
 import numpy as np
 
-from .blocks import add_in_order, run_blocks
+from .blocks import add_in_order, run_blocks, run_split, split_slices
 from .kernels import HAVE_NUMBA, corner_sums
 from ..solve.turning import halvings_before
 
@@ -47,9 +50,13 @@ if HAVE_NUMBA:
 
     @_jit_serial
     def _polish_terms_numba(doubled, toward, frob, metric_frob, reference_area, weights, scale,
-                            wa, wr, ws, density, split, power, d_frob, d_stretch, k_area, k_tow):
+                            wa, wr, ws, density, split, power, d_frob, d_stretch, k_area, k_tow,
+                            addends):
         """Sums of the polish terms; per-face partials into d_frob, k_area, k_tow, and with
-        ``split`` the stretch's partial in its metric_frob into d_stretch (else into d_frob)."""
+        ``split`` the stretch's partial in its metric_frob into d_stretch (else into d_frob).
+        With ``addends`` (m, 5) the five sums' per-face addends go there instead, in the
+        order of the returned sums after P (for :func:`_add_addends_numba`)."""
+        keep = addends.shape[0] > 0
         s2 = scale * scale
         value = rig_sum = ang_sum = area_sum = stretch_sum = d_scale = 0.0
         for t in range(doubled.shape[0]):
@@ -70,10 +77,14 @@ if HAVE_NUMBA:
                 slope = power * stretch ** (power - 1.0)
                 stretch_slope = slope * stretch
                 stretch = stretch ** power
-            rig_sum += w * rig
-            ang_sum += w * ang
-            area_sum += w * area
-            stretch_sum += w * stretch
+            if keep:
+                addends[t, 0], addends[t, 1] = w * rig, w * ang
+                addends[t, 2], addends[t, 3] = w * area, w * stretch
+            else:
+                rig_sum += w * rig
+                ang_sum += w * ang
+                area_sum += w * area
+                stretch_sum += w * stretch
             if split:
                 d_frob[t] = w * (s2 - scale / sum_sv + wa / det)
                 d_stretch[t] = slope * w * ws * 0.5 * rho / (s2 * det * det)
@@ -82,9 +93,26 @@ if HAVE_NUMBA:
             d_det = w * (-2.0 * scale / sum_sv - wa * fr / (det * det) - ws * 2.0 * stretch_slope / det)
             k_area[t] = 0.5 * d_det / ref
             k_tow[t] = 0.5 * w * wr * (s2 - 1.0 / (s2 * det_toward * det_toward)) / (ref * rho)
-            d_scale += w * (2.0 * scale * fr - 2.0 * sum_sv
-                            + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward))
-                            - ws * 2.0 * stretch_slope / scale)
+            scale_addend = w * (2.0 * scale * fr - 2.0 * sum_sv
+                                + wr * (2.0 * scale * det_toward - 2.0 / (s2 * scale * det_toward))
+                                - ws * 2.0 * stretch_slope / scale)
+            if keep:
+                addends[t, 4] = scale_addend
+            else:
+                d_scale += scale_addend
+        value = rig_sum + wa * ang_sum + wr * area_sum + ws * stretch_sum
+        return value, rig_sum, ang_sum, area_sum, stretch_sum, d_scale
+
+    @_jit_serial
+    def _add_addends_numba(addends, wa, wr, ws):
+        """:func:`_polish_terms_numba`'s sums from its addends, added in face order as it does."""
+        rig_sum = ang_sum = area_sum = stretch_sum = d_scale = 0.0
+        for t in range(addends.shape[0]):
+            rig_sum += addends[t, 0]
+            ang_sum += addends[t, 1]
+            area_sum += addends[t, 2]
+            stretch_sum += addends[t, 3]
+            d_scale += addends[t, 4]
         value = rig_sum + wa * ang_sum + wr * area_sum + ws * stretch_sum
         return value, rig_sum, ang_sum, area_sum, stretch_sum, d_scale
 
@@ -267,7 +295,7 @@ def polish_faces(U, F, g00, g01, g11):
     triangle's inverse, see :class:`meshlab_arap_sphere.polish.PolishObjective`.
     """
     out = np.empty((len(F), 3))
-    run_blocks(lambda b: _polish_faces_numba(U, F[b], g00[b], g01[b], g11[b], out[b]), len(F))
+    run_split(lambda b: _polish_faces_numba(U, F[b], g00[b], g01[b], g11[b], out[b]), len(F))
     return out
 
 
@@ -283,8 +311,8 @@ def polish_trial(U, D, step, F, g00, g01, g11, margin):
         most ``margin`` times the largest.
     """
     trial, out = np.empty_like(U), np.empty((len(F), 3))
-    _project_trial_numba(U, D, float(step), trial)
-    ends = run_blocks(lambda b: _trial_faces_numba(trial, F[b], g00[b], g01[b], g11[b], out[b]),
+    run_split(lambda v: _project_trial_numba(U[v], D[v], float(step), trial[v]), len(U))
+    ends = run_split(lambda b: _trial_faces_numba(trial, F[b], g00[b], g01[b], g11[b], out[b]),
                       len(F))
     smallest = min(e[0] for e in ends)
     largest = max(e[1] for e in ends)
@@ -318,12 +346,20 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
     metric_frob = metric_frob if split else frob
     constants = (float(scale), float(angle_weight), float(area_weight), float(stretch_weight))
 
+    # split on the threads (mid-sized meshes): the sums' addends kept per face, then added in
+    # face order, the one pass's bits; else the sums within each block (:mod:`.blocks`)
+    addends = np.empty((m if split_slices(m) else 0, 5))
+
     def work(b):
         return _polish_terms_numba(doubled[b], toward[b], frob[b], metric_frob[b],
                                    reference_area[b], weights[b], *constants, density[b], split,
                                    float(stretch_power), d_frob[b], d_stretch[b], k_area[b],
-                                   k_tow[b])
-    sums = add_in_order(run_blocks(work, m))
+                                   k_tow[b], addends[b])
+    if len(addends):
+        run_split(work, m)
+        sums = _add_addends_numba(addends, *constants[1:])
+    else:
+        sums = add_in_order(run_blocks(work, m))
     if split:
         return sums, d_frob, k_area, k_tow, d_stretch
     return sums, d_frob, k_area, k_tow
@@ -332,7 +368,7 @@ def polish_terms(doubled, toward, frob, reference_area, weights, scale, angle_we
 def metric_frob(U, F, g00, g01, g11, A):
     """tr(A_t adj(J_t^T J_t)) of every face, (m,) float64; ``A`` (m, 3) holds (A00, A01, A11)."""
     out = np.empty(len(F))
-    run_blocks(lambda b: _metric_frob_numba(U, F[b], g00[b], g01[b], g11[b], A[b], out[b]), len(F))
+    run_split(lambda b: _metric_frob_numba(U, F[b], g00[b], g01[b], g11[b], A[b], out[b]), len(F))
     return out
 
 
@@ -377,6 +413,6 @@ def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
 def safe_halvings(U, D, F, step, max_halvings):
     """:func:`.turning.safe_halvings`, compiled (the same result)."""
     grid = step * 0.5 ** np.arange(max_halvings + 1)
-    worst = max(run_blocks(lambda b: _turning_grid_numba(U, D, F[b], float(step), grid,
+    worst = max(run_split(lambda b: _turning_grid_numba(U, D, F[b], float(step), grid,
                                                          int(max_halvings)), len(F)))
     return halvings_before(int(worst), max_halvings)

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .blocks import run_blocks
+from .blocks import run_split
 from .kernels import HAVE_NUMBA
 
 if HAVE_NUMBA:
@@ -138,7 +138,7 @@ def reference_inverses(layout, radius):
     layout = np.ascontiguousarray(layout, dtype=np.float64)
     G, volume = np.empty((len(layout), 3, 3)), np.empty(len(layout))
     radius = float(radius)
-    run_blocks(lambda b: _reference_numba(layout[b], radius, G[b], volume[b]), len(layout))
+    run_split(lambda b: _reference_numba(layout[b], radius, G[b], volume[b]), len(layout))
     return G, volume
 
 
@@ -161,7 +161,7 @@ def radius_terms(D, F, layout, R):
     D, F = np.ascontiguousarray(D, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
     layout = np.ascontiguousarray(layout, dtype=np.float64)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    run_blocks(lambda b: _radius_terms_numba(D, F[b], layout[b], R[b], terms[b]), len(F))
+    run_split(lambda b: _radius_terms_numba(D, F[b], layout[b], R[b], terms[b]), len(F))
     return terms
 
 
@@ -177,5 +177,5 @@ def triangle_layouts(V, F):
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     out = np.empty((len(F), 10))
-    run_blocks(lambda b: _layouts_numba(V, F[b], out[b]), len(F))
+    run_split(lambda b: _layouts_numba(V, F[b], out[b]), len(F))
     return out

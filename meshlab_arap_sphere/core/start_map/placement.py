@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from ..geometry.faces import DEGENERATE_REL
-from ..compiled.blocks import run_blocks
+from ..compiled.blocks import run_split
 from ..compiled.kernels import HAVE_NUMBA
 from ..geometry.orient import star_ok
 
@@ -510,5 +510,5 @@ def place_vertices(U, V, hierarchy, rnd, *, beta=0.5, area_ref=1.0):
 
     # a round's vertices are independent (no two adjacent, decimate.py): each reads only its
     # ring, of the coarser level, so blocks of them on the cores give one pass's bits
-    run_blocks(place, hi - lo)
+    run_split(place, hi - lo)
     return status, margins
