@@ -124,6 +124,70 @@ def test_compiled_lbfgs_recursion_matches_numpy():
             assert np.allclose(a, -(K_grad - U * np.sum(K_grad * U, axis=1)[:, None]))
 
 
+def _serial_two_loop(grad, K_grad, U, pairs):
+    """The two-loop recursion in plain Python floats, one pass per dot and per update, every
+    sum in index order: the bits the polish's course was measured with."""
+    q, K_q = list(grad.ravel()), list(K_grad.ravel())
+    u = U.ravel()
+    rows = [(list(pairs.S[r].ravel()), list(pairs.Y[r].ravel()), list(pairs.KY[r].ravel()),
+             float(pairs.rho[r])) for r in pairs.rows]
+    alphas = []
+    for s, y, ky, rho in reversed(rows):
+        a = 0.0
+        for v in range(len(q)):
+            a += s[v] * q[v]
+        a *= rho
+        alphas.append(a)
+        for v in range(len(q)):
+            q[v] -= a * y[v]
+            K_q[v] -= a * ky[v]
+    gamma = 1.0
+    if rows:
+        s, y, ky, _ = rows[-1]
+        sy = yky = 0.0
+        for v in range(0, len(q), 3):
+            d = ky[v] * u[v] + ky[v + 1] * u[v + 1] + ky[v + 2] * u[v + 2]
+            for c in range(3):
+                sy += s[v + c] * y[v + c]
+                yky += y[v + c] * (ky[v + c] - d * u[v + c])
+        gamma = sy / yky
+    z = [0.0] * len(q)
+    for v in range(0, len(q), 3):
+        d = K_q[v] * u[v] + K_q[v + 1] * u[v + 1] + K_q[v + 2] * u[v + 2]
+        for c in range(3):
+            z[v + c] = gamma * (K_q[v + c] - d * u[v + c])
+    for (s, y, _, rho), a in zip(rows, reversed(alphas)):
+        b = 0.0
+        for v in range(len(z)):
+            b += y[v] * z[v]
+        b = a - rho * b
+        for v in range(len(z)):
+            z[v] += b * s[v]
+    return -np.array(z).reshape(grad.shape)
+
+
+def test_compiled_lbfgs_recursion_is_the_serial_recursion_bit_for_bit():
+    """The kernel fuses each update into the next dot's pass: the same operations in the same
+    order, so the same bits as one pass per dot (a reassociated sum would fail this)."""
+    from meshlab_arap_sphere.core import kernels
+    from meshlab_arap_sphere.core import kernels_polish
+    from meshlab_arap_sphere.core.lbfgs import MEMORY as _MEMORY, Pairs as _Pairs
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(5)
+    n = 300
+    U = _unit(rng.normal(size=(n, 3)))
+    pairs = _Pairs(n, kernels=kernels_polish)
+    grad, K_grad = rng.normal(size=(2, n, 3))
+    for count in (0, 1, 2, _MEMORY + 3):
+        pairs.clear()
+        for _ in range(count):
+            s, y, ky = rng.normal(size=(3, n, 3))
+            pairs.push(s, y, ky, 1.0 / abs(np.sum(s * y)))
+        assert np.array_equal(pairs.direction(grad, K_grad, U),
+                              _serial_two_loop(grad, K_grad, U, pairs))
+
+
 def test_flipped_face_is_infeasible(fish_loop):
     V, F, U = fish_loop
     objective = PolishObjective(V, F)

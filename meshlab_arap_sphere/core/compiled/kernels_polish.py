@@ -192,44 +192,60 @@ if HAVE_NUMBA:
     #: course on sliver meshes (dirty Y.off: D_rigidity 1.61 -> 4.53 after 2000 iterations)
     @njit(cache=True, nogil=True)
     def _lbfgs_two_loop_numba(grad, K_grad, U, S, Y, KY, rho, order, z):
-        # flat (3n,) vectors and (memory, 3n) pairs: contiguous loops that vectorise
+        # flat (3n,) vectors and (memory, 3n) pairs.  Each dot product is a serial sum, whose
+        # latency sets the time; the update by one pair rides in the pass of the next pair's
+        # dot, and gamma's two dots in the pass of the first: the same operations in the same
+        # order as one pass per dot and per update, so the same bits, in fewer passes
         N, k = grad.shape[0], order.shape[0]
         q, K_q = grad.copy(), K_grad.copy()
         alphas = np.empty(k)
+        sy = yky = a = 0.0
         for idx in range(k - 1, -1, -1):
-            p = order[idx]
+            p, a_last = order[idx], a
             a = 0.0
-            for v in range(N):
-                a += S[p, v] * q[v]
+            if idx == k - 1:
+                for v in range(0, N, 3):
+                    d = KY[p, v] * U[v] + KY[p, v + 1] * U[v + 1] + KY[p, v + 2] * U[v + 2]
+                    for c in range(3):
+                        a += S[p, v + c] * q[v + c]
+                        sy += S[p, v + c] * Y[p, v + c]
+                        yky += Y[p, v + c] * (KY[p, v + c] - d * U[v + c])
+            else:
+                r = order[idx + 1]
+                for v in range(N):
+                    q[v] -= a_last * Y[r, v]
+                    K_q[v] -= a_last * KY[r, v]
+                    a += S[p, v] * q[v]
             a *= rho[p]
             alphas[idx] = a
-            for v in range(N):
-                q[v] -= a * Y[p, v]
-                K_q[v] -= a * KY[p, v]
-        gamma = 1.0
-        if k > 0:
-            p = order[k - 1]
-            sy = yky = 0.0
-            for v in range(0, N, 3):
-                d = KY[p, v] * U[v] + KY[p, v + 1] * U[v + 1] + KY[p, v + 2] * U[v + 2]
-                for c in range(3):
-                    sy += S[p, v + c] * Y[p, v + c]
-                    yky += Y[p, v + c] * (KY[p, v + c] - d * U[v + c])
-            gamma = sy / yky
+        gamma = sy / yky if k > 0 else 1.0
+        last = order[0] if k > 0 else -1      # its update of K_q (q is not needed after it)
+        p = order[0] if k > 0 else -1         # the first pair of the second loop
+        b = 0.0
         for v in range(0, N, 3):
+            if k > 0:
+                for c in range(3):
+                    K_q[v + c] -= a * KY[last, v + c]
             d = K_q[v] * U[v] + K_q[v + 1] * U[v + 1] + K_q[v + 2] * U[v + 2]
             for c in range(3):
                 z[v + c] = gamma * (K_q[v + c] - d * U[v + c])
-        for idx in range(k):
-            p = order[idx]
+                if k > 0:
+                    b += Y[p, v + c] * z[v + c]
+        for idx in range(1, k + 1):
+            r = order[idx - 1]
+            b_last = alphas[idx - 1] - rho[r] * b
             b = 0.0
+            if idx < k:
+                p = order[idx]
+                for v in range(N):
+                    z[v] += b_last * S[r, v]
+                    b += Y[p, v] * z[v]
+            else:
+                for v in range(N):
+                    z[v] = -(z[v] + b_last * S[r, v])
+        if k == 0:
             for v in range(N):
-                b += Y[p, v] * z[v]
-            b = alphas[idx] - rho[p] * b
-            for v in range(N):
-                z[v] += b * S[p, v]
-        for v in range(N):
-            z[v] = -z[v]
+                z[v] = -z[v]
 
     @_jit_serial
     def _project_trial_numba(U, D, step, trial):
