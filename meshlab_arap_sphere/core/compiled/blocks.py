@@ -75,6 +75,8 @@ if hasattr(os, "register_at_fork"):
 def run_blocks(work, m):
     """``work(block)`` for the blocks of ``m`` faces (:func:`face_slices`), on the shared threads
     when there are several; the results in a list, in block order."""
+    if m < 2 * MIN_BLOCK_FACES:                # one block: no thread count to look up
+        return [work(slice(0, m))]
     blocks = face_slices(m)
     threads = min(thread_count(), len(blocks))
     if threads == 1:
@@ -85,8 +87,10 @@ def run_blocks(work, m):
 def split_slices(m):
     """The parts :func:`run_split` cuts ``m`` faces into (one per thread, in order), or None
     where it runs the blocks of :func:`face_slices` instead."""
+    if m < MIN_SPLIT_FACES or m >= 2 * MIN_BLOCK_FACES:
+        return None
     threads = thread_count()
-    if len(face_slices(m)) > 1 or threads == 1 or m < MIN_SPLIT_FACES:
+    if threads == 1:
         return None
     bounds = [m * p // threads for p in range(threads + 1)]
     return [slice(bounds[p], bounds[p + 1]) for p in range(threads)]
@@ -99,6 +103,8 @@ def run_split(work, m):
     Meshes with blocks (:func:`face_slices`) keep them; from :data:`MIN_SPLIT_FACES` faces
     below that, one part per thread.
     """
+    if m < MIN_SPLIT_FACES:                    # the small meshes' path: one call, no look-ups
+        return [work(slice(0, m))]
     parts = split_slices(m)
     if parts is None:
         return run_blocks(work, m)
