@@ -91,3 +91,55 @@ def test_the_start_of_a_thin_shape_is_relaxed_and_maps_no_worse(thin_ellipsoid, 
     plain = parametrize(V, F, init="progressive")
     assert plain.init["relaxed"] == 0
     assert relaxed.metrics["D_rigidity"] <= 1.03 * plain.metrics["D_rigidity"]
+
+
+def _numpy_only(monkeypatch):
+    real = jit.compiled_module
+    monkeypatch.setattr(jit, "compiled_module",
+                        lambda name, n, use_kernels=None: None if name == "kernels_faces"
+                        else real(name, n, use_kernels))
+
+
+@pytest.mark.parametrize("spread", [0.05, 0.3])
+def test_the_compiled_sweep_sends_back_numpys_vertices_bit_for_bit(monkeypatch, spread):
+    """A sweep whose targets fold many faces (random neighbours' weights): the compiled
+    rounds of sending back (kernels_faces.revert_folds) keep numpy's vertices, to the bit."""
+    from meshlab_arap_sphere.core.start_map import relax
+    import scipy.sparse as sp
+
+    V, F = icosphere(4)
+    rng = np.random.default_rng(7)
+    n = len(V)                                  # the icosphere is its own certified map
+    cols = rng.integers(0, n, size=(n, 3))
+    W = sp.csr_matrix((rng.random(3 * n), (np.repeat(np.arange(n), 3), cols.ravel())), (n, n))
+    W = W + sp.identity(n) * (1.0 / spread)
+    active = rng.random(n) < 0.5
+    with jit.forced():
+        if jit.compiled_module("kernels_faces", len(F)) is None:
+            pytest.skip("numba not installed")
+        compiled = relax._sweep(V, W, F, active)
+        _numpy_only(monkeypatch)
+        plain = relax._sweep(V, W, F, active)
+    assert not folded_faces(compiled, F).any()
+    assert np.array_equal(compiled, plain)
+    kept = np.all(compiled == V, axis=1)
+    assert np.any(~kept) and np.any(kept[active])         # moved, and some sent back
+
+
+def test_the_compiled_relaxation_of_a_thin_shape_is_numpys_bit_for_bit(thin_ellipsoid,
+                                                                        monkeypatch):
+    V, F = thin_ellipsoid
+    calls = []
+    real = progressive.relax_needles
+    monkeypatch.setattr(progressive, "relax_needles",
+                        lambda U, V, F: calls.append((U.copy(), V, F)) or real(U, V, F))
+    with jit.forced():
+        if jit.compiled_module("kernels_faces", len(F)) is None:
+            pytest.skip("numba not installed")
+        from meshlab_arap_sphere import parametrize
+        parametrize(V, F, init="progressive", max_iterations=1)
+        U, Vs, Fs = calls[0]
+        compiled, moved = real(U, Vs, Fs)
+        _numpy_only(monkeypatch)
+        plain, plain_moved = real(U, Vs, Fs)
+    assert moved > 0 and moved == plain_moved and np.array_equal(compiled, plain)

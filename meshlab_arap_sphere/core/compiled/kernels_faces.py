@@ -70,6 +70,72 @@ if HAVE_NUMBA:
             out[v, 0], out[v, 1], out[v, 2] = x0 / norm, x1 / norm, x2 / norm
 
 
+    @njit(cache=True, inline="always")
+    def _folded(T, F, t, great_circle_rel):
+        """Face t's doubled area, and whether it is turned or on a great circle (:func:`.faces.
+        folded_faces` but the degenerate test): numpy's operations, its einsum's order included
+        ((x0 y0 + x2 y2) + x1 y1 on contiguous rows), so the same bits."""
+        i, j, k = F[t, 0], F[t, 1], F[t, 2]
+        a0, a1, a2 = T[i, 0], T[i, 1], T[i, 2]
+        b0, b1, b2 = T[j, 0], T[j, 1], T[j, 2]
+        c0, c1, c2 = T[k, 0], T[k, 1], T[k, 2]
+        x0, x1, x2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+        det = (a0 * x0 + a2 * x2) + a1 * x1
+        ba0, ba1, ba2 = b0 - a0, b1 - a1, b2 - a2
+        cb0, cb1, cb2 = c0 - b0, c1 - b1, c2 - b2
+        ac0, ac1, ac2 = a0 - c0, a1 - c1, a2 - c2
+        edges = (math.sqrt((ba0 * ba0 + ba1 * ba1) + ba2 * ba2)
+                 * math.sqrt((cb0 * cb0 + cb1 * cb1) + cb2 * cb2)
+                 * math.sqrt((ac0 * ac0 + ac1 * ac1) + ac2 * ac2))
+        ca0, ca1, ca2 = c0 - a0, c1 - a1, c2 - a2
+        n0, n1, n2 = ba1 * ca2 - ba2 * ca1, ba2 * ca0 - ba0 * ca2, ba0 * ca1 - ba1 * ca0
+        s0, s1, s2 = (a0 + b0) + c0, (a1 + b1) + c1, (a2 + b2) + c2
+        side = ((n0 * s0 + n2 * s2) + n1 * s1) / 3.0
+        doubled = math.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
+        return doubled, det <= great_circle_rel * edges or side <= 0.0
+
+    @njit(cache=True, nogil=True)
+    def _revert_folds_numba(U, trial, F, active, rounds, great_circle_rel, degenerate_rel):
+        n, m = U.shape[0], F.shape[0]
+        pending = np.ones(m, dtype=np.bool_)
+        folded = np.zeros(m, dtype=np.bool_)
+        doubled = np.empty(m)
+        back = np.zeros(n, dtype=np.bool_)
+        for _ in range(rounds):
+            largest = 0.0
+            for t in range(m):
+                folded[t] = False
+                if pending[t]:
+                    doubled[t], folded[t] = _folded(trial, F, t, great_circle_rel)
+                    largest = max(largest, doubled[t])
+            threshold = degenerate_rel * max(largest, 1e-300)
+            any_folded = False
+            for t in range(m):
+                if pending[t] and doubled[t] <= threshold:
+                    folded[t] = True
+                any_folded |= folded[t]
+            if not any_folded:
+                return True
+            back[:] = False
+            for t in range(m):
+                if folded[t]:
+                    back[F[t, 0]] = back[F[t, 1]] = back[F[t, 2]] = True
+            any_back = False
+            for v in range(n):
+                if back[v]:
+                    moved = (trial[v, 0] != U[v, 0] or trial[v, 1] != U[v, 1]
+                             or trial[v, 2] != U[v, 2])
+                    back[v] = active[v] and moved
+                    if back[v]:
+                        any_back = True
+                        trial[v, 0], trial[v, 1], trial[v, 2] = U[v, 0], U[v, 1], U[v, 2]
+            if not any_back:
+                return False
+            for t in range(m):
+                pending[t] = back[F[t, 0]] or back[F[t, 1]] or back[F[t, 2]]
+        return False
+
+
 def mobius_automorphism(U, c, one_minus):
     """``x -> (1 - |c|^2)(x - c) / |x - c|^2 - c``, renormalised, of the rows of ``U`` (n, 3).
 
@@ -104,3 +170,29 @@ def face_tests(U, F, degenerate_rel, with_degree=True):
     flipped, nonpositive, degenerate, degree = _face_tests_numba(
         U, P, np.ascontiguousarray(F, dtype=np.int64), float(degenerate_rel), bool(with_degree))
     return int(flipped), int(nonpositive), int(degenerate), float(degree)
+
+
+def revert_folds(U, trial, F, active, rounds, great_circle_rel, degenerate_rel):
+    """Send the moved, active vertices of folded faces back to ``U`` until none folds.
+
+    U, trial : (n, 3) float64
+        The map before a move and after it (changed in place).
+    F : (m, 3) int64
+    active : (n,) bool
+        The vertices that may move.
+    rounds : int
+        At most this many rounds of sending back.
+    great_circle_rel, degenerate_rel : float
+        :mod:`.faces`' thresholds of :func:`.faces.folded_faces`.
+
+    Returns
+    -------
+    bool
+        Whether ``trial`` has no folded face (else the move is to be dropped).  The rounds are
+        :func:`..start_map.relax._sweep`'s: each tests the faces with a corner sent back in the
+        round before, their degenerate test against the largest of those faces' areas.
+    """
+    return bool(_revert_folds_numba(np.ascontiguousarray(U, dtype=np.float64), trial,
+                                    np.ascontiguousarray(F, dtype=np.int64),
+                                    np.ascontiguousarray(active, dtype=np.bool_), int(rounds),
+                                    float(great_circle_rel), float(degenerate_rel)))

@@ -114,13 +114,15 @@ def warm_up():
         # Hessian blocks (core/solve/hessian.py), the global starts' Moebius balancing, the
         # large matrices' ordering (core/geometry/linsolve.py) and the sampling objective's
         # stretch in its metric (remesh's default, core/solve/sampling.py), and the needle
-        # test of the progressive start (core/start_map/relax.py)
+        # test and the folds' check of the progressive start (core/start_map/relax.py)
         U = V / np.linalg.norm(V, axis=1)[:, None]
         polish_objective(V, F, MappingOptions(objective="sampling"), use_kernels=True)(U)
         kernels_hessian.face_blocks(U, np.zeros((len(U), 3, 2)), np.asarray(F, dtype=np.int64),
                                     *(np.ones(len(F)),) * 6, 1.0, 0.3, 0.02, 1e-3)
         kernels_faces.mobius_automorphism(U, np.zeros(3), 1.0)
         kernels_measures.smallest_corner_angles(U, F)
+        kernels_faces.revert_folds(U, U.copy(), np.asarray(F, dtype=np.int64),
+                                   np.ones(len(U), dtype=bool), 1, 1e-6, 1e-12)
         indices, indptr, _ = kernels_graph.face_pattern(F, len(U))
         kernels_graph.nested_dissection(U, indptr, indices, 4)
     if marker is not None:

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..compiled import jit
-from ..geometry.faces import folded_faces
+from ..geometry.faces import DEGENERATE_REL, GREAT_CIRCLE_REL, folded_faces
 
 __all__ = ["NEEDLE_ANGLE_DEGREES", "RELAX_SWEEPS", "relax_needles"]
 
@@ -84,6 +84,11 @@ def _sweep(U, W, F_check, active):
     target /= np.maximum(np.linalg.norm(target, axis=1), 1e-300)[:, None]
     trial = U.copy()
     trial[active] = target[active]
+    compiled = jit.compiled_module("kernels_faces", len(F_check))
+    if compiled is not None:         # the rounds below in one pass each (the same bits)
+        unfolded = compiled.revert_folds(U, trial, F_check, active, _REVERT_ROUNDS,
+                                         GREAT_CIRCLE_REL, DEGENERATE_REL)
+        return trial if unfolded else U
     pending = np.ones(len(F_check), dtype=bool)      # faces whose corners moved since checked
     for _ in range(_REVERT_ROUNDS):
         folded = np.zeros(len(F_check), dtype=bool)
