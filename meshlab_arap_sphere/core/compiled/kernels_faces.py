@@ -1,5 +1,6 @@
 """The certificate's face tests of a sphere map in one compiled pass, for the meshes numba maps;
-and the Möbius balancing's automorphism of the sphere, whose candidates those tests accept.
+the Möbius balancing's automorphism of the sphere, whose candidates those tests accept; and
+the needle relaxation's rounds of sending back the vertices of folded faces.
 
 :func:`~meshlab_arap_sphere.core.metrics.certify` counts the flipped and the
 degenerate faces of a map and sums its faces' signed solid angles (its
@@ -10,8 +11,10 @@ per face but the doubled area (docs/results.md, "The checks and the set-up").
 The tests and formulas are :mod:`.faces`' and :func:`.metrics.map_degree`'s (the
 same float operations, summed in another order).  :func:`mobius_automorphism`
 is :func:`.initial.mobius_balance`'s step, bit for bit numpy's (each of its
-tries was several numpy passes: a crushed Tutte map tries hundreds).  Only used
-when numba is installed.
+tries was several numpy passes: a crushed Tutte map tries hundreds).
+:func:`revert_folds` is :func:`..start_map.relax._sweep`'s numpy rounds, bit for bit
+(each round was several passes over the start's faces and vertices: 0.76 s of the
+sword's start).  Only used when numba is installed.
 """
 import math
 
