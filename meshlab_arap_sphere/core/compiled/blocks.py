@@ -26,8 +26,8 @@ MIN_BLOCK_FACES = 60_000
 #: at most this many blocks, whatever the cores
 MAX_BLOCKS = 8
 #: the smallest mesh whose order-free kernels (:func:`run_split`) are cut into one part per
-#: thread: at bimba's 17.7k faces the polish's geometry and gradient took 0.99 ms in two
-#: parts against 1.38 ms in one pass; under 6k faces the two are alike (docs/results.md)
+#: thread: the cut pays from meshes of bimba's size (17.7k faces), not at spot's (5.9k)
+#: (docs/results.md, "The sword's iterations cheaper")
 MIN_SPLIT_FACES = 16_000
 
 _pool, _pool_threads = None, 0

@@ -13,8 +13,8 @@ same float operations, summed in another order).  :func:`mobius_automorphism`
 is :func:`.initial.mobius_balance`'s step, bit for bit numpy's (each of its
 tries was several numpy passes: a crushed Tutte map tries hundreds).
 :func:`revert_folds` is :func:`..start_map.relax._sweep`'s numpy rounds, bit for bit
-(each round was several passes over the start's faces and vertices: 0.76 s of the
-sword's start).  Only used when numba is installed.
+(each round was several numpy passes over the relaxed faces and vertices; docs/results.md,
+"The sword's iterations cheaper").  Only used when numba is installed.
 """
 import math
 
