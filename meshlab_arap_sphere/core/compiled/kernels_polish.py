@@ -191,41 +191,55 @@ if HAVE_NUMBA:
     #: no fastmath: reassociated dot products (1.6x faster again) changed the polish's
     #: course on sliver meshes (dirty Y.off: D_rigidity 1.61 -> 4.53 after 2000 iterations)
     @njit(cache=True, nogil=True)
-    def _lbfgs_two_loop_numba(grad, K_grad, U, S, Y, KY, rho, order, z):
+    def _lbfgs_first_loop_numba(grad, S, Y, rho, order, alphas):
         # flat (3n,) vectors and (memory, 3n) pairs.  Each dot product is a serial sum, whose
-        # latency sets the time; the update by one pair rides in the pass of the next pair's
-        # dot, and gamma's two dots in the pass of the first: the same operations in the same
-        # order as one pass per dot and per update, so the same bits, in fewer passes
+        # latency sets the time; the update of q by one pair rides in the pass of the next
+        # pair's dot, and gamma's s . y in the pass of the first: the same operations in the
+        # same order as one pass per dot and per update, so the same bits, in fewer passes.
+        # K^{-1} q is not needed here (the second loop makes it), so this part can run while
+        # K^{-1} grad is being solved
         N, k = grad.shape[0], order.shape[0]
-        q, K_q = grad.copy(), K_grad.copy()
-        alphas = np.empty(k)
-        sy = yky = a = 0.0
+        q = grad.copy()
+        sy = a = 0.0
         for idx in range(k - 1, -1, -1):
             p, a_last = order[idx], a
             a = 0.0
             if idx == k - 1:
-                for v in range(0, N, 3):
-                    d = KY[p, v] * U[v] + KY[p, v + 1] * U[v + 1] + KY[p, v + 2] * U[v + 2]
-                    for c in range(3):
-                        a += S[p, v + c] * q[v + c]
-                        sy += S[p, v + c] * Y[p, v + c]
-                        yky += Y[p, v + c] * (KY[p, v + c] - d * U[v + c])
+                for v in range(N):
+                    a += S[p, v] * q[v]
+                    sy += S[p, v] * Y[p, v]
             else:
                 r = order[idx + 1]
                 for v in range(N):
                     q[v] -= a_last * Y[r, v]
-                    K_q[v] -= a_last * KY[r, v]
                     a += S[p, v] * q[v]
             a *= rho[p]
             alphas[idx] = a
+        return sy
+
+    @njit(cache=True, nogil=True)
+    def _lbfgs_second_loop_numba(K_grad, U, S, Y, KY, rho, order, alphas, sy, z):
+        N, k = K_grad.shape[0], order.shape[0]
+        # K^{-1} q = K^{-1} grad minus the first loop's combination of the pairs' K^{-1} y, each
+        # entry updated pair by pair in the first loop's order; and gamma's y . P_T K^{-1} y
+        K_q = np.empty(N)
+        yky = 0.0
+        newest = order[k - 1] if k > 0 else -1
+        for v in range(0, N, 3):
+            if k > 0:
+                d = (KY[newest, v] * U[v] + KY[newest, v + 1] * U[v + 1]
+                     + KY[newest, v + 2] * U[v + 2])
+            for c in range(3):
+                x = K_grad[v + c]
+                for idx in range(k - 1, -1, -1):
+                    x -= alphas[idx] * KY[order[idx], v + c]
+                K_q[v + c] = x
+                if k > 0:
+                    yky += Y[newest, v + c] * (KY[newest, v + c] - d * U[v + c])
         gamma = sy / yky if k > 0 else 1.0
-        last = order[0] if k > 0 else -1      # its update of K_q (q is not needed after it)
         p = order[0] if k > 0 else -1         # the first pair of the second loop
         b = 0.0
         for v in range(0, N, 3):
-            if k > 0:
-                for c in range(3):
-                    K_q[v + c] -= a * KY[last, v + c]
             d = K_q[v] * U[v] + K_q[v + 1] * U[v + 1] + K_q[v + 2] * U[v + 2]
             for c in range(3):
                 z[v + c] = gamma * (K_q[v + c] - d * U[v + c])
@@ -409,22 +423,38 @@ def polish_gradient(U, F, g00, g01, g11, d_frob, k_area, k_area_shift, k_tow):
     return B
 
 
+def lbfgs_first_loop(grad, S, Y, rho, order):
+    """The two-loop recursion's first loop without K^{-1} q: (alphas (k,) float64, s . y of the
+    newest pair), for :func:`lbfgs_second_loop` (arguments as :func:`lbfgs_two_loop`'s)."""
+    memory = S.shape[0]
+    alphas = np.empty(len(order))
+    sy = _lbfgs_first_loop_numba(grad.reshape(-1), S.reshape(memory, -1), Y.reshape(memory, -1),
+                                 rho, order, alphas)
+    return alphas, sy
+
+
+def lbfgs_second_loop(K_grad, U, S, Y, KY, rho, order, first):
+    """-H grad, (n, 3) float64, from :func:`lbfgs_first_loop`'s ``first`` of the same pairs."""
+    memory = S.shape[0]
+    z = np.empty(K_grad.size)
+    alphas, sy = first
+    _lbfgs_second_loop_numba(K_grad.reshape(-1), U.reshape(-1), S.reshape(memory, -1),
+                             Y.reshape(memory, -1), KY.reshape(memory, -1), rho, order, alphas,
+                             float(sy), z)
+    return z.reshape(K_grad.shape)
+
+
 def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
     """-H grad by the L-BFGS two-loop recursion with H0 = gamma P_T K^{-1}, (n, 3) float64.
 
     ``S, Y, KY`` (memory, n, 3) hold the pairs s, y and K^{-1} y, ``rho``
     (memory,) their 1 / (y . s), ``order`` (k,) int64 the rows in use from
     the oldest to the newest; ``K_grad`` = K^{-1} grad; P_T projects onto
-    the tangent planes at U.  One pass per pair and loop, no temporaries
-    (the numpy recursion took 4.8 ms of a 22 ms iteration on bunny_hr).
+    the tangent planes at U.  Two passes per pair, no temporaries but q and
+    K^{-1} q (the numpy recursion took 4.8 ms of a 22 ms iteration on bunny_hr).
     """
-    memory = S.shape[0]
-    z = np.empty(grad.size)
-    _lbfgs_two_loop_numba(grad.reshape(-1), K_grad.reshape(-1), U.reshape(-1),
-                          S.reshape(memory, -1), Y.reshape(memory, -1), KY.reshape(memory, -1),
-                          rho, order, z)
-    return z.reshape(grad.shape)
-
+    first = lbfgs_first_loop(grad, S, Y, rho, order)
+    return lbfgs_second_loop(K_grad, U, S, Y, KY, rho, order, first)
 
 def safe_halvings(U, D, F, step, max_halvings):
     """:func:`.turning.safe_halvings`, compiled (the same result)."""
