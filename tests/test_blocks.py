@@ -205,3 +205,53 @@ def test_order_free_kernels_split_on_two_threads_are_one_pass_bit_for_bit(monkey
             assert one == split
         else:
             assert np.array_equal(one, split)
+
+
+def test_start_beside_runs_the_work_on_another_thread_before_returning(monkeypatch):
+    import threading
+
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+    running = []
+    future = blocks.start_beside(lambda: running.append(threading.current_thread().name) or 7)
+    assert future.result(timeout=10) == 7
+    assert running[0].startswith("arap-faces") and running[0] != threading.current_thread().name
+
+
+@pytest.mark.parametrize("uses_threads", [False, True])
+def test_uses_threads_follows_the_split_threshold_and_the_cores(monkeypatch, uses_threads):
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2 if uses_threads else 1)
+    assert blocks.uses_threads(blocks.MIN_SPLIT_FACES) is uses_threads
+    assert blocks.uses_threads(blocks.MIN_SPLIT_FACES - 1) is False
+
+
+@needs_numba
+def test_the_polish_with_its_first_loop_beside_the_solve_is_the_same_polish(monkeypatch,
+                                                                              human_map):
+    """The next direction's first loop runs during the back-substitution (lbfgs.Pairs.
+    record_solving): every iterate is the serial polish's, to the bit, with K^{-1} and
+    with the projected-Hessian H0 (switched to after 20 iterations here)."""
+    from meshlab_arap_sphere.core.solve import lbfgs, polish
+    from meshlab_arap_sphere.core.solve.arap import ArapSphereSolver
+
+    V, F, _, _ = human_map
+    U = parametrize(V, F, polish=False).U           # the loop's map: a long polish ahead
+    solver = ArapSphereSolver(V, F, radius=float(np.linalg.norm(U, axis=1).mean()),
+                              use_kernels=True)
+    overlapped = []
+    real_record = lbfgs.Pairs.record_solving
+
+    def counting(self, *args):
+        overlapped.append(self.overlap)
+        return real_record(self, *args)
+    monkeypatch.setattr(lbfgs.Pairs, "record_solving", counting)
+    monkeypatch.setattr(blocks, "thread_count", lambda: 2)
+    results = []
+    for smallest in (10**9, 100):                  # serial, then beside the solve
+        monkeypatch.setattr(blocks, "MIN_SPLIT_FACES", smallest)
+        results.append(polish.polish_map(V, F, U, solve=solver.preconditioner_solve(),
+                                         max_iterations=60, use_kernels=True,
+                                         hessian_after=20))
+    serial, beside = results
+    assert any(overlapped) and not all(overlapped)
+    assert beside.iterations == serial.iterations > 20
+    assert beside.objective == serial.objective and np.array_equal(beside.U, serial.U)

@@ -113,6 +113,28 @@ def run_split(work, m):
     return [first] + [future.result() for future in others]
 
 
+def uses_threads(m):
+    """Whether a mesh of ``m`` faces runs its per-face passes on more than one thread, bool."""
+    return m >= MIN_SPLIT_FACES and thread_count() > 1
+
+
+def start_beside(work):
+    """``work()`` started on a shared thread; its future, returned once it runs.
+
+    Waiting for the start lets a call the caller makes next overlap it even if that call
+    holds the GIL (a back-substitution), as long as ``work`` spends its time in code that
+    releases it (a ``nogil`` kernel).
+    """
+    started = threading.Event()
+
+    def job():
+        started.set()
+        return work()
+    future = _shared_pool(thread_count()).submit(job)
+    started.wait()
+    return future
+
+
 def add_in_order(parts):
     """The sum of ``parts`` (numbers, or tuples of numbers added entry by entry) in their order."""
     total = parts[0]

@@ -5,6 +5,8 @@ The initial inverse Hessian is gamma K^{-1}, K the ARAP matrix of Eq. 10 (see
 """
 import numpy as np
 
+from ..compiled.blocks import start_beside
+
 #: pairs kept
 MEMORY = 10
 #: from this many vertices the pairs are stored in float32 (their dots still sum in float64):
@@ -48,7 +50,7 @@ class Pairs:
     first; a spare row takes the next pair in place (no copies of (n, 3) arrays).
     """
 
-    def __init__(self, n, memory=MEMORY, kernels=None):
+    def __init__(self, n, memory=MEMORY, kernels=None, overlap=False):
         dtype = np.float32 if n >= SINGLE_PRECISION_MIN_VERTICES else np.float64
         self.S, self.Y, self.KY = (np.empty((memory + 1, n, 3), dtype=dtype) for _ in range(3))
         self.rho = np.empty(memory + 1)
@@ -56,9 +58,13 @@ class Pairs:
         self.rows = []
         self.kernels = kernels
         self.dot = dot if kernels is not None else serial_blas_dot
+        # the next direction's first loop, run during a solve: (grad, rows, its result)
+        self.overlap = overlap and kernels is not None
+        self._first = None
 
     def clear(self):
         self.rows = []
+        self._first = None
 
     def _spare_row(self):
         return min(set(range(self.memory + 1)) - set(self.rows))
@@ -86,6 +92,34 @@ class Pairs:
             np.subtract(new_K_grad, K_grad, out=ky)
             self.keep_spare(1.0 / sy)
 
+    def record_solving(self, U, trial, grad, new_grad, K_grad, solve):
+        """:meth:`record` with ``new_K_grad = solve(new_grad)``, which it returns (n, 3).
+
+        With ``overlap``, the next direction's first loop (which needs no K^{-1}) runs on
+        another thread during the solve; :meth:`direction` at ``new_grad`` then only runs the
+        second.  The same operations in the same order as :meth:`record` then
+        :meth:`direction`: the same bits.
+        """
+        if not self.overlap:
+            new_K_grad = solve(new_grad)
+            self.record(U, trial, grad, new_grad, K_grad, new_K_grad)
+            return new_K_grad
+        s, y, ky = self.spare()
+        np.subtract(trial, U, out=s)
+        np.subtract(new_grad, grad, out=y)
+        sy = self.dot(s, y)
+        kept = sy > 1e-10 * np.sqrt(self.dot(s, s) * self.dot(y, y))
+        if kept:
+            self.keep_spare(1.0 / sy)          # its K^{-1} y is written after the solve
+        order = np.array(self.rows, dtype=np.int64)
+        first = start_beside(lambda: self.kernels.lbfgs_first_loop(new_grad, self.S, self.Y,
+                                                                   self.rho, order))
+        new_K_grad = solve(new_grad)
+        if kept:
+            np.subtract(new_K_grad, K_grad, out=ky)
+        self._first = (new_grad, tuple(self.rows), first.result())
+        return new_K_grad
+
     def push(self, s, y, ky, rho):
         """Keep the pair (s, y, ky, rho), copied."""
         S, Y, KY = self.spare()
@@ -95,8 +129,13 @@ class Pairs:
     def direction(self, grad, K_grad, U):
         """-H grad, (n, 3) float64 (see :func:`lbfgs_direction`)."""
         if self.kernels is not None:
+            order = np.array(self.rows, dtype=np.int64)
+            first, self._first = self._first, None
+            if first is not None and first[0] is grad and first[1] == tuple(self.rows):
+                return self.kernels.lbfgs_second_loop(K_grad, U, self.S, self.Y, self.KY,
+                                                      self.rho, order, first[2])
             return self.kernels.lbfgs_two_loop(grad, K_grad, U, self.S, self.Y, self.KY,
-                                                 self.rho, np.array(self.rows, dtype=np.int64))
+                                                 self.rho, order)
         rows = self.rows
         return lbfgs_direction(grad, K_grad, [self.S[r] for r in rows],
                                 [self.Y[r] for r in rows], [self.rho[r] for r in rows],

@@ -47,6 +47,7 @@ import numpy as np
 
 from ...options import MappingOptions
 from ..compiled import jit
+from ..compiled.blocks import uses_threads
 from . import hessian, turning
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, SOURCE_DEGENERATE_REL
 from .lbfgs import Pairs, tangent
@@ -440,7 +441,8 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
 
     # K^{-1} is linear, so K^{-1} q of the two-loop recursion is K^{-1} grad minus the same combination
     # of the pairs' K^{-1} y = K^{-1} (grad_new - grad_old): one back-solve per iteration, not two.
-    pairs = Pairs(len(U), kernels=objective.kernels)
+    pairs = Pairs(len(U), kernels=objective.kernels,
+                  overlap=objective.use_kernels and uses_threads(len(objective.F)))
     K_grad = solve(grad)
     switch = hessian.Switch(objective, hessian_after)
     history = [value]
@@ -459,8 +461,7 @@ def polish_map(V, F, U0, *, solve, angle_weight=DEFAULT_ANGLE_WEIGHT,
             reason = "line search found no decrease"
             break
         trial, new_value, new_grad, skipped = found
-        new_K_grad = solve(new_grad)
-        pairs.record(U, trial, grad, new_grad, K_grad, new_K_grad)
+        new_K_grad = pairs.record_solving(U, trial, grad, new_grad, K_grad, solve)
         U, value, grad, K_grad = trial, new_value, new_grad, new_K_grad
         it += 1
         history.append(value)
