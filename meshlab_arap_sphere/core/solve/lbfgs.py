@@ -82,15 +82,23 @@ class Pairs:
         if len(self.rows) > self.memory:
             del self.rows[0]
 
-    def record(self, U, trial, grad, new_grad, K_grad, new_K_grad):
-        """Keep s = trial - U, y = new_grad - grad, K^{-1} y (written in place) if s . y > 0."""
+    def _take_pair(self, U, trial, grad, new_grad):
+        """Write s = trial - U and y = new_grad - grad into the spare row, and keep it if
+        s . y > 0 (relative to |s| |y|): that row's K^{-1} y view (n, 3) to fill in, or None."""
         s, y, ky = self.spare()
         np.subtract(trial, U, out=s)
         np.subtract(new_grad, grad, out=y)
         sy = self.dot(s, y)
-        if sy > 1e-10 * np.sqrt(self.dot(s, s) * self.dot(y, y)):
+        if not sy > 1e-10 * np.sqrt(self.dot(s, s) * self.dot(y, y)):
+            return None
+        self.keep_spare(1.0 / sy)
+        return ky
+
+    def record(self, U, trial, grad, new_grad, K_grad, new_K_grad):
+        """Keep s = trial - U, y = new_grad - grad, K^{-1} y (written in place) if s . y > 0."""
+        ky = self._take_pair(U, trial, grad, new_grad)
+        if ky is not None:
             np.subtract(new_K_grad, K_grad, out=ky)
-            self.keep_spare(1.0 / sy)
 
     def record_solving(self, U, trial, grad, new_grad, K_grad, solve):
         """:meth:`record` with ``new_K_grad = solve(new_grad)``, which it returns (n, 3).
@@ -104,18 +112,12 @@ class Pairs:
             new_K_grad = solve(new_grad)
             self.record(U, trial, grad, new_grad, K_grad, new_K_grad)
             return new_K_grad
-        s, y, ky = self.spare()
-        np.subtract(trial, U, out=s)
-        np.subtract(new_grad, grad, out=y)
-        sy = self.dot(s, y)
-        kept = sy > 1e-10 * np.sqrt(self.dot(s, s) * self.dot(y, y))
-        if kept:
-            self.keep_spare(1.0 / sy)          # its K^{-1} y is written after the solve
+        ky = self._take_pair(U, trial, grad, new_grad)
         order = np.array(self.rows, dtype=np.int64)
         first = start_beside(lambda: self.kernels.lbfgs_first_loop(new_grad, self.S, self.Y,
                                                                    self.rho, order))
         new_K_grad = solve(new_grad)
-        if kept:
+        if ky is not None:                     # the first loop does not read K^{-1} y
             np.subtract(new_K_grad, K_grad, out=ky)
         self._first = (new_grad, tuple(self.rows), first.result())
         return new_K_grad
