@@ -77,11 +77,10 @@ def run_blocks(work, m):
     when there are several; the results in a list, in block order."""
     if m < 2 * MIN_BLOCK_FACES:                # one block: no thread count to look up
         return [work(slice(0, m))]
-    blocks = face_slices(m)
-    threads = min(thread_count(), len(blocks))
+    blocks, threads = face_slices(m), thread_count()
     if threads == 1:
         return [work(b) for b in blocks]
-    return list(_shared_pool(thread_count()).map(work, blocks))
+    return list(_shared_pool(threads).map(work, blocks))
 
 
 def split_slices(m):

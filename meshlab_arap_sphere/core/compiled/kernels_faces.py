@@ -25,6 +25,8 @@ from .kernels import HAVE_NUMBA
 if HAVE_NUMBA:
     from numba import njit
 
+    from .kernels_measures import _cross, _edges, _norm
+
     @njit(cache=True, nogil=True, error_model="numpy")
     def _face_tests_numba(U, P, F, degenerate_rel, with_degree):
         m = F.shape[0]
@@ -82,20 +84,15 @@ if HAVE_NUMBA:
         a0, a1, a2 = T[i, 0], T[i, 1], T[i, 2]
         b0, b1, b2 = T[j, 0], T[j, 1], T[j, 2]
         c0, c1, c2 = T[k, 0], T[k, 1], T[k, 2]
-        x0, x1, x2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+        x0, x1, x2 = _cross(b0, b1, b2, c0, c1, c2)
         det = (a0 * x0 + a2 * x2) + a1 * x1
-        ba0, ba1, ba2 = b0 - a0, b1 - a1, b2 - a2
-        cb0, cb1, cb2 = c0 - b0, c1 - b1, c2 - b2
-        ac0, ac1, ac2 = a0 - c0, a1 - c1, a2 - c2
-        edges = (math.sqrt((ba0 * ba0 + ba1 * ba1) + ba2 * ba2)
-                 * math.sqrt((cb0 * cb0 + cb1 * cb1) + cb2 * cb2)
-                 * math.sqrt((ac0 * ac0 + ac1 * ac1) + ac2 * ac2))
-        ca0, ca1, ca2 = c0 - a0, c1 - a1, c2 - a2
-        n0, n1, n2 = ba1 * ca2 - ba2 * ca1, ba2 * ca0 - ba0 * ca2, ba0 * ca1 - ba1 * ca0
+        ba0, ba1, ba2, ca0, ca1, ca2 = _edges(T, i, j, k)
+        edges = (_norm(ba0, ba1, ba2) * _norm(c0 - b0, c1 - b1, c2 - b2)
+                 * _norm(a0 - c0, a1 - c1, a2 - c2))
+        n0, n1, n2 = _cross(ba0, ba1, ba2, ca0, ca1, ca2)
         s0, s1, s2 = (a0 + b0) + c0, (a1 + b1) + c1, (a2 + b2) + c2
         side = ((n0 * s0 + n2 * s2) + n1 * s1) / 3.0
-        doubled = math.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
-        return doubled, det <= great_circle_rel * edges or side <= 0.0
+        return _norm(n0, n1, n2), det <= great_circle_rel * edges or side <= 0.0
 
     @njit(cache=True, nogil=True)
     def _revert_folds_numba(U, trial, F, active, rounds, great_circle_rel, degenerate_rel):
