@@ -175,17 +175,18 @@ def test_compiled_lbfgs_recursion_is_the_serial_recursion_bit_for_bit():
     if not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(5)
-    n = 300
-    U = _unit(rng.normal(size=(n, 3)))
-    pairs = _Pairs(n, kernels=kernels_polish)
-    grad, K_grad = rng.normal(size=(2, n, 3))
-    for count in (0, 1, 2, _MEMORY + 3):
-        pairs.clear()
-        for _ in range(count):
-            s, y, ky = rng.normal(size=(3, n, 3))
-            pairs.push(s, y, ky, 1.0 / abs(np.sum(s * y)))
-        assert np.array_equal(pairs.direction(grad, K_grad, U),
-                              _serial_two_loop(grad, K_grad, U, pairs))
+    # 900 entries: one block of the second loop; 4,500: two full blocks and a partial one
+    for n, counts in ((300, (0, 1, 2, _MEMORY + 3)), (1500, (1, _MEMORY + 3))):
+        U = _unit(rng.normal(size=(n, 3)))
+        pairs = _Pairs(n, kernels=kernels_polish)
+        grad, K_grad = rng.normal(size=(2, n, 3))
+        for count in counts:
+            pairs.clear()
+            for _ in range(count):
+                s, y, ky = rng.normal(size=(3, n, 3))
+                pairs.push(s, y, ky, 1.0 / abs(np.sum(s * y)))
+            assert np.array_equal(pairs.direction(grad, K_grad, U),
+                                  _serial_two_loop(grad, K_grad, U, pairs))
 
 
 def test_flipped_face_is_infeasible(fish_loop):

@@ -188,6 +188,9 @@ if HAVE_NUMBA:
             M[t, 1, 0], M[t, 1, 1], M[t, 1, 2] = g[3], g[4], g[5]
             M[t, 2, 0], M[t, 2, 1], M[t, 2, 2] = g[6], g[7], g[8]
 
+    #: entries of K^{-1} q updated together by each pair in the second loop (16 KB of them)
+    _SECOND_LOOP_BLOCK = 2048
+
     #: no fastmath: reassociated dot products (1.6x faster again) changed the polish's
     #: course on sliver meshes (dirty Y.off: D_rigidity 1.61 -> 4.53 after 2000 iterations)
     @njit(cache=True, nogil=True)
@@ -221,20 +224,27 @@ if HAVE_NUMBA:
     def _lbfgs_second_loop_numba(K_grad, U, S, Y, KY, rho, order, alphas, sy, z):
         N, k = K_grad.shape[0], order.shape[0]
         # K^{-1} q = K^{-1} grad minus the first loop's combination of the pairs' K^{-1} y, each
-        # entry updated pair by pair in the first loop's order; and gamma's y . P_T K^{-1} y
+        # entry updated pair by pair in the first loop's order.  Pair by pair over a block of
+        # entries that stays in cache, not entry by entry: the same operations on each entry
+        # in the same order (the same bits), as independent vector updates instead of one
+        # chain of k subtractions per entry (1.9 -> 1.4 ms at 22k vertices)
         K_q = np.empty(N)
+        for start in range(0, N, _SECOND_LOOP_BLOCK):
+            stop = min(start + _SECOND_LOOP_BLOCK, N)
+            for v in range(start, stop):
+                K_q[v] = K_grad[v]
+            for idx in range(k - 1, -1, -1):
+                a, p = alphas[idx], order[idx]
+                for v in range(start, stop):
+                    K_q[v] -= a * KY[p, v]
+        # gamma's y . P_T K^{-1} y of the newest pair
         yky = 0.0
         newest = order[k - 1] if k > 0 else -1
-        for v in range(0, N, 3):
-            if k > 0:
+        if k > 0:
+            for v in range(0, N, 3):
                 d = (KY[newest, v] * U[v] + KY[newest, v + 1] * U[v + 1]
                      + KY[newest, v + 2] * U[v + 2])
-            for c in range(3):
-                x = K_grad[v + c]
-                for idx in range(k - 1, -1, -1):
-                    x -= alphas[idx] * KY[order[idx], v + c]
-                K_q[v + c] = x
-                if k > 0:
+                for c in range(3):
                     yky += Y[newest, v + c] * (KY[newest, v + c] - d * U[v + c])
         gamma = sy / yky if k > 0 else 1.0
         p = order[0] if k > 0 else -1         # the first pair of the second loop
