@@ -39,9 +39,11 @@ SMALL_AUTO_START = "tutte"
 #: has 3.4e-11 and gives the progressive start's map)
 SMALL_START_MIN_AREA = POLISH_AREA_MARGIN * DEGENERATE_REL
 #: polish iterations on each optimised level of the progressive start (converged levels
-#: stop sooner): the thin-limbed human needs 658 finest-level iterations after 300 a
-#: level instead of 1211 after 50, the others the same (docs/results.md)
-LEVEL_POLISH_ITERATIONS = 300
+#: stop sooner).  A level polished further is lower but prolongs worse on thin shapes: its
+#: large triangles stretch, and the vertices re-inserted into them make needles
+#: (docs/results.md "Shorter level polishes"; the sword from four perturbed copies: 2,125
+#: input-level iterations after 50 a level, 4,039 after 100, 5,479 after 300)
+LEVEL_POLISH_ITERATIONS = 50
 
 
 def _noop(_message):
