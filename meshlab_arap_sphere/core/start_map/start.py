@@ -40,9 +40,9 @@ SMALL_AUTO_START = "tutte"
 SMALL_START_MIN_AREA = POLISH_AREA_MARGIN * DEGENERATE_REL
 #: polish iterations on each optimised level of the progressive start (converged levels
 #: stop sooner).  A level polished further is lower but prolongs worse on thin shapes: its
-#: large triangles stretch, and the vertices re-inserted into them make needles
-#: (docs/results.md "Shorter level polishes"; the sword from four perturbed copies: 2,125
-#: input-level iterations after 50 a level, 4,039 after 100, 5,479 after 300)
+#: large triangles stretch, and the vertices re-inserted into them make needles, so the
+#: input level needs more iterations (measured by cap on the sword's perturbed copies:
+#: docs/results.md "Shorter level polishes")
 LEVEL_POLISH_ITERATIONS = 50
 
 
