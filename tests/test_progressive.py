@@ -247,6 +247,11 @@ def test_progressive_start_is_certified_at_every_level(human):
     # the defaults are chain B: the polish on the levels, growth 4
     assert info["optimiser"] == "polish" and info["growth"] == 4.0
     assert all(o["polish_iterations"] > 0 and o["iterations"] == 0 for o in info["optimised"])
+    # the coarse levels stop early (docs/results.md "Shorter polishes on the coarse levels"):
+    # on this thin-limbed body some of them stop at their cap, not converged
+    coarse = [o["polish_iterations"] for o in info["optimised"]
+              if o["vertices"] < progressive_module.COARSE_LEVEL_VERTICES]
+    assert max(coarse) == progressive_module.COARSE_LEVEL_POLISH_ITERATIONS
     assert info["radius_ratio"] == 1.0 and info["status_counts"][PLACEMENT_FAILED] == 0
     json.dumps(info)                                          # JSON-able
     assert len(messages) <= 2 + sum(o["vertices"] > 300 for o in info["optimised"])

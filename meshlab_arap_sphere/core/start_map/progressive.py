@@ -111,6 +111,19 @@ def _base_map(H, F, info, debug):
 #: finishes the job; measured on the 15 shared meshes against 1e-5: D_rigidity the same to
 #: 4 digits, bunny_hr 3 loop + 43 polish iterations instead of 5 + 54, the others within 10 %
 LEVEL_POLISH_TOLERANCE = 1e-4
+#: levels of fewer vertices polish for at most COARSE_LEVEL_POLISH_ITERATIONS: too coarse to
+#: hold a thin part, they reach their lower P by stretching large triangles there, and the
+#: vertices re-inserted into those make needles, so the finer levels start worse (the sword,
+#: a dumbbell with a thin neck; docs/results.md "Shorter polishes on the coarse levels")
+COARSE_LEVEL_VERTICES = 1000
+COARSE_LEVEL_POLISH_ITERATIONS = 50
+
+
+def _level_polish_cap(n_vertices, s):
+    """The polish iterations of a level of ``n_vertices`` vertices (settings ``s``), int."""
+    if n_vertices < COARSE_LEVEL_VERTICES:
+        return min(s["polish_iterations"], COARSE_LEVEL_POLISH_ITERATIONS)
+    return s["polish_iterations"]
 
 
 def _level_radius(Vl, faces, radius_ratio):
@@ -144,7 +157,7 @@ def _optimise_level(Vl, faces, Ul, radius_ratio, iterations, s):
         polished = polish_map(Vl, faces, Ul, solve=solver.preconditioner_solve(),
                               angle_weight=s["polish_angle_weight"],
                               area_weight=s["polish_area_weight"],
-                              max_iterations=s["polish_iterations"], use_kernels=True,
+                              max_iterations=_level_polish_cap(len(Vl), s), use_kernels=True,
                               tolerance=LEVEL_POLISH_TOLERANCE, hessian_after=None)
         Ul = polished.U / np.linalg.norm(polished.U, axis=1)[:, None]
         pits = int(polished.iterations)

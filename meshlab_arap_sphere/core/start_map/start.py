@@ -38,12 +38,11 @@ SMALL_AUTO_START = "tutte"
 #: this fraction of the largest one's area: the polish's own limit (the fish's Tutte map
 #: has 3.4e-11 and gives the progressive start's map)
 SMALL_START_MIN_AREA = POLISH_AREA_MARGIN * DEGENERATE_REL
-#: polish iterations on each optimised level of the progressive start (converged levels
-#: stop sooner).  A level polished further is lower but prolongs worse on thin shapes: its
-#: large triangles stretch, and the vertices re-inserted into them make needles, so the
-#: input level needs more iterations (measured by cap on the sword's perturbed copies:
-#: docs/results.md "Shorter level polishes")
-LEVEL_POLISH_ITERATIONS = 50
+#: polish iterations on each optimised level of the progressive start (converged levels stop
+#: sooner; those under progressive.COARSE_LEVEL_VERTICES vertices after
+#: progressive.COARSE_LEVEL_POLISH_ITERATIONS: docs/results.md "Shorter polishes on the
+#: coarse levels")
+LEVEL_POLISH_ITERATIONS = 300
 
 
 def _noop(_message):
