@@ -227,7 +227,7 @@ if HAVE_NUMBA:
         # entry updated pair by pair in the first loop's order.  Pair by pair over a block of
         # entries that stays in cache, not entry by entry: the same operations on each entry
         # in the same order (the same bits), as independent vector updates instead of one
-        # chain of k subtractions per entry (docs/results.md "Shorter level polishes")
+        # chain of k subtractions per entry (docs/results.md "The second loop in blocks")
         K_q = np.empty(N)
         for start in range(0, N, _SECOND_LOOP_BLOCK):
             stop = min(start + _SECOND_LOOP_BLOCK, N)
