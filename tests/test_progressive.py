@@ -21,6 +21,7 @@ from meshlab_arap_sphere.core.orient import orient_det_float, orient_sign
 from meshlab_arap_sphere.core.placement import (PLACED_CENTRE, PLACED_KEPT, PLACED_PULLED,
                                                 PLACEMENT_FAILED, kernel_centres, place_in_kernel)
 from meshlab_arap_sphere.core.progressive import optimisation_schedule, progressive_start
+from meshlab_arap_sphere.core.start_map.start import LEVEL_POLISH_ITERATIONS
 from meshlab_arap_sphere.core.validation import check_mesh
 from meshlab_arap_sphere.errors import InitialMapError
 from meshlab_arap_sphere.options import MappingOptions
@@ -236,7 +237,9 @@ def test_progressive_start_is_certified_at_every_level(human):
         levels.append((level, verts, faces, U_level.copy(), optimised))
 
     messages = []
-    U, info = progressive_start(V, F, debug=True, callback=keep, log=messages.append)
+    # the levels' polish as the mapping asks for it (start.LEVEL_POLISH_ITERATIONS)
+    U, info = progressive_start(V, F, debug=True, callback=keep, log=messages.append,
+                                polish_iterations=LEVEL_POLISH_ITERATIONS)
     assert info["used"] == "progressive" and info["certified_levels"] == info["levels"]
     assert len(levels) == info["levels"] - 1                 # every level but the base
     for level, verts, faces, U_level, _opt in levels:
@@ -251,6 +254,7 @@ def test_progressive_start_is_certified_at_every_level(human):
     # on this thin-limbed body some of them stop at their cap, not converged
     coarse = [o["polish_iterations"] for o in info["optimised"]
               if o["vertices"] < progressive_module.COARSE_LEVEL_VERTICES]
+    assert LEVEL_POLISH_ITERATIONS > progressive_module.COARSE_LEVEL_POLISH_ITERATIONS
     assert max(coarse) == progressive_module.COARSE_LEVEL_POLISH_ITERATIONS
     assert info["radius_ratio"] == 1.0 and info["status_counts"][PLACEMENT_FAILED] == 0
     json.dumps(info)                                          # JSON-able
