@@ -239,8 +239,8 @@ if HAVE_NUMBA:
                     K_q[v] -= a * KY[p, v]
         # gamma's y . P_T K^{-1} y of the newest pair
         yky = 0.0
-        newest = order[k - 1] if k > 0 else -1
         if k > 0:
+            newest = order[k - 1]
             for v in range(0, N, 3):
                 d = (KY[newest, v] * U[v] + KY[newest, v + 1] * U[v + 1]
                      + KY[newest, v + 2] * U[v + 2])
@@ -465,6 +465,7 @@ def lbfgs_two_loop(grad, K_grad, U, S, Y, KY, rho, order):
     """
     first = lbfgs_first_loop(grad, S, Y, rho, order)
     return lbfgs_second_loop(K_grad, U, S, Y, KY, rho, order, first)
+
 
 def safe_halvings(U, D, F, step, max_halvings):
     """:func:`.turning.safe_halvings`, compiled (the same result)."""
