@@ -105,14 +105,13 @@ def test_the_compiled_sweep_sends_back_numpys_vertices_bit_for_bit(monkeypatch, 
     """A sweep whose targets fold many faces (random neighbours' weights): the compiled
     rounds of sending back (kernels_faces.revert_folds) keep numpy's vertices, to the bit."""
     from meshlab_arap_sphere.core.start_map import relax
-    import scipy.sparse as sp
 
     V, F = icosphere(4)
     rng = np.random.default_rng(7)
     n = len(V)                                  # the icosphere is its own certified map
     cols = rng.integers(0, n, size=(n, 3))
-    W = sp.csr_matrix((rng.random(3 * n), (np.repeat(np.arange(n), 3), cols.ravel())), (n, n))
-    W = W + sp.identity(n) * (1.0 / spread)
+    W = (np.r_[np.repeat(np.arange(n), 3), np.arange(n)], np.r_[cols.ravel(), np.arange(n)],
+         np.r_[rng.random(3 * n), np.full(n, 1.0 / spread)])      # (rows, cols, weights)
     active = rng.random(n) < 0.5
     with jit.forced():
         if jit.compiled_module("kernels_faces", len(F)) is None:
@@ -143,3 +142,35 @@ def test_the_compiled_relaxation_of_a_thin_shape_is_numpys_bit_for_bit(thin_elli
         _numpy_only(monkeypatch)
         plain, plain_moved = real(U, Vs, Fs)
     assert moved > 0 and moved == plain_moved and np.array_equal(compiled, plain)
+
+
+@pytest.mark.parametrize("share", [1.0, 0.3])
+def test_the_mean_value_rows_are_scipys_row_normalised_product_bit_for_bit(share):
+    """The sweeps' weights (numpy, no scipy.sparse on the mapping path) give the bits of
+    scipy's diags(1 / W.sum(axis=1)) @ W @ U, which they replaced, on all or part of a
+    mesh's faces (rows of vertices with only some of their faces, rows with none)."""
+    import scipy.sparse as sp
+    from meshlab_arap_sphere.core.start_map.relax import (_surface_mean_value_rows,
+                                                          _weighted_rows)
+
+    V, F = icosphere(3)
+    rng = np.random.default_rng(3)
+    V = V * rng.uniform(0.5, 2.0, size=3) + 0.01 * rng.normal(size=V.shape)
+    n = len(V)
+    faces = np.flatnonzero(rng.random(len(F)) < share)
+    W = _surface_mean_value_rows(V, F, faces, n)
+    Fs = F[faces]
+    half_tan = np.tan(0.5 * _corner_angles(V, Fs))
+    rows, cols, weights = [], [], []
+    for k in range(3):
+        for other in (Fs[:, (k + 1) % 3], Fs[:, (k + 2) % 3]):
+            rows.append(Fs[:, k])
+            cols.append(other)
+            weights.append(half_tan[:, k] / np.linalg.norm(V[other] - V[Fs[:, k]], axis=1))
+    S = sp.csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n))
+    total = np.asarray(S.sum(axis=1)).ravel()
+    S = sp.diags(np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0)) @ S
+    U = rng.normal(size=(n, 3))
+    assert np.array_equal(_weighted_rows(W, U), S @ U)
+    assert len(W[0]) == S.nnz and (share == 1.0) == bool(np.all(total > 0))

@@ -51,6 +51,31 @@ def test_a_small_run_imports_only_what_its_path_needs(tmp_path):
     assert "numpy" in modules and "meshlab_arap_sphere.apps.pipeline" in modules
 
 
+_RUN_AND_REPORT = """
+import json, sys
+from meshlab_arap_sphere.cli.main import main
+code = main(["run", {mesh!r}, "-o", {out!r}, "--report", {report!r}])
+print(json.dumps(sorted(sys.modules)))
+sys.exit(code)
+"""
+
+
+def test_a_relaxed_progressive_start_does_not_import_scipy_sparse(tmp_path):
+    """The thin-limbed body's coarse-to-fine start has needles that the relaxation moves
+    (core/start_map/relax.py): its weights are numpy's, without scipy.sparse's 0.2 s import."""
+    mesh = REPO / "tests" / "data" / "human_woman_2k.ply"
+    report = tmp_path / "report.json"
+    code = _RUN_AND_REPORT.format(mesh=str(mesh), out=str(tmp_path / "s.ply"), report=str(report))
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    modules = json.loads(proc.stdout.strip().splitlines()[-1])
+    info = json.loads(report.read_text())["init"]
+    assert info["used"] == "progressive" and info["relaxed"] > 0
+    assert not [m for m in modules if m.startswith("scipy.sparse")]
+
+
 _MARKER_WITHOUT_NUMBA = """
 import json, sys
 from meshlab_arap_sphere.core.compiled import warmup

@@ -18,7 +18,6 @@ the map stays certified.  A map without needles is returned as it is.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..compiled import jit
 from ..geometry.faces import DEGENERATE_REL, GREAT_CIRCLE_REL, folded_faces
@@ -57,11 +56,19 @@ def needle_faces(X, F, angle):
 
 
 def _surface_mean_value_rows(V, F, faces, n):
-    """Row-normalised mean value weights (n, n) CSR of the surface, rows of ``faces``' corners.
+    """Row-normalised mean value weights (n, n) of the surface, rows of ``faces``' corners.
 
     w_ij = (tan(a/2) + tan(b/2)) / |x_j - x_i|, a and b the angles at x_i of the two
     faces on the edge ij (Floater 2003); every row of a vertex of ``faces`` is complete when
     ``faces`` holds all the faces around it.
+
+    Returns
+    -------
+    rows, cols : (k,) int64
+    weights : (k,) float64
+        The nonzero entries, columns descending within a row: the order and the sums of
+        ``scipy.sparse``'s ``diags(1 / W.sum(axis=1)) @ W``, which this replaced (so the
+        maps are its bits, without the 0.2 s import of scipy.sparse).
     """
     Fs = F[faces]
     half_tan = np.tan(0.5 * _corner_angles(V, Fs))
@@ -72,15 +79,34 @@ def _surface_mean_value_rows(V, F, faces, n):
             rows.append(i)
             cols.append(other)
             weights.append(half_tan[:, k] / np.linalg.norm(V[other] - V[i], axis=1))
-    W = sp.csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n, n))
-    total = np.asarray(W.sum(axis=1)).ravel()
-    return sp.diags(np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0)) @ W
+    key = np.concatenate(rows) * n + np.concatenate(cols)
+    order = np.argsort(key, kind="stable")
+    key, weights = key[order], np.concatenate(weights)[order]
+    # the two faces on an edge give the same entry: summed (two terms, in either order)
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    key, weights = key[first], np.add.reduceat(weights, first)
+    rows, cols = key // n, key % n
+    row_first = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    total = np.zeros(n)
+    total[rows[row_first]] = np.add.reduceat(weights, row_first)   # as scipy's row sums
+    scale = np.where(total > 0, 1.0 / np.where(total > 0, total, 1.0), 0.0)
+    weights = scale[rows] * weights
+    descending = np.lexsort((-cols, rows))
+    kept = descending[weights[descending] != 0.0]
+    return rows[kept], cols[kept], weights[kept]
+
+
+def _weighted_rows(W, U):
+    """The product of the weights ``W`` (:func:`_surface_mean_value_rows`) with ``U`` (n, 3):
+    each row's terms added in their order, from zero."""
+    rows, cols, weights = W
+    return np.stack([np.bincount(rows, weights=weights * U[cols, c], minlength=len(U))
+                     for c in range(U.shape[1])], axis=1)
 
 
 def _sweep(U, W, F_check, active):
     """One Jacobi sweep: the active vertices to their mean-value place, where nothing folds."""
-    target = W @ U
+    target = _weighted_rows(W, U)
     target /= np.maximum(np.linalg.norm(target, axis=1), 1e-300)[:, None]
     trial = U.copy()
     trial[active] = target[active]
