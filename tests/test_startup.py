@@ -76,6 +76,38 @@ def test_a_relaxed_progressive_start_does_not_import_scipy_sparse(tmp_path):
     assert not [m for m in modules if m.startswith("scipy.sparse")]
 
 
+_RUN_THEN_SCIPY_LINALG = """
+import json, sys
+from meshlab_arap_sphere.cli.main import main
+code = main(["run", {mesh!r}, "-o", {out!r}])
+after_run = "scipy.linalg" in sys.modules
+import scipy.linalg
+import numpy as np
+bound = scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]
+from scipy.linalg import solve_triangular
+solved = solve_triangular(2.0 * np.eye(3), np.ones(3)).tolist()
+print(json.dumps([code, after_run, bound, solved]))
+"""
+
+
+def test_a_compiled_run_loads_scipys_blas_without_scipy_linalg(tmp_path):
+    """numba's target imports scipy.linalg.cython_blas on its first kernel; loaded alone
+    (core/compiled/scipy_blas.py) it spares the 0.28 s import of all of scipy.linalg, and a
+    later import of scipy.linalg still works and holds the module."""
+    from meshlab_arap_sphere.core.compiled import kernels
+
+    if not kernels.HAVE_NUMBA:
+        pytest.skip("without numba there is no compiled run")
+    mesh = REPO / "tests" / "data" / "cat_1500.ply"          # 3000 faces: the compiled path
+    code = _RUN_THEN_SCIPY_LINALG.format(mesh=str(mesh), out=str(tmp_path / "s.ply"))
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    exit_code, after_run, bound, solved = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert exit_code == 0 and not after_run and bound and solved == [0.5, 0.5, 0.5]
+
+
 _MARKER_WITHOUT_NUMBA = """
 import json, sys
 from meshlab_arap_sphere.core.compiled import warmup

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..geometry.linalg3 import polar_rotations
 from .blocks import add_in_order, run_blocks, run_split
+from .scipy_blas import load_cython_blas_alone
 
 try:  # pragma: no cover - exercised through both branches in the tests
     if os.environ.get("MESHLAB_ARAP_SPHERE_NO_NUMBA"):
@@ -30,6 +31,7 @@ try:  # pragma: no cover - exercised through both branches in the tests
     import numba
     from numba import njit, prange
     HAVE_NUMBA = True
+    load_cython_blas_alone()            # before numba's target loads: not all of scipy.linalg
     if not os.environ.get("NUMBA_THREADING_LAYER"):
         # Never probe TBB: an old system TBB makes numba print a warning on
         # every run.  OpenMP where the runtime is present, else numba's own
