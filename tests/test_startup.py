@@ -184,3 +184,32 @@ def test_an_uncertified_batch_map_keeps_its_report(tmp_path, monkeypatch):
     assert report["input"]["vertices"] == 945 and "total" in report["timings"]
     assert sorted(os.listdir(spec["out_dir"])) == ["fish.report.json"]
 
+
+
+_CHURN = """
+import json, resource, sys
+import numpy as np
+from meshlab_arap_sphere.apps.heap import steady_heap
+steady = steady_heap() if sys.argv[1] == "steady" else None
+keep = np.ones((3, 2000))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(300):         # a small polish's iteration: temporaries of 48 kB and one of 144 kB
+    parts = [keep * k for k in range(6)] + [np.empty((3, 3, 2000))]
+    parts[-1][:] = 1.0
+    del parts
+print(json.dumps([steady, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before]))
+"""
+
+
+def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
+    """glibc trims its heap's top after every iteration's frees of a few arrays of 48 kB to
+    144 kB and faults the pages in again; with the thresholds set (apps/heap.py) it keeps them."""
+    faults = {}
+    for mode in ("default", "steady"):
+        proc = subprocess.run([sys.executable, "-c", _CHURN, mode], capture_output=True,
+                              text=True, timeout=120, cwd=REPO)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        faults[mode] = json.loads(proc.stdout)
+    if faults["steady"][0] is False:
+        pytest.skip("no glibc mallopt here: the allocator is left as it is")
+    assert faults["default"][1] > 1000 and faults["steady"][1] < 0.1 * faults["default"][1]

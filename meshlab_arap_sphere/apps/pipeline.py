@@ -7,7 +7,7 @@ so an interrupted or failed run leaves no half-written file, never an
 uncertified map, and never touches a file that was there before.
 """
 import os
-import platform
+import sys
 import time
 import warnings
 
@@ -80,7 +80,7 @@ def map_file(input_path, output_path, options=None, *, report_path=None, cleaned
               "cleaned_output": os.path.abspath(cleaned_path) if cleaned_path else None,
               "options": options.as_dict(),
               "cleaning_options": (cleaning or CleaningOptions()).as_dict(),
-              "platform": {"python": platform.python_version()}}
+              "platform": {"python": sys.version.split()[0]}}
 
     t = time.perf_counter()
     V_in, F_in, triangulated = _load(input_path, report)

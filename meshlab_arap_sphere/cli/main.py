@@ -35,6 +35,7 @@ import sys
 import warnings
 
 from .. import __version__
+from ..apps.heap import steady_heap
 from ..errors import ArapSphereError, CertificationError
 from .batch import add_batch_parser
 from .collection import add_collection_parser
@@ -78,6 +79,7 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 def main(argv=None):
     """Run the command line; return the exit code (see the module docstring)."""
     args = build_parser().parse_args(argv)  # exits 2 on usage errors, 0 on --help/--version
+    steady_heap()                           # this process is ours: keep what the map frees
     verbose = getattr(args, "verbose", False)
     log = make_log(verbose)
     warnings.showwarning = _one_line_warning     # "works but suspicious": one line, no source

@@ -6,7 +6,6 @@ Every file below OUTDIR is written under a hidden temporary name and renamed;
 from __future__ import annotations
 
 import glob
-import hashlib
 import os
 import shutil
 
@@ -39,6 +38,8 @@ def inside(path, root):
 
 
 def sha256(path):
+    import hashlib                  # here: the command line imports this module for `run` too
+
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

@@ -24,6 +24,7 @@ import time
 from ... import __version__
 from ...errors import ArapSphereError, CertificationError, ThumbnailError
 from ...mesh.io import write_json
+from ..heap import steady_heap
 from .files import THUMB_SIZE, file_record, one_line, remove, temp_names
 
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
@@ -72,6 +73,7 @@ def serve(config_json):
     """
     config = json.loads(config_json)
     _die_with_parent(config.get("parent_pid"))
+    steady_heap()
     if config.get("max_memory_mb"):
         import resource
         limit = int(config["max_memory_mb"]) * 1024 * 1024

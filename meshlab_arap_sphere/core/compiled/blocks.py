@@ -16,7 +16,6 @@ smallest or largest of a per-face value) run through :func:`run_split` instead: 
 :data:`MIN_SPLIT_FACES` faces, below the blocks' size, they are cut into one part per
 thread, so mid-sized meshes use both cores too, with the same bits as one pass.
 """
-import concurrent.futures
 import os
 import threading
 
@@ -57,6 +56,8 @@ def _shared_pool(threads):
     global _pool, _pool_threads
     with _pool_lock:
         if _pool is None or _pool_threads != threads:
+            import concurrent.futures           # here: the numpy path of small meshes has no pool
+
             _pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="arap-faces")
             _pool_threads = threads
         return _pool

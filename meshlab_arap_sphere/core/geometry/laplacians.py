@@ -5,9 +5,17 @@ from .sparse import csr_from_triplets
 
 
 def unique_edges(F):
-    """Unique undirected edges (k, 2) int64 of the triangles F (m, 3)."""
-    all_edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    return np.unique(np.sort(all_edges, axis=1), axis=0)
+    """Unique undirected edges (k, 2) int64 of the triangles F (m, 3), lexicographically sorted.
+
+    A sort of one int64 key per edge, not ``np.unique``: plain ``np.unique`` imports
+    ``numpy.ma`` (about 8 ms of a small run) and sorts rows as views, more slowly."""
+    F = np.asarray(F, dtype=np.int64)
+    tails, heads = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
+    n = int(F.max()) + 1 if F.size else 1
+    keys = np.minimum(tails, heads) * n + np.maximum(tails, heads)
+    keys.sort()
+    keys = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def _with_diagonal(rows, cols, off_diagonal, n):
