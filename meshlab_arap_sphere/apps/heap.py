@@ -7,9 +7,9 @@ with fresh mappings until freeing one raises that threshold
 allocates and frees the same arrays every iteration.  On a small mesh (the
 fish: (3, m) arrays of 45 kB, which never raise the thresholds) the frees
 trimmed the heap in every iteration and the next allocations faulted its pages
-in again (docs/results.md, "The heap").  :func:`steady_heap` sets both
-thresholds at once to where glibc's own adjustment ends on large meshes:
-mappings from 32 MB, and at most 64 MB of freed memory kept.
+in again (docs/results.md, "numba without all of scipy.linalg, a steady heap").
+:func:`steady_heap` sets both thresholds at once to where glibc's own adjustment
+ends on large meshes: mappings from 32 MB, and at most 64 MB of freed memory kept.
 
 It changes the whole process, so only the command line and the batch workers
 call it, never a library call made in someone else's process.

@@ -4,9 +4,9 @@ numba's CPU target, when it first loads or compiles a kernel, imports
 ``scipy.linalg.cython_blas`` to see whether ``np.dot`` can use BLAS
 (``numba.np.arraymath._check_blas``).  Imported through its package, that
 runs ``scipy/linalg/__init__.py``, which imports every part of scipy.linalg
-and scipy's array-API layer: about 0.28 s a process, a tenth of a 30k-vertex
-run, for one extension module that needs nothing of its package
-(docs/results.md, "The single small run").  :func:`load_cython_blas_alone`
+and scipy's array-API layer, the largest part of a compiled run's start-up
+after numba's own, for one extension module that needs nothing of its package
+(docs/results.md, "numba without all of scipy.linalg").  :func:`load_cython_blas_alone`
 loads that module from its file and registers it under its name, so numba's
 import finds it (as does the BLAS pointer look-up of its ``np.dot``).  When
 something later imports ``scipy.linalg`` itself, the package is imported as
@@ -28,7 +28,8 @@ def load_cython_blas_alone():
         return False
     try:
         import scipy
-        spec = importlib.machinery.PathFinder.find_spec(NAME, [os.path.join(scipy.__path__[0], "linalg")])
+        folder = os.path.join(scipy.__path__[0], "linalg")
+        spec = importlib.machinery.PathFinder.find_spec(NAME, [folder])
         if spec is None or not isinstance(spec.loader, importlib.machinery.ExtensionFileLoader):
             return False
         module = importlib.util.module_from_spec(spec)

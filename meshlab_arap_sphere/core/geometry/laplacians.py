@@ -8,7 +8,7 @@ def unique_edges(F):
     """Unique undirected edges (k, 2) int64 of the triangles F (m, 3), lexicographically sorted.
 
     A sort of one int64 key per edge, not ``np.unique``: plain ``np.unique`` imports
-    ``numpy.ma`` (about 8 ms of a small run) and sorts rows as views, more slowly."""
+    ``numpy.ma``, which the small meshes' path does not need, and sorts rows more slowly."""
     F = np.asarray(F, dtype=np.int64)
     tails, heads = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
     n = int(F.max()) + 1 if F.size else 1

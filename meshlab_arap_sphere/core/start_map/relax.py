@@ -68,7 +68,7 @@ def _surface_mean_value_rows(V, F, faces, n):
     weights : (k,) float64
         The nonzero entries, columns descending within a row: the order and the sums of
         ``scipy.sparse``'s ``diags(1 / W.sum(axis=1)) @ W``, which this replaced (so the
-        maps are its bits, without the 0.2 s import of scipy.sparse).
+        maps are its bits, and the mapping path does not import scipy.sparse).
     """
     Fs = F[faces]
     half_tan = np.tan(0.5 * _corner_angles(V, Fs))
