@@ -11,9 +11,10 @@ copied ``--copies`` times into a temporary INDIR (``c1/``, ``c2/``, ...;
 symlinks would point outside INDIR and be skipped by the batch).  Each round
 then times:
 
-* the in-process loop: one Python process imports the package, maps one
-  compiled-size mesh untimed (kernels loaded), then calls ``map_file`` on
-  every input in turn; the sum of those calls is the reference;
+* the in-process loop: one Python process imports the package, sets the heap's
+  thresholds as the command line and the workers do, maps one compiled-size
+  mesh untimed (kernels loaded), then calls ``map_file`` on every input in
+  turn; the sum of those calls is the reference;
 * for every ``--code`` root (default: this repository) and every ``-j``
   value, the whole ``batch`` command, by wall clock from process start to
   exit, into a fresh OUTDIR.
@@ -41,6 +42,11 @@ import json, os, sys, time
 t0 = time.perf_counter()
 from meshlab_arap_sphere.apps.pipeline import map_file
 from meshlab_arap_sphere.errors import ArapSphereError
+try:                          # the heap of the command line and the batch workers (apps/heap.py)
+    from meshlab_arap_sphere.apps.heap import steady_heap
+    steady_heap()
+except ImportError:           # a revision from before it
+    pass
 imports = time.perf_counter() - t0
 files, out, warm = json.loads(sys.argv[1])
 t0 = time.perf_counter()
