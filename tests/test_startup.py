@@ -62,7 +62,7 @@ sys.exit(code)
 
 def test_a_relaxed_progressive_start_does_not_import_scipy_sparse(tmp_path):
     """The thin-limbed body's coarse-to-fine start has needles that the relaxation moves
-    (core/start_map/relax.py): its weights are numpy's, without scipy.sparse's 0.2 s import."""
+    (core/start_map/relax.py): its weights are numpy's, and scipy.sparse is not imported."""
     mesh = REPO / "tests" / "data" / "human_woman_2k.ply"
     report = tmp_path / "report.json"
     code = _RUN_AND_REPORT.format(mesh=str(mesh), out=str(tmp_path / "s.ply"), report=str(report))
@@ -92,8 +92,8 @@ print(json.dumps([code, after_run, bound, solved]))
 
 def test_a_compiled_run_loads_scipys_blas_without_scipy_linalg(tmp_path):
     """numba's target imports scipy.linalg.cython_blas on its first kernel; loaded alone
-    (core/compiled/scipy_blas.py) it spares the 0.28 s import of all of scipy.linalg, and a
-    later import of scipy.linalg still works and holds the module."""
+    (core/compiled/scipy_blas.py) it spares importing all of scipy.linalg, and a later
+    import of scipy.linalg still works and holds the module."""
     from meshlab_arap_sphere.core.compiled import kernels
 
     if not kernels.HAVE_NUMBA:
@@ -185,7 +185,6 @@ def test_an_uncertified_batch_map_keeps_its_report(tmp_path, monkeypatch):
     assert sorted(os.listdir(spec["out_dir"])) == ["fish.report.json"]
 
 
-
 _CHURN = """
 import json, resource, sys
 import numpy as np
@@ -204,6 +203,7 @@ print(json.dumps([steady, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - b
 def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
     """glibc trims its heap's top after every iteration's frees of a few arrays of 48 kB to
     144 kB and faults the pages in again; with the thresholds set (apps/heap.py) it keeps them."""
+    pytest.importorskip("resource")                 # the page-fault count (POSIX)
     faults = {}
     for mode in ("default", "steady"):
         proc = subprocess.run([sys.executable, "-c", _CHURN, mode], capture_output=True,
