@@ -2,20 +2,17 @@
 import numpy as np
 
 from .sparse import csr_from_triplets
+from .topology import _edge_table
 
 
 def unique_edges(F):
-    """Unique undirected edges (k, 2) int64 of the triangles F (m, 3), lexicographically sorted.
-
-    A sort of one int64 key per edge, not ``np.unique``: plain ``np.unique`` imports
-    ``numpy.ma``, which the small meshes' path does not need, and sorts rows more slowly."""
+    """Unique undirected edges (k, 2) int64 of the triangles F (m, 3), lexicographically sorted
+    (:func:`.topology._edge_table`'s: not plain ``np.unique`` of the rows, which imports
+    ``numpy.ma``, which the small meshes' path does not need)."""
     F = np.asarray(F, dtype=np.int64)
-    tails, heads = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
-    n = int(F.max()) + 1 if F.size else 1
-    keys = np.minimum(tails, heads) * n + np.maximum(tails, heads)
-    keys.sort()
-    keys = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
-    return np.stack([keys // n, keys % n], axis=1)
+    if not F.size:
+        return np.empty((0, 2), dtype=np.int64)
+    return _edge_table(F, int(F.max()) + 1)[0]
 
 
 def _with_diagonal(rows, cols, off_diagonal, n):
