@@ -213,3 +213,40 @@ def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
     if faults["steady"][0] is False:
         pytest.skip("no glibc mallopt here: the allocator is left as it is")
     assert faults["default"][1] > 1000 and faults["steady"][1] < 0.1 * faults["default"][1]
+
+
+_LARGE_CHURN = """
+import ctypes, json, resource, sys
+from meshlab_arap_sphere.apps.heap import release_heap, steady_heap
+steady = steady_heap() if sys.argv[1] == "steady" else None
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+size = 48 << 20              # a kernel's (m, 3, 3) output at about 700k faces, by malloc
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(12):
+    block = libc.malloc(size)
+    ctypes.memset(block, 1, size)
+    libc.free(block)
+faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+print(json.dumps([steady, faults, release_heap()]))
+"""
+
+
+def test_the_steady_heap_reuses_blocks_beyond_the_mapping_threshold():
+    """glibc maps every block of more than 32 MB afresh and unmaps it at its free, so that each
+    reuse faults all its pages in again; the steady heap (apps/heap.py) serves them from the
+    heap, faults them in once, and :func:`release_heap` gives them back afterwards."""
+    pytest.importorskip("resource")
+    faults = {}
+    for mode in ("default", "steady"):
+        proc = subprocess.run([sys.executable, "-c", _LARGE_CHURN, mode], capture_output=True,
+                              text=True, timeout=120, cwd=REPO)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        faults[mode] = json.loads(proc.stdout)
+    if faults["steady"][0] is False:
+        pytest.skip("no glibc mallopt here: the allocator is left as it is")
+    once = (48 << 20) // 4096
+    assert faults["default"][1] > 6 * once           # every reuse faults again
+    assert faults["steady"][1] < 2 * once            # faulted in once
+    assert faults["steady"][2] is True               # the freed block was given back

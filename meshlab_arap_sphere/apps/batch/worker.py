@@ -24,7 +24,7 @@ import time
 from ... import __version__
 from ...errors import ArapSphereError, CertificationError, ThumbnailError
 from ...mesh.io import write_json
-from ..heap import steady_heap
+from ..heap import release_heap, steady_heap
 from .files import THUMB_SIZE, file_record, one_line, remove, temp_names
 
 CRASH_HOOK_ENV = "ARAP_SPHERE_TEST_CRASH"
@@ -86,6 +86,7 @@ def serve(config_json):
         task = json.loads(line)
         _restart_log()
         result = map_one(task)
+        release_heap()                     # what this mesh freed, before the next one
         sys.stdout.flush()
         sys.stderr.flush()
         result["vm_bytes"] = address_space_bytes()
