@@ -200,18 +200,24 @@ print(json.dumps([steady, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - b
 """
 
 
-def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
-    """glibc trims its heap's top after every iteration's frees of a few arrays of 48 kB to
-    144 kB and faults the pages in again; with the thresholds set (apps/heap.py) it keeps them."""
+def _churn_in_both_modes(script):
+    """``script``'s printed list, run with glibc's heap as it is and with the steady heap."""
     pytest.importorskip("resource")                 # the page-fault count (POSIX)
     faults = {}
     for mode in ("default", "steady"):
-        proc = subprocess.run([sys.executable, "-c", _CHURN, mode], capture_output=True,
+        proc = subprocess.run([sys.executable, "-c", script, mode], capture_output=True,
                               text=True, timeout=120, cwd=REPO)
         assert proc.returncode == 0, proc.stderr[-2000:]
         faults[mode] = json.loads(proc.stdout)
     if faults["steady"][0] is False:
         pytest.skip("no glibc mallopt here: the allocator is left as it is")
+    return faults
+
+
+def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
+    """glibc trims its heap's top after every iteration's frees of a few arrays of 48 kB to
+    144 kB and faults the pages in again; with the thresholds set (apps/heap.py) it keeps them."""
+    faults = _churn_in_both_modes(_CHURN)
     assert faults["default"][1] > 1000 and faults["steady"][1] < 0.1 * faults["default"][1]
 
 
@@ -237,15 +243,10 @@ def test_the_steady_heap_reuses_blocks_beyond_the_mapping_threshold():
     """glibc maps every block of more than 32 MB afresh and unmaps it at its free, so that each
     reuse faults all its pages in again; the steady heap (apps/heap.py) serves them from the
     heap, faults them in once, and :func:`release_heap` gives them back afterwards."""
-    pytest.importorskip("resource")
-    faults = {}
-    for mode in ("default", "steady"):
-        proc = subprocess.run([sys.executable, "-c", _LARGE_CHURN, mode], capture_output=True,
-                              text=True, timeout=120, cwd=REPO)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        faults[mode] = json.loads(proc.stdout)
-    if faults["steady"][0] is False:
-        pytest.skip("no glibc mallopt here: the allocator is left as it is")
+    thp = pathlib.Path("/sys/kernel/mm/transparent_hugepage/enabled")
+    if thp.exists() and "[always]" in thp.read_text():
+        pytest.skip("huge pages for every mapping here: few page faults either way")
+    faults = _churn_in_both_modes(_LARGE_CHURN)
     once = (48 << 20) // 4096
     assert faults["default"][1] > 6 * once           # every reuse faults again
     assert faults["steady"][1] < 2 * once            # faulted in once
