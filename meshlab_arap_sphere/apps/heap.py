@@ -11,9 +11,9 @@ same arrays every iteration, and every fresh page costs a page fault:
   allocations faulted its pages in again;
 - on a large one, every array of more than 32 MB (the kernels' and CHOLMOD's
   own, which numpy's huge pages do not cover) was a new mapping, faulted in
-  4 kB pages and unmapped at its free: at 2.15M vertices a run faulted 4.1M
-  pages, a fifth of its wall time in the kernel (docs/results.md, "A heap
-  without mappings").
+  4 kB pages and unmapped at its free: on multi-million-vertex meshes a large
+  share of the run was spent in the kernel (docs/results.md, "A heap without
+  mappings").
 
 :func:`steady_heap` serves every block from the heap and keeps up to 1 GB of
 freed memory at its top, so that freed blocks are reused as they are.  Freed
