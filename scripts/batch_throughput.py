@@ -11,8 +11,8 @@ copied ``--copies`` times into a temporary INDIR (``c1/``, ``c2/``, ...;
 symlinks would point outside INDIR and be skipped by the batch).  Each round
 then times:
 
-* the in-process loop: one Python process imports the package, sets the heap's
-  thresholds as the command line and the workers do, maps one compiled-size
+* the in-process loop: one Python process imports the package, sets up the
+  steady heap as the command line and the workers do, maps one compiled-size
   mesh untimed (kernels loaded), then calls ``map_file`` on every input in
   turn; the sum of those calls is the reference;
 * for every ``--code`` root (default: this repository) and every ``-j``

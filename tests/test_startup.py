@@ -216,7 +216,7 @@ def _churn_in_both_modes(script):
 
 def test_the_steady_heap_stops_refaulting_a_small_maps_temporaries():
     """glibc trims its heap's top after every iteration's frees of a few arrays of 48 kB to
-    144 kB and faults the pages in again; with the thresholds set (apps/heap.py) it keeps them."""
+    144 kB and faults the pages in again; the steady heap (apps/heap.py) keeps them."""
     faults = _churn_in_both_modes(_CHURN)
     assert faults["default"][1] > 1000 and faults["steady"][1] < 0.1 * faults["default"][1]
 
