@@ -74,19 +74,19 @@ class SPDSolver:
     """
 
     def __init__(self, K, backend="auto", coordinates=None):
-        rows, cols, values = triplets_of(K)
         self.n = K.shape[0]
         self.backend = _backend_for(backend, self.n)
         self._solves = 0
         if self.backend == "cvxopt":
             order = None if coordinates is None else fill_reducing_order(K, coordinates)
-            self._lower = self._factor_cvxopt(rows, cols, values, order)
+            self._lower = self._factor_cvxopt(K, order)
         elif self.backend == "cholespy":
-            self._factor_cholespy(rows, cols, values)
+            self._factor_cholespy(*triplets_of(K))
         elif self.backend == "scipy":
             import scipy.sparse as sp
             from scipy.sparse.linalg import splu
 
+            rows, cols, values = triplets_of(K)
             K = sp.csc_matrix((values, (rows, cols)), shape=(self.n, self.n))
             self._lu = splu(K, permc_spec="MMD_AT_PLUS_A")
         else:
@@ -109,17 +109,19 @@ class SPDSolver:
             MatrixType.COO,
         )
 
-    def _factor_cvxopt(self, rows, cols, values, order=None):
-        """Factor with cvxopt's CHOLMOD (in ``order``, (n,) int64, if given; else AMD's); returns
-        the lower triangle it read (a cvxopt spmatrix), kept for a later switch to cholespy
-        (which reads only it) in place of K's own arrays, so that K can be freed
+    def _factor_cvxopt(self, K, order=None):
+        """Factor K with cvxopt's CHOLMOD (in ``order``, (n,) int64, if given; else AMD's);
+        returns the lower triangle it read (a cvxopt spmatrix), kept for a later switch to
+        cholespy (which reads only it) in place of K's own arrays, so that K can be freed
         (:meth:`.ArapSphereSolver.release_assembly`)."""
         from cvxopt import cholmod, matrix, spmatrix
 
+        rows, cols, values = triplets_of(K)
         lower = rows >= cols                  # CHOLMOD reads the lower triangle
         A = spmatrix(np.ascontiguousarray(values[lower], dtype=np.float64),
                      np.ascontiguousarray(rows[lower], dtype=np.int64),
                      np.ascontiguousarray(cols[lower], dtype=np.int64), (self.n, self.n))
+        del rows, cols, values, lower         # the copies cvxopt made are all it reads (memory)
         if order is None:
             self._factor = cholmod.symbolic(A)
         else:
