@@ -15,8 +15,8 @@ same arrays every iteration, and every fresh page costs a page fault:
   share of the run was spent in the kernel (docs/results.md, "A heap without
   mappings").
 
-:func:`steady_heap` serves every block from the heap and keeps up to 1 GB of
-freed memory at its top, so that freed blocks are reused as they are.  Freed
+:func:`steady_heap` serves every block from the heap, for every thread, and keeps up to
+1 GB of freed memory at its top, so that freed blocks are reused as they are.  Freed
 memory inside the heap is given back by :func:`release_heap`, which the batch
 workers call between meshes.
 
@@ -28,6 +28,7 @@ import ctypes
 #: glibc's mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
+_M_ARENA_MAX = -8
 #: the heap's top is given back beyond this much free memory
 TRIM_THRESHOLD_BYTES = 1 << 30
 
@@ -55,8 +56,11 @@ def steady_heap():
     mallopt = _libc_function("mallopt", [ctypes.c_int, ctypes.c_int])
     if mallopt is None:
         return False
-    # no mappings of their own: when the heap cannot grow, glibc still maps as a fallback
-    return bool(mallopt(_M_MMAP_MAX, 0) and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+    # no mappings of their own: when the heap cannot grow, glibc still maps as a fallback.  One
+    # arena: another thread's arena is made of 64 MB heaps, so its larger blocks (the loop
+    # solver's factorization beside the start, :mod:`...core.solve.beside`) would be mapped
+    return bool(mallopt(_M_MMAP_MAX, 0) and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+                and mallopt(_M_ARENA_MAX, 1))
 
 
 def release_heap():
