@@ -19,14 +19,14 @@ mu * sum_t V_t (||J_t^{-1}||_F^2 - 3), which is infinite on a flipped or
 collapsed triangle (det J_t = det U_t / det X_t and det U_t > 0 exactly when
 the triangle is not flipped on the sphere).  Its gradient only changes the
 target of the global step (R_t -> R_t + mu J_t^{-T} J_t^{-1} J_t^{-T}); the
-matrix is the paper's K, except that strongly compressed triangles get a larger proxy
-weight (SLIM-style).  K keeps its sparsity pattern, so a new weight or radius only rebuilds
-its values; the solve is conjugate gradients preconditioned with the last factorization,
-refreshed only when CG has cost about as much as a factorization.  Every step is followed
-by a line search that keeps all triangles positively oriented and the energy decreasing,
-and mu is lowered geometrically, an interior-point path whose limit is the paper's energy.
-From a bijective map the loop therefore never folds a triangle: the paper's loop
-(mode='paper') can fold ears, fingers and fins, which then need flip repair.
+matrix is the paper's K, except that strongly compressed triangles get a larger proxy weight
+(SLIM-style).  K keeps its sparsity pattern, so a new weight or radius only rebuilds its
+values; the solve is conjugate gradients preconditioned with the last factorization, refreshed
+only when CG has cost about as much as a factorization.  Every step is followed by a line
+search that keeps all triangles positively oriented and the energy decreasing, and mu is
+lowered geometrically, an interior-point path whose limit is the paper's energy.  From a
+bijective map the loop therefore never folds a triangle: the paper's loop (mode='paper') can
+fold ears, fingers and fins, which then need flip repair.
 
 The radius step replaces the paper's rule r_{k+1} = sqrt(S_{k+1}/S_k) r_k (Eq. 11),
 which read literally drifts and can fold the map, by a majorize-minimize step in r
@@ -138,7 +138,7 @@ class ArapSphereSolver:
 
     def release_assembly(self):
         """Free K, its pattern, G and G G^T (a third of the polish's memory at 2M vertices),
-        keeping K's last factorization; each is rebuilt when needed again."""
+        keeping K's last factorization; each is rebuilt when needed."""
         self._K = self._G = self._GG = self._pattern = None
 
     @property
@@ -195,15 +195,15 @@ class ArapSphereSolver:
             return
         self.set_weights(w)
 
-    def preconditioner_solve(self, max_weight=2.0):
+    def preconditioner_solve(self, max_weight=2.0, release=False):
         """A callable applying K^{-1} for a K close to the paper's matrix (the polish's preconditioner).
 
-        The last factorization (of the current K or one from a few iterations
-        earlier, see :meth:`solve`) is reused when every proxy weight is at
-        most ``max_weight`` (no strongly compressed triangle: refactoring the
-        unit-weight K saves nothing); else the paper's K (unit weights, Eq. 10)
-        is factored: the loop's weights of up to hundreds on compressed faces
-        made the polish take half as many iterations again (docs/results.md).
+        The last factorization (of the current K or one from a few iterations earlier, see
+        :meth:`solve`) is reused when every proxy weight is at most ``max_weight`` (no strongly
+        compressed triangle: refactoring the unit-weight K saves nothing); else the paper's K
+        (unit weights, Eq. 10) is factored: the loop's weights of up to hundreds on compressed
+        faces made the polish take half as many iterations again (docs/results.md).
+        ``release``: one made here is made after :meth:`release_assembly` (:mod:`.beside`).
 
         Returns
         -------
@@ -212,11 +212,14 @@ class ArapSphereSolver:
         current = 1.0 if self.weights is None else float(np.max(self.weights))
         if self._precond is None or current > max_weight:
             self.set_weights(None)
-            self._refactor()
+            self._refactor(release)
         return self._precond.solve
 
-    def _refactor(self):
-        self._precond = SPDSolver(self.K, backend=self.backend, coordinates=self.V)
+    def _refactor(self, release=False):
+        K = self.K
+        if release:
+            self.release_assembly()
+        self._precond = SPDSolver(K, backend=self.backend, coordinates=self.V)
         self._precond_exact = True
         self.factorizations += 1
         self._cg_since_factor = 0
@@ -264,14 +267,13 @@ class ArapSphereSolver:
         mu : float
             Barrier weight.
         similarity : float in [0, 1)
-            Weight beta of the as-similar-as-possible term: the minimised
-            energy is (1 - beta) ARAP + beta ASAP + mu barrier, where
-            ASAP(J) = min_{s, R} ||J - s R||^2 (the ARAP/ASAP hybrid of Liu et
-            al. 2008, trading rigidity for angle preservation).  0: the paper.
+            Weight beta of the as-similar-as-possible term: the minimised energy is
+            (1 - beta) ARAP + beta ASAP + mu barrier, where ASAP(J) = min_{s, R} ||J - s R||^2
+            (the ARAP/ASAP hybrid of Liu et al. 2008, trading rigidity for angle
+            preservation).  0: the paper.
         trial : bool
-            A line-search trial: with mu > 0 and a flipped or degenerate face
-            both energies are ``inf`` (the trial is rejected whatever its
-            paper energy) and J, R are None.
+            A line-search trial: with mu > 0 and a flipped or degenerate face both energies
+            are ``inf`` (the trial is rejected whatever its paper energy) and J, R are None.
         knee : float
             Where the barrier's per-face term turns logarithmic (kernels' ``evaluate``).
 
@@ -280,8 +282,7 @@ class ArapSphereSolver:
         paper : float
             The paper's energy (Eq. 4).
         total : float
-            The minimised energy; ``inf`` when a triangle is flipped or
-            degenerate and mu > 0.
+            The minimised energy; ``inf`` when a triangle is flipped or degenerate and mu > 0.
         J, R : (m, 3, 3) float64
         """
         return self._terms.evaluate(U, self.F, self.G if G is None else G,
@@ -349,9 +350,8 @@ class ArapSphereSolver:
         def energy_at(log_r):
             return self._tetra.radius_energy(terms, self.layout, self.radius * np.exp(log_r))
 
-        # one step searches bounds x the current radius, and the radius never leaves limits x r0:
-        # on meshes whose triangles are as large as the sphere (no isometric placement exists)
-        # the energy can keep asking for a smaller sphere, which only crushes the map.
+        # one step searches bounds x the current radius, the radius never leaves limits x r0: on
+        # meshes of sphere-sized triangles the energy can ask for ever smaller spheres (crushed)
         low = max(np.log(bounds[0]), np.log(limits[0] * self.r0 / self.radius))
         high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
         if high <= low:

@@ -16,6 +16,7 @@ from ...options import MappingOptions
 from ..compiled import jit
 from . import shortloop
 from .arap import ArapSphereSolver
+from .beside import loop_solver_beside
 from .outcomes import LoopOutcome, PolishOutcome, SphereMap
 from ..geometry.frame import in_frame
 from ..geometry.faces import circumradii
@@ -101,8 +102,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     if jit.compiled_for(len(F)):
         jit.prepare()                   # compile once after installing, before the clocks start
 
-    U0, init_info = start_stage(V, F, options, log, timings)
-    loop = solve_stage(V, F, U0, init_info, options, log, timings)
+    U0, init_info, solver = _start_beside_loop_solver(V, F, options, log, timings)
+    loop = solve_stage(V, F, U0, init_info, options, log, timings, solver=solver)
     polished = polish_stage(V, F, loop, options, log, timings,
                             stop_when_crawling=options.mode == "certified")
     loop, polished = second_start_stage(V, F, loop, polished, options, log, timings)
@@ -115,6 +116,19 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
     sphere.warnings = found
     sphere.mesh_facts = facts.as_dict() if facts is not None else {}
     return _scaled_back(sphere, scale) if scale != 1.0 else sphere
+
+
+def _start_beside_loop_solver(V, F, options, log, timings):
+    """:func:`start_stage`'s (U0, info) and the loop's solver, made meanwhile for a large mesh
+    (:mod:`.beside`; None for the others)."""
+    beside = loop_solver_beside(V, F, options)
+    try:
+        U0, init_info = start_stage(V, F, options, log, timings)
+    except Exception:
+        if beside is not None:
+            beside.discard()                    # no work left running behind an error
+        raise
+    return U0, init_info, beside.result() if beside is not None else None
 
 
 #: meshes whose bounding box is larger or smaller than this are mapped at unit size: at
@@ -147,7 +161,7 @@ def _scaled_back(sphere, scale):
 # stage 2: the ARAP loop and flip repair
 
 
-def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
+def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, solver=None):
     """The ARAP loop from ``U0`` (paper Sec. 5-6), then flip repair (Sec. 7.3).
 
     With the polish on (and mode 'certified') the loop is the short one of
@@ -170,6 +184,9 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
     log : callable(str)
     timings : dict, optional
         Receives ``arap`` and ``repair`` seconds.
+    solver : ArapSphereSolver, optional
+        The loop's solver of (V, F), fresh or with a factorization made already
+        (:mod:`.beside`); default: made here.
 
     Returns
     -------
@@ -179,7 +196,7 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None):
     loop_options = dict(max_iterations=options.max_iterations, tolerance=options.tolerance,
                         similarity=options.similarity)
     t = time.perf_counter()
-    solver = ArapSphereSolver(V, F)
+    solver = ArapSphereSolver(V, F) if solver is None else solver
 
     def progress(it, _U, paper, total, radius):
         if it % 25 == 0:
