@@ -351,7 +351,7 @@ class ArapSphereSolver:
             return self._tetra.radius_energy(terms, self.layout, self.radius * np.exp(log_r))
 
         # one step searches bounds x the current radius, the radius never leaves limits x r0: on
-        # meshes of sphere-sized triangles the energy can ask for ever smaller spheres (crushed)
+        # meshes of sphere-sized triangles the energy asks for ever smaller spheres, crushing it
         low = max(np.log(bounds[0]), np.log(limits[0] * self.r0 / self.radius))
         high = min(np.log(bounds[1]), np.log(limits[1] * self.r0 / self.radius))
         if high <= low:

@@ -4,9 +4,10 @@ The start's decimation is one serial kernel that releases the GIL, so one core i
 through it.  From :data:`BESIDE_MIN_VERTICES` vertices (where K is factored by CHOLMOD's
 supernodal code, :data:`.linsolve.SUPERNODAL_MIN_SIZE`) the loop's solver is made and K
 factored in that time: K (Eq. 10) at the mesh's own radius r0 = (area / 4 pi)^(1/2), since
-the radius the start's map asks for is not known yet.  The loops use a factorization only
-to precondition (the short loop's steps, the polish's directions; the full loop's CG), so
-an r0 one serves them; the loop then works at its own radius as before.
+the radius the start's map asks for is not known yet.  The short loop and the polish use a
+factorization only to precondition (the loop's steps, the polish's directions), so an r0
+one serves them (on meshes whose start asks for 0.67 r0 too: docs/results.md); they work at
+their own radius as before.
 
 The map does not depend on where the factorization is made: on one core the same
 factorization is made in the calling thread, before the loop (``threads=1``).
