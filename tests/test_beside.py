@@ -37,11 +37,16 @@ def test_the_map_does_not_depend_on_where_the_solver_is_factored(spot, monkeypat
 
 
 def test_the_loop_uses_the_factorization_made_while_the_start_ran(spot, monkeypatch):
-    seen = {}
+    seen, made = {}, []
     start_stage, solve_stage = stages.start_stage, stages.solve_stage
+    loop_solver_beside = stages.loop_solver_beside
+
+    def spied_beside(*args, **kwargs):
+        made.append(loop_solver_beside(*args, **kwargs))
+        return made[-1]
 
     def spied_start(*args, **kwargs):
-        seen["thread during the start"] = bool(_beside_threads())
+        seen["thread during the start"] = made[-1]._thread is not None   # started before it
         return start_stage(*args, **kwargs)
 
     def spied_solve(*args, solver=None, **kwargs):
@@ -50,6 +55,7 @@ def test_the_loop_uses_the_factorization_made_while_the_start_ran(spot, monkeypa
         seen["factorizations after"] = outcome.solver.factorizations
         return outcome
 
+    monkeypatch.setattr(stages, "loop_solver_beside", spied_beside)
     monkeypatch.setattr(stages, "start_stage", spied_start)
     monkeypatch.setattr(stages, "solve_stage", spied_solve)
     sphere = _map(*spot, monkeypatch, threads=2)
