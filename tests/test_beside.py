@@ -20,7 +20,7 @@ def spot():
 
 
 def _beside_threads():
-    return [t for t in threading.enumerate() if t.name == "arap-loop-solver"]
+    return [t for t in threading.enumerate() if t.name.startswith("arap-loop-solver")]
 
 
 def _map(V, F, monkeypatch, threads, min_vertices=0):
@@ -46,7 +46,7 @@ def test_the_loop_uses_the_factorization_made_while_the_start_ran(spot, monkeypa
         return made[-1]
 
     def spied_start(*args, **kwargs):
-        seen["thread during the start"] = made[-1]._thread is not None   # started before it
+        seen["thread during the start"] = made[-1]._future is not None   # started before it
         return start_stage(*args, **kwargs)
 
     def spied_solve(*args, solver=None, **kwargs):

@@ -12,7 +12,7 @@ their own radius as before.
 The map does not depend on where the factorization is made: on one core the same
 factorization is made in the calling thread, before the loop (``threads=1``).
 """
-import threading
+import concurrent.futures
 
 from ..compiled.blocks import thread_count
 from ..geometry.linsolve import SUPERNODAL_MIN_SIZE
@@ -22,51 +22,48 @@ from .arap import ArapSphereSolver
 BESIDE_MIN_VERTICES = SUPERNODAL_MIN_SIZE
 
 
+def factored_loop_solver(V, F):
+    """A fresh :class:`.ArapSphereSolver` of (V, F), K at r0 factored and its assembly freed.
+
+    V : (n, 3) float64; F : (m, 3) int64
+    """
+    solver = ArapSphereSolver(V, F)
+    solver.preconditioner_solve(release=True)       # the loop rebuilds K, G at its radius
+    return solver
+
+
 class LoopSolverBeside:
-    """The loop's :class:`.ArapSphereSolver` of (V, F), its K at r0 factored.
+    """:func:`factored_loop_solver` of (V, F), on a thread of its own when there are cores.
 
     Parameters
     ----------
     V : (n, 3) float64; F : (m, 3) int64
     threads : int, optional
         Cores this process may use (default :func:`.blocks.thread_count`): from 2 the
-        solver is made on a thread of its own, started here; with 1 it is made by
-        :meth:`result`.
+        solver is made on a thread started here; with 1 it is made by :meth:`result`.
     """
 
     def __init__(self, V, F, threads=None):
-        self._V, self._F = V, F
-        self._solver = self._error = None
-        self._thread = None
+        self._mesh = (V, F)
+        self._pool = self._future = None
         if (thread_count() if threads is None else threads) >= 2:
-            self._thread = threading.Thread(target=self._make, name="arap-loop-solver",
-                                            daemon=True)
-            self._thread.start()
-
-    def _make(self):
-        try:
-            solver = ArapSphereSolver(self._V, self._F)
-            solver.preconditioner_solve(release=True)   # the loop rebuilds K, G at its radius
-            self._solver = solver
-        except Exception as exc:            # noqa: BLE001 - re-raised by result()
-            self._error = exc
+            self._pool = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="arap-loop-solver")
+            self._future = self._pool.submit(factored_loop_solver, V, F)
 
     def result(self):
         """The solver (waits for its thread; raises what making it raised)."""
-        if self._thread is not None:
-            self._thread.join()
-        elif self._solver is None and self._error is None:
-            self._make()
-        self._V = self._F = None
-        if self._error is not None:
-            raise self._error
-        return self._solver
+        if self._future is None:
+            return factored_loop_solver(*self._mesh)
+        try:
+            return self._future.result()
+        finally:
+            self._pool.shutdown()                   # its thread joined
 
     def discard(self):
-        """Wait for the thread, if any, and drop what it made (the start failed)."""
-        if self._thread is not None:
-            self._thread.join()
-        self._V = self._F = self._solver = self._error = None
+        """Wait for the thread, if any, without its result (the start failed)."""
+        if self._pool is not None:
+            self._pool.shutdown()
 
 
 def loop_solver_beside(V, F, options, threads=None):
