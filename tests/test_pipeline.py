@@ -253,15 +253,17 @@ def test_hard_shipped_meshes(name, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, n_vertices, rigidity_limit", [
-    # 67 % of its area in huge triangles beside 0.004-degree slivers: the polish
-    # stalls after the progressive start, the second start gives 0.667 (1.61 with the
-    # backtracking from the full step, 3.18 checking for turning faces only now and then)
-    ("Y.off", 16166, 1.0),
-    ("stanford-bunny.obj", 34834, 0.26)])               # measured 0.2413
-def test_large_dirty_meshes(name, n_vertices, rigidity_limit, tmp_path):
+@pytest.mark.parametrize("name, n_vertices, rigidity_limit, start", [
+    # 67 % of its area in huge triangles beside 0.004-degree slivers: the progressive
+    # start's map is poor (objective 60), the harmonic one gives 0.667 (it did as the
+    # third start after two polishes stalled, 35 s; 1.61 with the backtracking from the
+    # full step, 3.18 checking for turning faces only now and then)
+    ("Y.off", 16166, 1.0, "harmonic"),
+    ("stanford-bunny.obj", 34834, 0.26, "progressive")])    # measured 0.2413
+def test_large_dirty_meshes(name, n_vertices, rigidity_limit, start, tmp_path):
     result, paths = map_into(shared_mesh(name, "dirty"), tmp_path)
     report = assert_certified(result, paths)
+    assert report["init"]["used"] == start
     assert report["vertices"] == n_vertices
     assert report["cleaning"]["changed"] is True
     # a stopping rule that gives up early on slowly converging meshes shows here

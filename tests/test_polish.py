@@ -610,6 +610,81 @@ def test_a_third_start_when_the_second_stalls_too(fish_loop, monkeypatch):
     assert objective(_unit(kept.U), gradient=False)[0] < objective(_unit(loop.U), gradient=False)[0]
 
 
+# ---------------------------------------------------------------- a poor start raced by the harmonic one
+
+
+def test_a_poor_progressive_start_is_replaced_by_a_better_harmonic_one(fish_loop, monkeypatch):
+    """A progressive start whose short-loop map is far from a minimum (here the crushed Tutte
+    map: P over 10^5) is raced by the harmonic start; the lower P is kept (the harmonic map
+    stands in for one that is good, the fish's own loop map)."""
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F, U = fish_loop
+    rough, _ = initial_map(V, F, "tutte")
+    F, options, loop, _ = _stages_from_start(V, F, rough, polish=True)
+    first = loop.objective(_unit(loop.U), gradient=False)[0]
+    assert first > stages.POOR_START_OBJECTIVE
+    monkeypatch.setattr(stages, "start_map", lambda V_, F_, method: (
+        _unit(U), {"used": method}))
+    timings = {}
+    kept = stages.poor_start_stage(V, F, loop, options, timings=timings)
+    assert kept is not loop
+    assert kept.init["used"] == "harmonic"
+    assert kept.init["first_start"] == {"used": "progressive", "objective": first, "kept": False,
+                                        "stop_reason": "poor start"}
+    assert kept.result.iterations <= 40                 # the short loop, as for the first start
+    assert kept.objective(_unit(kept.U), gradient=False)[0] < first
+    assert certify(kept.U, F).certified
+    assert timings["poor_start"] > 0
+
+
+def test_a_harmonic_start_no_better_keeps_the_first(fish_loop):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F, _ = fish_loop
+    rough, _ = initial_map(V, F, "tutte")
+    F, options, loop, _ = _stages_from_start(V, F, rough, polish=True)
+    first = loop.objective(_unit(loop.U), gradient=False)[0]
+    assert stages.poor_start_stage(V, F, loop, options) is loop   # the fish's harmonic is worse
+    assert loop.init["harmonic_start"]["used"] == "harmonic"
+    assert loop.init["harmonic_start"]["objective"] >= first
+
+
+def test_a_fair_or_requested_start_is_not_raced(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.initial import initial_map
+
+    V, F, U = fish_loop
+    monkeypatch.setattr(stages, "start_map", lambda *a: pytest.fail("harmonic start built"))
+    F, options, loop, _ = _stages_from_start(V, F, _unit(U), polish=True)
+    assert loop.objective(_unit(loop.U), gradient=False)[0] <= stages.POOR_START_OBJECTIVE
+    assert stages.poor_start_stage(V, F, loop, options) is loop
+    rough, _ = initial_map(V, F, "tutte")
+    for values in ({"init": "progressive"}, {"polish": False}, {"mode": "paper"}):
+        F, options, loop, _ = _stages_from_start(V, F, rough, **values)
+        assert stages.poor_start_stage(V, F, loop, options) is loop, values
+
+
+def test_a_harmonic_start_that_fails_keeps_the_poor_one(fish_loop, monkeypatch):
+    from meshlab_arap_sphere.core import parametrize as stages
+    from meshlab_arap_sphere.core.initial import initial_map
+    from meshlab_arap_sphere.errors import InitialMapError
+
+    V, F, _ = fish_loop
+    rough, _ = initial_map(V, F, "tutte")
+    F, options, loop, _ = _stages_from_start(V, F, rough, polish=True)
+
+    def crushed(*_args):
+        raise InitialMapError("the harmonic map has 90 degenerate faces (injected)")
+
+    monkeypatch.setattr(stages, "start_map", crushed)
+    assert stages.poor_start_stage(V, F, loop, options) is loop
+    assert loop.init["harmonic_start"]["kept"] is False
+    assert "injected" in loop.init["harmonic_start"]["reason"]
+
+
 def test_the_compiled_reference_triangles_are_numpys_bits(monkeypatch):
     """The polish's reference triangles in one compiled pass (kernels_measures) give the numpy
     objective's weights and inverses to the last bit, so the maps do not move."""

@@ -23,8 +23,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..compiled import jit
-from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, degenerate_faces, doubled_areas,
-                    edge_frames, flipped_faces)
+from .faces import (DEGENERATE_REL, SOURCE_DEGENERATE_REL, circumradii, degenerate_faces,
+                    doubled_areas, edge_frames, flipped_faces)
 
 #: a face is 'collapsed' when its sphere area is under this fraction of its
 #: mesh area (after area matching).
@@ -465,3 +465,29 @@ def map_report(V, F, U, certificate=None):
     else:                   # their terms are rounding noise of the scaled map: measure it anew
         report["raw"] = distortion_metrics(V, F, U, area_matched=False)
     return report
+
+
+def large_triangle_warnings(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
+    """A warning when much of the surface is in triangles too large for the sphere, and they
+    did map with high distortion.
+
+    A triangle whose circumradius exceeds r0 / 2 cannot lie flat on the
+    sphere with little distortion (the paper's isometric placement needs
+    circumradius <= r); such meshes (long flat triangles on CAD ends) often
+    map with high distortion and should be remeshed first.  The warning is
+    given only when those triangles' measured rigidity distortion is high
+    (a cube's six faces, for one, map without any).
+    """
+    radius, area = circumradii(V, F)
+    large = radius > 0.5 * r0
+    share = float(area[large].sum() / area.sum())
+    if share <= share_limit:
+        return []
+    rigidity = np.nan_to_num(per_face_rigidity(V, F, U)[large], nan=0.0)
+    mean = float(np.dot(area[large], rigidity) / area[large].sum())
+    if mean <= rigidity_limit:
+        return []
+    return [f"{int(large.sum())} triangles ({100 * share:.0f}% of the area) have a circumradius "
+            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere and map "
+            f"with rigidity distortion {mean:.2f} on average; remesh the input finer for a better "
+            "map"]

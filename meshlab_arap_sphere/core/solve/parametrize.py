@@ -1,8 +1,10 @@
 """The arrays-first entry point, ``parametrize(V, F) -> SphereMap``, and its stages.
 
 Chain: validation -> start (initial map, or coarse-to-fine) -> ARAP sphere solver + flip
-repair -> polish -> frame and certification.  Each stage is a function a test can call
-(:func:`start_stage`, :func:`solve_stage`, :func:`polish_stage`, :func:`certify_stage`).
+repair (a poor coarse-to-fine start raced by the harmonic one) -> polish (other starts when
+it stalls) -> frame and certification.  Each stage is a function a test can call
+(:func:`start_stage`, :func:`solve_stage`, :func:`poor_start_stage`, :func:`polish_stage`,
+:func:`second_start_stage`, :func:`certify_stage`).
 Cleaning belongs to the file pipeline (:mod:`meshlab_arap_sphere.apps.pipeline`).
 """
 import dataclasses
@@ -19,9 +21,8 @@ from .arap import ArapSphereSolver
 from .beside import loop_solver_beside
 from .outcomes import LoopOutcome, PolishOutcome, SphereMap
 from ..geometry.frame import in_frame
-from ..geometry.faces import circumradii
 from ..geometry.linalg3 import unit_rows
-from ..geometry.metrics import certify, map_report, per_face_rigidity
+from ..geometry.metrics import certify, large_triangle_warnings, map_report
 from .polish import (DEFAULT_POLISH_ITERATIONS, ITERATION_CAP, REFUSED_START,
                      polish_map)
 from .stopping import CRAWLING, crawl_rate
@@ -104,12 +105,13 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
 
     U0, init_info, solver = _start_beside_loop_solver(V, F, options, log, timings)
     loop = solve_stage(V, F, U0, init_info, options, log, timings, solver=solver)
+    loop = poor_start_stage(V, F, loop, options, log, timings)
     polished = polish_stage(V, F, loop, options, log, timings,
                             stop_when_crawling=options.mode == "certified")
     loop, polished = second_start_stage(V, F, loop, polished, options, log, timings)
     r0, loop.solver = loop.solver.r0, None      # its factorization is not needed to certify
     sphere = certify_stage(V, F, loop, polished, options, timings)
-    found = _large_triangle_warning(V, F, sphere.U, r0)
+    found = large_triangle_warnings(V, F, sphere.U, r0)
     for message in found:
         warnings.warn(message, stacklevel=2)
     sphere.reoriented = bool(reoriented)
@@ -246,7 +248,67 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, solver=No
 
 
 # --------------------------------------------------------------------------
-# stage 3: the polish, and a second start when it stalls
+# stage 3: the polish, and another start when the first is poor or the polish stalls
+
+
+#: the polish objective P (D_rigidity + the weighted angle and area terms) over which the
+#: coarse-to-fine start's map after the short loop is far from a minimum: 0.66-8.7 on the shared
+#: clean and hard meshes (polished: 0.66-5.2), 60 on a CAD scan of long slivers beside fine
+#: fillets, whose polish crawled (docs/results.md "A poor start raced by the harmonic one")
+POOR_START_OBJECTIVE = 10.0
+
+
+def poor_start_stage(V, F, loop, options, log=_noop, timings=None):
+    """The harmonic start and the short loop, when 'auto''s coarse-to-fine start is poor.
+
+    Only when the short loop's map from the progressive start has a polish
+    objective over :data:`POOR_START_OBJECTIVE`; the map with the lower
+    objective is kept, the other recorded as ``init['harmonic_start']`` or
+    ``init['first_start']``; ``timings['poor_start']`` holds the seconds.
+
+    Parameters
+    ----------
+    V : (n, 3) float64; F : (m, 3) int64
+    loop : LoopOutcome
+        :func:`solve_stage`'s, from :func:`start_stage`'s map.
+    options, log, timings : as for :func:`solve_stage`
+
+    Returns
+    -------
+    LoopOutcome
+    """
+    if (loop.objective is None or options.init != "auto"
+            or loop.init.get("used") != "progressive"):
+        return loop
+    first = float(loop.objective(unit_rows(loop.U), gradient=False)[0])
+    if first <= POOR_START_OBJECTIVE:
+        return loop
+    t = time.perf_counter()
+    log(f"the progressive start's objective is {first:.4g}: trying the harmonic start")
+    try:
+        U0, info = start_map(V, F, "harmonic")
+    except InitialMapError as exc:
+        loop.init["harmonic_start"] = {"used": None, "kept": False, "reason": str(exc)}
+        timings_add(timings, "poor_start", t)
+        return loop
+    other = solve_stage(V, F, U0, dict(info, requested=options.init), options, log, {})
+    second = float(other.objective(unit_rows(other.U), gradient=False)[0])
+    keep = second < first
+    log(f"harmonic start: objective {second:.6g} against {first:.6g}: "
+        f"{'kept' if keep else 'not kept'}")
+    timings_add(timings, "poor_start", t)
+    if not keep:
+        loop.init["harmonic_start"] = {"used": "harmonic", "kept": False, "objective": second}
+        return loop
+    other.init["first_start"] = {"used": "progressive", "objective": first, "kept": False,
+                                 "stop_reason": "poor start"}
+    return other
+
+
+def timings_add(timings, key, since):
+    """Add the seconds from ``since`` to ``timings[key]`` (``timings`` may be None)."""
+    if timings is not None:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - since
 
 
 def polish_stage(V, F, loop, options, log=_noop, timings=None, stop_when_crawling=False,
@@ -371,7 +433,7 @@ def _other_start(V, F, loop, polished, options, method, log, timings, key):
         if info["stop_reason"] == CRAWLING:     # no other map: the first polish goes on
             polished = polish_stage(V, F, loop, options, log, resume=polished)
         # with the resumed polish, as when the other map is not kept (it was in no timing)
-        timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
+        timings_add(timings, "second_start", t)
         return loop, polished, NO_MAP
     second_info = dict(second_info, requested=options.init)
     full_loop = dataclasses.replace(options, polish=False)
@@ -388,7 +450,7 @@ def _other_start(V, F, loop, polished, options, method, log, timings, key):
         keep = second_value < first_value
     log(f"{method} start: polish objective {second_value:.6g} against {first_value:.6g}: "
         f"{'kept' if keep else 'not kept'}")
-    timings["second_start"] = timings.get("second_start", 0.0) + time.perf_counter() - t
+    timings_add(timings, "second_start", t)
     if keep:
         second_info["first_start"] = {"objective": first_value, "stop_reason": info["stop_reason"],
                                       "used": loop.init.get("used"), "kept": False}
@@ -456,29 +518,3 @@ def certify_stage(V, F, loop, polished, options, timings=None):
                  "polish": list(map(float, history_polish))},
         iterations=int(result.iterations), init=loop.init, repair=loop.repair,
         reoriented=False, timings=timings, polish=polish_info, options=options, frame=frame)
-
-
-def _large_triangle_warning(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
-    """A warning when much of the surface is in triangles too large for the sphere, and they
-    did map with high distortion.
-
-    A triangle whose circumradius exceeds r0 / 2 cannot lie flat on the
-    sphere with little distortion (the paper's isometric placement needs
-    circumradius <= r); such meshes (long flat triangles on CAD ends) often
-    map with high distortion and should be remeshed first.  The warning is
-    given only when those triangles' measured rigidity distortion is high
-    (a cube's six faces, for one, map without any).
-    """
-    radius, area = circumradii(V, F)
-    large = radius > 0.5 * r0
-    share = float(area[large].sum() / area.sum())
-    if share <= share_limit:
-        return []
-    rigidity = np.nan_to_num(per_face_rigidity(V, F, U)[large], nan=0.0)
-    mean = float(np.dot(area[large], rigidity) / area[large].sum())
-    if mean <= rigidity_limit:
-        return []
-    return [f"{int(large.sum())} triangles ({100 * share:.0f}% of the area) have a circumradius "
-            f"above half the sphere radius {r0:.4g}: they cannot lie flat on the sphere and map "
-            f"with rigidity distortion {mean:.2f} on average; remesh the input finer for a better "
-            "map"]
