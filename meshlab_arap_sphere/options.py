@@ -163,8 +163,9 @@ class MappingOptions(_Options):
 
     init: str = option(
         "auto", "start map: progressive (coarse to fine, every level certified; auto from 2500 "
-        "faces, the Tutte map under), or the conformal, tutte or harmonic map of the whole mesh; "
-        "a start that fails falls back to the others", choices=INIT_METHODS)
+        "faces, the Tutte map under, the harmonic map instead where its map is far better), or "
+        "the conformal, tutte or harmonic map of the whole mesh; a start that fails falls back "
+        "to the others", choices=INIT_METHODS)
     mode: str = option(
         "certified", "certified: the flip-free loop; paper: the paper's plain loop, then flip repair",
         choices=MODES)

@@ -54,8 +54,8 @@ def parametrize(V, F, options=None, *, log=None, assume_valid=False, **option_va
         * ``init``: the start ('auto' = 'progressive' from 2500 faces, the
           Tutte map under, :mod:`.jit`; 'progressive' is the coarse-to-fine
           start; 'conformal', 'tutte', 'harmonic': global maps of the whole
-          mesh); a start that fails falls back to the others
-          (:func:`~meshlab_arap_sphere.core.start.start_stage`).
+          mesh); a start that fails falls back to the others (:func:`start_stage`;
+          a poor progressive start is raced by the harmonic one, :func:`poor_start_stage`).
         * ``mode``: 'certified' (the paper's local/global loop with a
           vanishing barrier and a flip-free line search) or 'paper' (the
           plain loop, then flip repair; if local repair fails, the certified
