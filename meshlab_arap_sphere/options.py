@@ -163,7 +163,7 @@ class MappingOptions(_Options):
 
     init: str = option(
         "auto", "start map: progressive (coarse to fine, every level certified; auto from 2500 "
-        "faces, the Tutte map under, the harmonic map instead where its map is far better), or "
+        "faces, the Tutte map under; the harmonic map where the coarse-to-fine one is poor), or "
         "the conformal, tutte or harmonic map of the whole mesh; a start that fails falls back "
         "to the others", choices=INIT_METHODS)
     mode: str = option(

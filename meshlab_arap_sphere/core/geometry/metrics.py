@@ -477,6 +477,21 @@ def large_triangle_warnings(V, F, U, r0, share_limit=0.05, rigidity_limit=0.5):
     map with high distortion and should be remeshed first.  The warning is
     given only when those triangles' measured rigidity distortion is high
     (a cube's six faces, for one, map without any).
+
+    Parameters
+    ----------
+    V : (n, 3) float64; F : (m, 3) int64; U : (n, 3) float64
+        The mesh and its sphere map.
+    r0 : float
+        The sphere radius of the mesh's area, sqrt(area / 4 pi).
+    share_limit, rigidity_limit : float
+        The area share of large triangles, and their mean rigidity distortion, up to which
+        nothing is said.
+
+    Returns
+    -------
+    list of str
+        The warning, or nothing.
     """
     radius, area = circumradii(V, F)
     large = radius > 0.5 * r0
