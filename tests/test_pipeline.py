@@ -206,6 +206,8 @@ def test_pinched_vertex_split(tmp_path, source):
     assert len(pymeshlab_load(paths["output"])[0]) == n_vertices
     assert [s["step"] for s in report["cleaning"]["steps"]] == ["split_non_manifold_vertices"]
     assert_bijective(paths)
+    if source == "shared":      # the split's two vertices at one point no longer spoil the start
+        assert report["init"]["used"] == "progressive" and "first_start" not in report["init"]
 
 
 def test_real_mesh_with_unreferenced_vertices(tmp_path):

@@ -369,3 +369,44 @@ def test_progressive_start_on_the_shared_hard_meshes(name):
     U, info = progressive_start(V, F, debug=True)
     assert info["certified_levels"] == info["levels"]
     assert certify(U, F).certified
+
+
+# ---------------------------------------------------------------- vertices that share a position
+
+
+def test_coincident_vertices_move_apart_for_the_start_only():
+    from meshlab_arap_sphere.core.start_map.start import COINCIDENT_SHIFT, coincident_apart
+
+    V, F = icosphere(2)
+    assert coincident_apart(V, F) is V                  # nothing shared: the same array
+    V, F, (i, j) = bad_inputs.coincident_trap()
+    before = V.copy()
+    moved = coincident_apart(V, F)
+    np.testing.assert_array_equal(V, before)            # the caller's mesh is not touched
+    others = np.setdiff1d(np.arange(len(V)), [i, j])
+    np.testing.assert_array_equal(moved[others], V[others])
+    for k in (i, j):
+        ring = np.unique(F[(F == k).any(axis=1)])
+        ring = ring[ring != k]
+        np.testing.assert_allclose(moved[k], V[k] + COINCIDENT_SHIFT * (V[ring].mean(0) - V[k]),
+                                   atol=1e-15)
+    assert np.linalg.norm(moved[i] - moved[j]) > 0
+
+
+def test_the_progressive_start_sees_coincident_vertices_apart(monkeypatch):
+    """The coarse-to-fine start gets the moved copy (cow.obj's split pinch: its start's
+    objective 16.8 at one point, 2.24 apart); the map is of the mesh as it is."""
+    from meshlab_arap_sphere.core.start_map.start import start_stage
+
+    V, F, (i, j) = bad_inputs.coincident_trap(3)
+    seen, real = [], progressive_module.progressive_start
+
+    def spying(V_, F_, **kwargs):
+        seen.append(V_)
+        return real(V_, F_, **kwargs)
+
+    monkeypatch.setattr(progressive_module, "progressive_start", spying)
+    U0, info = start_stage(V, F, MappingOptions(init="progressive"))
+    assert info["used"] == "progressive"
+    assert np.linalg.norm(seen[0][i] - seen[0][j]) > 0 and np.array_equal(V[i], V[j])
+    assert certify(U0, F).certified

@@ -24,6 +24,8 @@ requested start fails, the others are tried in turn, and the report's
 """
 import time
 
+import numpy as np
+
 from ...errors import HierarchyError, InitialMapError
 from ...options import MappingOptions
 from ..compiled import jit
@@ -84,9 +86,67 @@ def start_map(V, F, method):
                     "folded faces of the Tutte map re-embedded"}
 
 
+#: how far a vertex that shares its position with another moves for the progressive start:
+#: this share of the way to the centroid of its ring (docs/results.md "Coincident vertices")
+COINCIDENT_SHIFT = 1e-2
+
+
+def coincident_apart(V, F, shift=COINCIDENT_SHIFT):
+    """V with every vertex whose position another shares moved toward its ring's centroid.
+
+    A pinch that cleaning split (two fans of one vertex) leaves two vertices at one point, and
+    the progressive start's map from it was poor (a split cow: objective 16.8 after the short
+    loop, 2.24 with the two apart; no level of its hierarchy joins them by an edge).
+
+    Parameters
+    ----------
+    V : (n, 3) float64; F : (m, 3) int64
+    shift : float
+        The share of the way to the ring's centroid.
+
+    Returns
+    -------
+    (n, 3) float64
+        ``V`` itself when no two vertices coincide, else a moved copy.
+    """
+    shared = shared_positions(V)
+    if not shared.any():
+        return V
+    edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    ring_sum, degree = np.zeros_like(V), np.zeros(len(V))
+    np.add.at(ring_sum, edges[:, 0], V[edges[:, 1]])
+    np.add.at(degree, edges[:, 0], 1.0)
+    moved = V.copy()
+    centroid = ring_sum[shared] / degree[shared, None]
+    moved[shared] += shift * (centroid - V[shared])
+    return moved
+
+
+def shared_positions(V):
+    """(n,) bool: the vertices of ``V`` (n, 3) float64 whose position another one has too.
+
+    Rows are sorted by a 64-bit key of their bits (a sort of rows themselves took 4.7 s at 2.15M
+    vertices), and only rows whose keys repeat are compared.
+    """
+    bits = np.ascontiguousarray(V + 0.0).view(np.uint64)       # + 0.0: -0.0 is 0.0
+    key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) \
+        ^ bits[:, 2]
+    shared = np.zeros(len(V), dtype=bool)
+    ordered = np.sort(key)
+    if not (ordered[1:] == ordered[:-1]).any():
+        return shared
+    order = np.argsort(key, kind="stable")
+    repeat = np.flatnonzero(key[order][1:] == key[order][:-1])
+    candidates = np.unique(np.concatenate([order[repeat], order[repeat + 1]]))
+    _, inverse, counts = np.unique(V[candidates], axis=0, return_inverse=True, return_counts=True)
+    shared[candidates[counts[inverse.ravel()] > 1]] = True
+    return shared
+
+
 def _progressive(V, F, options, log):
     from .progressive import progressive_start      # here: it imports numba
 
+    V = coincident_apart(V, F)
     U0, info = progressive_start(V, F, polish_angle_weight=options.polish_angle_weight,
                                  polish_area_weight=options.polish_area_weight,
                                  polish_iterations=LEVEL_POLISH_ITERATIONS, log=log)
