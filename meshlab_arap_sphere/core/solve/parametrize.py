@@ -369,8 +369,8 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     or that crawls (:data:`~.stopping.CRAWLING`), is far from a minimum, and the
     short loop's map may lie in a poor basin; the full certified loop (Sec.
     5-6) from a global start (``options.init`` if global, else conformal)
-    then the polish often ends much lower (a 16k scan: D_rigidity 27.8 from
-    the progressive start, 0.667 from the conformal one).  The lower polish
+    then the polish often ends much lower (a 16k CAD scan, before its start was
+    raced: D_rigidity 27.8 from the progressive start, 0.667 from another).  The lower polish
     objective is kept (a crawling first polish only if the second is lower
     than it could fall by the cap at its rate; else it is resumed first); the
     report's ``init`` names both, ``timings['second_start']`` holds the
@@ -395,10 +395,10 @@ def second_start_stage(V, F, loop, polished, options, log=_noop, timings=None):
     first_used = loop.init.get("used")
     loop, polished, tried = _other_start(V, F, loop, polished, options, method, log, timings,
                                          "second_start")
-    # the kept polish stalled after the second start's map too: one more global start (Y.off
-    # on an AMD EPYC: conformal D_rigidity 3.11 at the 2000-iteration cap, harmonic 0.667 in
-    # 229).  Not after a global start that made no map: conformal and harmonic failed on the
-    # same shared meshes (cat, human_woman, plane, spheretext, sword: the harmonic flow starts
+    # the kept polish stalled after the second start's map too: one more global start (Y.off,
+    # unraced: conformal D_rigidity 3.11 at the 2000-iteration cap, harmonic 0.667 in 229).
+    # Not after a global start that made no map: conformal and harmonic failed on the same
+    # shared meshes (cat, human_woman, plane, spheretext, sword: the harmonic flow starts
     # from the same crushed Tutte map), and the sword's failed harmonic start cost 7.8 s
     third = next((m for m in GLOBAL_FALLBACKS if m not in (method, first_used)), None)
     if third is not None and (tried == MAPPED or (tried and method == "progressive")):

@@ -129,8 +129,8 @@ def shared_positions(V):
     vertices), and only rows whose keys repeat are compared.
     """
     bits = np.ascontiguousarray(V + 0.0).view(np.uint64)       # + 0.0: -0.0 is 0.0
-    key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) \
-        ^ bits[:, 2]
+    key = ((bits[:, 0] * np.uint64(0x9E3779B97F4A7C15))
+           ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2])
     shared = np.zeros(len(V), dtype=bool)
     ordered = np.sort(key)
     if not (ordered[1:] == ordered[:-1]).any():
