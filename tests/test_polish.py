@@ -661,6 +661,11 @@ def test_a_fair_or_requested_start_is_not_raced(fish_loop, monkeypatch):
     F, options, loop, _ = _stages_from_start(V, F, _unit(U), polish=True)
     assert loop.objective(_unit(loop.U), gradient=False)[0] <= stages.POOR_START_OBJECTIVE
     assert stages.poor_start_stage(V, F, loop, options) is loop
+    # the sampling objective's stretch barrier can be huge at a fair start (human_woman's
+    # progressive start: 1.5e6): the start is judged by the rigidity objective
+    F, options, loop, _ = _stages_from_start(V, F, _unit(U), polish=True, objective="sampling")
+    loop.objective = lambda *_a, **_k: (1e6, None)
+    assert stages.poor_start_stage(V, F, loop, options) is loop
     rough, _ = initial_map(V, F, "tutte")
     for values in ({"init": "progressive"}, {"polish": False}, {"mode": "paper"}):
         F, options, loop, _ = _stages_from_start(V, F, rough, **values)

@@ -251,20 +251,19 @@ def solve_stage(V, F, U0, init_info, options, log=_noop, timings=None, solver=No
 # stage 3: the polish, and another start when the first is poor or the polish stalls
 
 
-#: the polish objective P (D_rigidity + the weighted angle and area terms) over which the
-#: coarse-to-fine start's map after the short loop is far from a minimum: 0.66-8.7 on the shared
-#: clean and hard meshes (polished: 0.66-5.2), 60 on a CAD scan of long slivers beside fine
-#: fillets, whose polish crawled (docs/results.md "A poor start raced by the harmonic one")
+#: the rigidity objective P (D_rigidity + the weighted angle and area terms) over which the
+#: progressive start's map after the short loop is far from a minimum: 0.66-8.7 on the clean and
+#: hard shared meshes, 60 on a CAD scan whose polish crawled (docs/results.md "A poor start")
 POOR_START_OBJECTIVE = 10.0
 
 
 def poor_start_stage(V, F, loop, options, log=_noop, timings=None):
     """The harmonic start and the short loop, when 'auto''s coarse-to-fine start is poor.
 
-    Only when the short loop's map from the progressive start has a polish
-    objective over :data:`POOR_START_OBJECTIVE`; the map with the lower
-    objective is kept, the other recorded as ``init['harmonic_start']`` or
-    ``init['first_start']``; ``timings['poor_start']`` holds the seconds.
+    Only when the short loop's map from the progressive start has a rigidity objective over
+    :data:`POOR_START_OBJECTIVE` (whatever ``options.objective``: the sampling one's barrier
+    is huge at any start); the lower is kept, the other recorded as ``init['harmonic_start']``
+    or ``init['first_start']``; ``timings['poor_start']`` holds the seconds.
 
     Parameters
     ----------
@@ -280,7 +279,9 @@ def poor_start_stage(V, F, loop, options, log=_noop, timings=None):
     if (loop.objective is None or options.init != "auto"
             or loop.init.get("used") != "progressive"):
         return loop
-    first = float(loop.objective(unit_rows(loop.U), gradient=False)[0])
+    rigidity = (loop.objective if options.objective == "rigidity" else     # the threshold's P
+                polish_objective(V, F, dataclasses.replace(options, objective="rigidity")))
+    first = float(rigidity(unit_rows(loop.U), gradient=False)[0])
     if first <= POOR_START_OBJECTIVE:
         return loop
     t = time.perf_counter()
@@ -292,10 +293,9 @@ def poor_start_stage(V, F, loop, options, log=_noop, timings=None):
         timings_add(timings, "poor_start", t)
         return loop
     other = solve_stage(V, F, U0, dict(info, requested=options.init), options, log, {})
-    second = float(other.objective(unit_rows(other.U), gradient=False)[0])
+    second = float(rigidity(unit_rows(other.U), gradient=False)[0])
     keep = second < first
-    log(f"harmonic start: objective {second:.6g} against {first:.6g}: "
-        f"{'kept' if keep else 'not kept'}")
+    log(f"harmonic start: objective {second:.6g} against {first:.6g}: {'' if keep else 'not '}kept")
     timings_add(timings, "poor_start", t)
     if not keep:
         loop.init["harmonic_start"] = {"used": "harmonic", "kept": False, "objective": second}
