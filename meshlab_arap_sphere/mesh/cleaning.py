@@ -30,6 +30,7 @@ from ..core.geometry.topology import (
     count_of,
     face_areas,
     face_components,
+    shared_positions,
     vertex_fan_counts,
 )
 from ..core.geometry.validation import _coerce_faces, _coerce_vertices, check_mesh, orient_outward
@@ -118,6 +119,8 @@ def _merge_coincident_vertices(V, F):
     n_collapsed : int, faces dropped because they lost a corner.
     """
     n = len(V)
+    if not shared_positions(V).any():       # a sort of 64-bit keys, not of rows (seconds at 2M)
+        return F, 0, 0, 0
     identity = np.arange(n)
     _, first_index, group = np.unique(V, axis=0, return_index=True, return_inverse=True)
     group = group.reshape(-1)

@@ -30,6 +30,7 @@ from ...errors import HierarchyError, InitialMapError
 from ...options import MappingOptions
 from ..compiled import jit
 from ..geometry.faces import DEGENERATE_REL, POLISH_AREA_MARGIN, doubled_areas
+from ..geometry.topology import shared_positions
 from .initial import DEFAULT_METHOD, initial_map
 
 #: 'auto' means this start (for the meshes mapped with the compiled kernels)
@@ -120,27 +121,6 @@ def coincident_apart(V, F, shift=COINCIDENT_SHIFT):
     centroid = ring_sum[shared] / degree[shared, None]
     moved[shared] += shift * (centroid - V[shared])
     return moved
-
-
-def shared_positions(V):
-    """(n,) bool: the vertices of ``V`` (n, 3) float64 whose position another one has too.
-
-    Rows are sorted by a 64-bit key of their bits (a sort of rows themselves took 4.7 s at 2.15M
-    vertices), and only rows whose keys repeat are compared.
-    """
-    bits = np.ascontiguousarray(V + 0.0).view(np.uint64)       # + 0.0: -0.0 is 0.0
-    key = ((bits[:, 0] * np.uint64(0x9E3779B97F4A7C15))
-           ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2])
-    shared = np.zeros(len(V), dtype=bool)
-    ordered = np.sort(key)
-    if not (ordered[1:] == ordered[:-1]).any():
-        return shared
-    order = np.argsort(key, kind="stable")
-    repeat = np.flatnonzero(key[order][1:] == key[order][:-1])
-    candidates = np.unique(np.concatenate([order[repeat], order[repeat + 1]]))
-    _, inverse, counts = np.unique(V[candidates], axis=0, return_inverse=True, return_counts=True)
-    shared[candidates[counts[inverse.ravel()] > 1]] = True
-    return shared
 
 
 def _progressive(V, F, options, log):
